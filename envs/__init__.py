@@ -1,0 +1,30 @@
+"""Benchmark environments and their perturbations (SPEC section 2).
+
+``make(key, Perturbation(...), seed)`` builds an env; ``ENVS`` / ``describe()`` list them.
+"""
+
+from envs.registry import (
+    ENVS,
+    PERTURBATION_KINDS,
+    EnvSpec,
+    ParamSpec,
+    Perturbation,
+    UnknownChoiceError,
+    describe,
+    envs_with_param,
+    get_spec,
+    make,
+)
+
+__all__ = [
+    "ENVS",
+    "PERTURBATION_KINDS",
+    "EnvSpec",
+    "ParamSpec",
+    "Perturbation",
+    "UnknownChoiceError",
+    "describe",
+    "envs_with_param",
+    "get_spec",
+    "make",
+]

@@ -1,0 +1,97 @@
+"""Registry API: lookups, error messages, Perturbation validation."""
+
+import pickle
+
+import pytest
+
+from envs import ENVS, PERTURBATION_KINDS, Perturbation, describe, envs_with_param, get_spec, make
+
+
+def test_registry_lists_the_five_envs_with_consistent_dims():
+    assert set(ENVS) == {"pendulum", "cartpole", "lunarlander", "reacher", "halfcheetah"}
+    for spec in ENVS.values():
+        for dim in spec.noise_dims or ():
+            assert 0 <= dim < spec.obs_dim
+
+
+def test_unknown_env_names_valid_choices_and_close_match():
+    with pytest.raises(ValueError, match=r"unknown env 'pendulm'; valid: cartpole, .*did you mean 'pendulum'"):
+        get_spec("pendulm")
+    with pytest.raises(ValueError, match="valid: cartpole"):
+        make("nope")
+
+
+def test_unknown_param_names_valid_choices():
+    with pytest.raises(ValueError, match=r"valid: length, mass, gravity.*did you mean 'length'"):
+        get_spec("pendulum").param("lenght")
+    with pytest.raises(ValueError, match=r"valid: length, mass, gravity, obs_noise"):
+        make("pendulum", Perturbation.single("force_mag", 1.1))
+
+
+def test_envs_with_param():
+    assert envs_with_param("back_damping") == ["halfcheetah"]
+    assert envs_with_param("gravity") == ["cartpole", "lunarlander", "pendulum"]
+    assert envs_with_param("obs_noise") == sorted(ENVS)
+    assert envs_with_param("nope") == []
+
+
+def test_param_value_by_unit():
+    assert get_spec("pendulum").param("length").value(1.2) == pytest.approx(1.2)
+    assert get_spec("pendulum").param("gravity").value(1.2) == pytest.approx(12.0)
+    assert get_spec("reacher").param("joint_damping").value(5.0) == 5.0
+
+
+def test_single_routes_kinds_and_params():
+    assert Perturbation.single("obs_noise", 0.1) == Perturbation(obs_noise=0.1)
+    assert Perturbation.single("random_action", 0.3).random_action == 0.3
+    assert Perturbation.single("length", 1.2).params == {"length": 1.2}
+    assert set(PERTURBATION_KINDS) == {"obs_noise", "obs_cauchy", "random_action"}
+
+
+def test_perturbation_is_frozen_hashable_and_picklable():
+    a = Perturbation(params={"mass": 2.0, "length": 1.1}, obs_noise=0.1)
+    b = Perturbation(params={"length": 1.1, "mass": 2.0}, obs_noise=0.1)
+    assert a == b and hash(a) == hash(b) and len({a, b}) == 1
+    assert pickle.loads(pickle.dumps(a)) == a
+    with pytest.raises(TypeError):
+        a.params["mass"] = 3.0  # type: ignore[index]
+    assert Perturbation() != a
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"obs_noise": -0.1},
+        {"obs_cauchy": float("nan")},
+        {"random_action": 1.5},
+        {"random_action": -0.1},
+        {"params": {"length": float("inf")}},
+    ],
+)
+def test_perturbation_rejects_bad_levels(kwargs):
+    with pytest.raises(ValueError):
+        Perturbation(**kwargs)
+
+
+def test_make_rejects_non_positive_factor_and_negative_absolute():
+    with pytest.raises(ValueError, match="factor must be > 0"):
+        make("pendulum", Perturbation.single("mass", 0.0))
+    with pytest.raises(ValueError, match=">= 0"):
+        make("reacher", Perturbation.single("joint_damping", -1.0))
+
+
+def test_describe_has_one_row_per_env():
+    rows = {row["env"]: row for row in describe()}
+    assert set(rows) == set(ENVS)
+    assert rows["lunarlander"]["noise_dims"] == "0-5"
+    assert "length=1 (factor)" in rows["pendulum"]["params"]
+
+
+def test_perturbation_asdict_is_json_and_round_trips():
+    import dataclasses
+    import json
+
+    p = Perturbation(params={"length": 1.2}, obs_cauchy=0.05)
+    data = json.loads(json.dumps(dataclasses.asdict(p)))
+    assert data == {"params": {"length": 1.2}, "obs_noise": 0.0, "obs_cauchy": 0.05, "random_action": 0.0}
+    assert Perturbation(**data) == p
