@@ -1,0 +1,46 @@
+"""The project's algorithms and one registry of every algorithm the suite can train.
+
+An algorithm is a class ``(obs_dim, act_dim, config, seed)`` with ``update(batch) -> dict[str, float]``
+(the only place optimizers step), ``act(observations, deterministic=True)`` returning actions in
+[-1, 1], ``state_dict()`` / ``load_state_dict()`` and a ``step`` counter. Its config is a frozen
+dataclass; the suite fills the fields it has from the env's preset and the user's flags.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+from algorithms.dr_sac import DRSAC, DRSACConfig
+from algorithms.sac import SAC, SACConfig
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    name: str
+    cls: type
+    config_cls: type
+    robust: bool  # takes an uncertainty radius (delta)
+    description: str
+    fixed: tuple[tuple[str, object], ...] = ()  # config fields this entry pins (e.g. accurate=True)
+
+
+ALGORITHMS: dict[str, AlgoSpec] = {}
+
+
+def register(spec: AlgoSpec) -> AlgoSpec:
+    if spec.name in ALGORITHMS:
+        raise ValueError(f"algorithm '{spec.name}' is already registered")
+    ALGORITHMS[spec.name] = spec
+    return spec
+
+
+register(AlgoSpec("sac", SAC, SACConfig, False, "SAC-N with a V network (SAC-v1), the non-robust baseline"))
+register(AlgoSpec("drsac", DRSAC, DRSACConfig, True, "DR-SAC (Algorithm 1): KL-robust target, VAE, dual network g"))
+register(
+    AlgoSpec(
+        "drsac-accurate", DRSAC, DRSACConfig, True,
+        "DR-SAC-Accurate (C.3.1): the KL dual solved per (s, a), no dual network",
+        fixed=(("accurate", True),),
+    )
+)

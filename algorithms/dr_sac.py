@@ -1,0 +1,212 @@
+r"""DR-SAC: Distributionally Robust Soft Actor-Critic (Algorithm 1) with a KL uncertainty set.
+
+The robust soft Bellman target replaces :math:`\bar V(s')` by the worst case over next-state
+distributions within KL radius :math:`\delta` of the nominal one, through its dual (Prop. 3.3, eq. 18):
+
+.. math::
+    \tilde f((s,a), \beta) = -\beta \log \tfrac1m \sum_{j=1}^m \exp(-\bar V(\tilde s'_j)/\beta) - \beta\delta,
+    \qquad \inf_{KL(p\|p^0)\le\delta} E_p[V] = \sup_{\beta \ge 0} \tilde f((s,a), \beta).
+
+The nominal distribution is the empirical measure of m next states drawn from a transition VAE
+(eq. 28). DR-SAC-Functional (Algorithm 1) fits one function :math:`g_\eta(s,a) > 0` (an MLP with an
+exp output) by a few gradient steps on the batch mean of :math:`\tilde f` (eq. 20); the Q target is
+:math:`r + \gamma (1-d) \tilde f((s,a), g^*(s,a))`. DR-SAC-Accurate (section C.3.1) instead solves the
+scalar problem over :math:`\beta` for every (s, a): :func:`kl_robust_value_exact`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from algorithms.common import Batch, TransitionVAE, mlp
+from algorithms.sac import SAC, SACConfig
+
+LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
+
+
+def dual_objective(v_next: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
+    """Eq. 18: ``-beta (logsumexp_j(-v_j / beta) - log m) - beta delta``.
+
+    v_next ``[B, m]`` (values of m equally likely next states), beta ``[B, 1]`` > 0 -> ``[B]``.
+    For every beta > 0 this lower-bounds the KL-robust value inf_{KL(p||p0)<=delta} E_p[V].
+    """
+    m = v_next.shape[-1]
+    beta = beta.reshape(-1, 1)
+    lse = torch.logsumexp(-v_next / beta, dim=-1) - math.log(m)
+    return -beta.squeeze(-1) * (lse + delta)
+
+
+def _dual_weighted(v: torch.Tensor, log_w: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
+    """Eq. 18 for a discrete distribution with log-probabilities log_w ``[B, m]``; beta ``[B, K]`` -> ``[B, K]``."""
+    z = -v.unsqueeze(1) / beta.unsqueeze(-1) + log_w.unsqueeze(1)  # [B, K, m]
+    return -beta * (torch.logsumexp(z, dim=-1) + delta)
+
+
+@torch.no_grad()
+def kl_robust_value_exact(
+    v_next: torch.Tensor, delta: float, weights: torch.Tensor | None = None, iterations: int = 80
+) -> torch.Tensor:
+    """sup over beta >= 0 of the dual objective (eq. 18), solved per row: ``[B, m]`` -> ``[B]``.
+
+    This is DR-SAC-Accurate's operator and the reference solution for tests. The objective is
+    concave in beta, equals min_j v_j in the limit beta -> 0 (the value when the KL ball already
+    contains the point mass on the minimum, delta >= -log p0(argmin)), and its maximizer lies in
+    [0, (max v - min v) / delta]. Every row is solved at once by a golden-section search over
+    log(beta) (the objective is unimodal there too), in float64, then compared with the beta -> 0
+    limit. ``weights`` (rows summing to 1) gives a non-uniform nominal distribution.
+    """
+    if delta <= 0:
+        raise ValueError(f"delta must be > 0, got {delta}")
+    v = v_next.to(torch.float64)
+    if weights is None:
+        log_w = torch.full_like(v, -math.log(v.shape[-1]))
+    else:
+        w = weights.to(torch.float64)
+        log_w = torch.where(w > 0, w.clamp_min(1e-300).log(), torch.full_like(w, -math.inf))
+        v = torch.where(w > 0, v, torch.full_like(v, math.inf))  # atoms of zero mass play no part
+    v_min = v.min(-1).values  # [B]
+    v_max = torch.where(torch.isfinite(v), v, torch.full_like(v, -math.inf)).max(-1).values
+    spread = (v_max - v_min).clamp_min(1e-12)
+    # bracket log(beta) between a tiny fraction of the spread and spread / delta
+    hi = (spread / delta).log() + 1.0
+    lo = hi - 60.0
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def f(log_beta: torch.Tensor) -> torch.Tensor:
+        return _dual_weighted(v - v_min.unsqueeze(-1), log_w, log_beta.exp().unsqueeze(-1), delta).squeeze(-1)
+
+    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    f1, f2 = f(x1), f(x2)
+    for _ in range(iterations):
+        left = f1 >= f2  # the maximum lies in [lo, x2]
+        hi = torch.where(left, x2, hi)
+        lo = torch.where(left, lo, x1)
+        x2_new = torch.where(left, x1, lo + ratio * (hi - lo))
+        x1_new = torch.where(left, hi - ratio * (hi - lo), x2)
+        f2_new = torch.where(left, f1, f(x2_new))
+        f1_new = torch.where(left, f(x1_new), f2)
+        x1, x2, f1, f2 = x1_new, x2_new, f1_new, f2_new
+    best = torch.maximum(torch.maximum(f1, f2), torch.zeros_like(f1))  # 0 is the beta -> 0 limit (shifted)
+    return (best + v_min).to(v_next.dtype)
+
+
+def fit_dual(
+    dual_net: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    sa: torch.Tensor,
+    v_next: torch.Tensor,
+    delta: float,
+    steps: int,
+) -> torch.Tensor:
+    """Eq. 20: a few gradient steps of g_eta on the batch mean of the dual objective; returns g*(s,a) ``[B, 1]``.
+
+    v_next ``[B, m]`` is computed once by the caller and reused across the steps.
+    """
+    v_next = v_next.detach()
+    for _ in range(steps):
+        beta = dual_value(dual_net, sa)
+        loss = -dual_objective(v_next, beta, delta).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        return dual_value(dual_net, sa)
+
+
+def dual_value(dual_net: torch.nn.Module, sa: torch.Tensor) -> torch.Tensor:
+    """g_eta(s, a) = exp(net(s, a)) > 0, its log clamped to a finite range."""
+    return dual_net(sa).clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()
+
+
+@dataclass(frozen=True)
+class DRSACConfig(SACConfig):
+    delta: float = 0.5  # KL radius (section C.2)
+    dual_lr: float = 5e-5  # lambda_eta (Table 2)
+    dual_steps: int = 5
+    n_next_samples: int = 200  # m
+    vae_lr: float = 5e-5
+    latent_dim: int = 5
+    vae_hidden: int = 256
+    vae_hidden_layers: int = 2
+    vae_pretrain_steps: int = 0  # VAE-only updates before the first policy update
+    accurate: bool = False  # DR-SAC-Accurate: solve the dual per (s, a) instead of fitting g_eta
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.delta > 0:
+            raise ValueError(f"delta must be > 0, got {self.delta}")
+        if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
+            raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
+
+
+class DRSAC(SAC):
+    """Algorithm 1. Per step: VAE step, m next-state samples, Vbar on them once, g fit, robust Q target."""
+
+    name = "drsac"
+    config: DRSACConfig
+
+    def _build_extra(self) -> None:
+        c = self.config
+        self.vae = TransitionVAE(self.obs_dim, self.act_dim, c.latent_dim, c.vae_hidden, c.vae_hidden_layers)
+        self.dual_net = mlp(self.obs_dim + self.act_dim, 1, c.hidden, c.hidden_layers)
+        self.vae_opt = torch.optim.Adam(self.vae.parameters(), lr=c.vae_lr)
+        self.dual_opt = torch.optim.Adam(self.dual_net.parameters(), lr=c.dual_lr)
+        self.vae_steps = 0
+
+    def vae_update(self, batch: Batch) -> float:
+        loss = self.vae.loss(batch, self.generator)
+        self.vae_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.vae_opt.step()
+        self.vae_steps += 1
+        return loss.item()
+
+    def robust_next_values(self, batch: Batch) -> torch.Tensor:
+        """Vbar at m VAE-sampled next states per (s, a): ``[B, m]``, evaluated once per step."""
+        with torch.no_grad():
+            samples = self.vae.sample_next(batch.observations, batch.actions, self.config.n_next_samples, self.generator)
+            return self.next_state_value(samples).squeeze(-1)
+
+    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20)."""
+        c = self.config
+        v_next = self.robust_next_values(batch)  # [B, m]
+        if c.accurate:
+            robust = kl_robust_value_exact(v_next, c.delta).unsqueeze(-1)
+            beta_mean = float("nan")
+        else:
+            sa = torch.cat([batch.observations, batch.actions], -1)
+            beta = fit_dual(self.dual_net, self.dual_opt, sa, v_next, c.delta, c.dual_steps)
+            with torch.no_grad():
+                robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
+            beta_mean = beta.mean().item()
+        with torch.no_grad():
+            target = batch.rewards + c.gamma * (1.0 - batch.terminals) * robust
+        return target, {
+            "train/dual_value": robust.mean().item(),
+            "train/nominal_value": v_next.mean().item(),
+            "train/beta": beta_mean,
+        }
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        vae_loss = self.vae_update(batch)
+        if self.vae_steps <= self.config.vae_pretrain_steps:  # VAE pre-training phase
+            self.step += 1
+            return {"train/vae_loss": vae_loss}
+        metrics = super().update(batch)
+        metrics["train/vae_loss"] = vae_loss
+        return metrics
+
+    def _modules(self):
+        return {**super()._modules(), "vae": self.vae, "dual_net": self.dual_net, "vae_opt": self.vae_opt,
+                "dual_opt": self.dual_opt}
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "vae_steps": self.vae_steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.vae_steps = int(state["vae_steps"])
