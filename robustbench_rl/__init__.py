@@ -1,0 +1,3 @@
+"""robustbench-rl: offline distributionally robust RL benchmark suite."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,362 @@
+"""The ``robustbench`` command line: it parses, validates, and calls; the work lives elsewhere.
+
+Bad input is one line on stderr naming the valid choices (or the command to run), exit code 2, and
+nothing written.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import math
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+import envs
+from algorithms import ALGORITHMS
+from robustbench_rl import store
+from robustbench_rl.presets import PRESET_NAMES, get_preset
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Offline distributionally robust RL benchmark: gen-data -> train -> sweep -> report.",
+)
+
+DATA_DIR = typer.Option(Path("datasets"), "--data-dir", help="Where datasets live.")
+RESULTS_DIR = typer.Option(Path("results"), "--results-dir", help="Where runs, sweeps, figures and tables live.")
+PRESET = typer.Option("paper", "--preset", help="quick | paper")
+PROGRESS = typer.Option(True, "--progress/--no-progress", help="Show progress lines on stderr.")
+
+
+class BadInput(Exception):
+    pass
+
+
+def fail(message: str) -> None:
+    raise BadInput(message)
+
+
+def command(name: str | None = None):
+    """``app.command`` whose bad input and bad files end in one line on stderr and exit code 2."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            try:
+                return fn(*args, **kwargs)
+            except (BadInput, store.StoreError) as e:
+                typer.echo(f"Error: {e}", err=True)
+                raise typer.Exit(2) from None
+            except KeyboardInterrupt:
+                typer.echo("interrupted; rerun the same command to redo what was not finished", err=True)
+                raise typer.Exit(130) from None
+
+        return app.command(name)(run)
+
+    return wrap
+
+
+def _choice(value: str, valid, what: str) -> str:
+    valid = sorted(valid)
+    if value in valid:
+        return value
+    close = difflib.get_close_matches(value, valid, n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    fail(f"unknown {what} '{value}'{hint}; valid: {', '.join(valid)}")
+    return value
+
+
+def _env(key: str) -> str:
+    return _choice(key, envs.ENVS, "env")
+
+
+def _preset(preset: str, env: str):
+    _choice(preset, PRESET_NAMES, "preset")
+    try:
+        return get_preset(preset, env)
+    except ValueError as e:
+        fail(str(e))
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip() != ""]
+    except ValueError:
+        fail(f"malformed {what} '{text}': expected comma-separated numbers, e.g. 1.0,1.2,1.4")
+    if not values or not all(math.isfinite(v) for v in values):
+        fail(f"malformed {what} '{text}': expected finite comma-separated numbers, e.g. 1.0,1.2,1.4")
+    return values
+
+
+def _ints(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",") if x.strip() != ""]
+    except ValueError:
+        fail(f"malformed {what} '{text}': expected comma-separated integers, e.g. 0,1,2")
+    if not values or any(v < 0 for v in values):
+        fail(f"malformed {what} '{text}': expected non-negative integers, e.g. 0,1,2")
+    return values
+
+
+def _positive(value: Optional[int], what: str) -> None:
+    if value is not None and value < 1:
+        fail(f"{what} must be >= 1, got {value}")
+
+
+def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], seed: int) -> Path:
+    from robustbench_rl.datasets import find_datasets
+
+    if dataset is not None:
+        path = Path(dataset)
+        if not path.is_dir():
+            path = store.dataset_dir(data_dir, env, dataset)
+        if not (path / "manifest.json").is_file():
+            available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
+            fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
+        return path
+    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed)
+    path = store.dataset_dir(data_dir, env, name)
+    if (path / "manifest.json").is_file():
+        return path
+    found = find_datasets(data_dir, env)
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        fail(f"no dataset for {env} under {data_dir}; run: robustbench gen-data {env} --preset <quick|paper>")
+    fail(f"several datasets for {env} under {data_dir}, none named {name}; choose one with --dataset: "
+         + ", ".join(p.name for p in found))
+    return path
+
+
+@command("gen-data")
+def gen_data(
+    env: str = typer.Argument(..., help="Env key, see `robustbench envs`."),
+    behavior: Optional[str] = typer.Option(None, help="Behavior algorithm: td3 | sac (default: the preset's)."),
+    behavior_steps: Optional[int] = typer.Option(None, help="Online training steps of the behavior policy."),
+    samples: Optional[int] = typer.Option(None, help="Transitions to collect."),
+    epsilon: Optional[float] = typer.Option(None, help="Probability of a uniformly random action."),
+    seed: int = typer.Option(0, help="Seed."),
+    preset: str = PRESET,
+    data_dir: Path = DATA_DIR,
+    progress: bool = PROGRESS,
+):
+    """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
+    from robustbench_rl.datasets import BEHAVIORS, generate_dataset
+
+    env = _env(env)
+    p = _preset(preset, env)
+    behavior = _choice(behavior or p.behavior, BEHAVIORS, "behavior algorithm")
+    _positive(behavior_steps, "--behavior-steps")
+    _positive(samples, "--samples")
+    if seed < 0:
+        fail(f"--seed must be >= 0, got {seed}")
+    eps = p.epsilon if epsilon is None else epsilon
+    if not (0.0 <= eps <= 1.0):
+        fail(f"--epsilon must be in [0, 1], got {eps}")
+    path = generate_dataset(data_dir, env, behavior, behavior_steps or p.behavior_steps, samples or p.samples, eps,
+                            seed, progress=progress)
+    typer.echo(f"dataset: {path}")
+
+
+def _parse_options(options: list[str]) -> dict:
+    import yaml
+
+    out = {}
+    for item in options:
+        if "=" not in item:
+            fail(f"malformed --option '{item}': expected key=value, e.g. --option use_v_network=false")
+        k, v = item.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+@command()
+def train(
+    algo: str = typer.Argument(..., help="Algorithm, see `robustbench algos`."),
+    env: str = typer.Option("pendulum", help="Env key."),
+    delta: Optional[str] = typer.Option(None, help="KL radius for robust algorithms, or a list 0.1,0.5 (default: the preset's)."),
+    steps: Optional[int] = typer.Option(None, help="Gradient steps (default: the preset's)."),
+    seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0,1,2."),
+    seed: Optional[int] = typer.Option(None, help="One seed (same as --seeds N)."),
+    dataset: Optional[str] = typer.Option(None, help="Dataset directory or name (default: the preset's key)."),
+    dataset_seed: int = typer.Option(0, help="Seed of the dataset to use when --dataset is not given."),
+    option: list[str] = typer.Option([], "--option", help="Algorithm config override key=value (repeatable)."),
+    force: bool = typer.Option(False, help="Retrain runs that are already complete."),
+    preset: str = PRESET,
+    data_dir: Path = DATA_DIR,
+    results_dir: Path = RESULTS_DIR,
+    progress: bool = PROGRESS,
+):
+    """Train an algorithm offline on the env's dataset; one run directory per (env, algo, delta, seed)."""
+    from robustbench_rl.datasets import load_dataset
+    from robustbench_rl.training import build_config, train as train_run
+
+    algo = _choice(algo, ALGORITHMS, "algorithm")
+    env = _env(env)
+    p = _preset(preset, env)
+    spec = ALGORITHMS[algo]
+    _positive(steps, "--steps")
+    if seeds is not None and seed is not None:
+        fail("give either --seeds or --seed, not both")
+    seed_list = _ints(seeds, "--seeds") if seeds is not None else [seed if seed is not None else 0]
+    if seed_list and min(seed_list) < 0:
+        fail("seeds must be >= 0")
+    if spec.robust:
+        deltas = _floats(delta, "--delta") if delta is not None else [p.delta]
+        for d in deltas:
+            if not d > 0:
+                fail(f"--delta must be > 0, got {d:g}")
+    else:
+        if delta is not None:
+            _floats(delta, "--delta")
+            typer.echo(f"note: {algo} is not robust; --delta is ignored", err=True)
+        deltas = [None]
+    overrides = _parse_options(option)
+    try:
+        for d in deltas:
+            build_config(spec, p, d, overrides)
+    except (ValueError, TypeError) as e:
+        fail(str(e))
+    ds_path = _resolve_dataset(data_dir, env, p, dataset, dataset_seed)
+    ds = load_dataset(ds_path)
+    if ds.manifest["env"] != env:
+        fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
+    n_steps = steps or p.steps_for(algo)
+    for d in deltas:
+        for s in seed_list:
+            run_path = store.run_dir(results_dir, env, algo, d, s)
+            if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides)):
+                typer.echo(f"skip (complete): {run_path}")
+                continue
+            run_config = {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset}
+            train_run(run_path, run_config, ds, p, n_steps, overrides, progress=progress)
+            typer.echo(f"run: {run_path}")
+
+
+def _same_run(run_path: Path, steps: int, ds, config) -> bool:
+    import dataclasses
+
+    try:
+        cfg = store.read_json(run_path / "config.json")
+    except store.StoreError:
+        return False
+    return (cfg.get("steps") == steps and cfg.get("dataset", {}).get("sha256") == ds.manifest["sha256"]
+            and cfg.get("algo_config") == dataclasses.asdict(config))
+
+
+def _infer_env(param: str) -> str:
+    candidates = envs.envs_with_param(param)
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        names = sorted({p.name for s in envs.ENVS.values() for p in s.params} | set(envs.PERTURBATION_KINDS))
+        _choice(param, names, "parameter")
+    fail(f"parameter '{param}' exists in several envs; choose one with --env: {', '.join(candidates)}")
+    return ""
+
+
+@command()
+def sweep(
+    param: str = typer.Option(..., help="Env parameter or perturbation kind (obs_noise, obs_cauchy, random_action)."),
+    env: Optional[str] = typer.Option(None, help="Env key (inferred when only one env has the parameter)."),
+    levels: Optional[str] = typer.Option(None, help="Levels, e.g. 1.0,1.2,1.4 (default: the preset's grid)."),
+    episodes: Optional[int] = typer.Option(None, help="Episodes per level (default: the preset's)."),
+    algos: Optional[str] = typer.Option(None, help="Only these algorithms, e.g. sac,drsac."),
+    preset: str = PRESET,
+    results_dir: Path = RESULTS_DIR,
+    progress: bool = PROGRESS,
+):
+    """Evaluate every trained run of the env at each level of one perturbation."""
+    from robustbench_rl.evaluation import sweep_runs
+    from robustbench_rl.training import Policy
+
+    env = _env(env) if env is not None else _infer_env(param)
+    spec = envs.get_spec(env)
+    valid = [p.name for p in spec.params] + list(envs.PERTURBATION_KINDS)
+    param = _choice(param, valid, f"parameter of {env}")
+    p = _preset(preset, env)
+    if levels is not None:
+        level_list = _floats(levels, "--levels")
+    elif param in p.sweep_levels:
+        level_list = list(p.sweep_levels[param])
+    else:
+        fail(f"no default levels for {env} {param}; give --levels, e.g. --levels 1.0,1.2,1.4")
+    for lv in level_list:
+        try:
+            envs.Perturbation.single(param, lv)
+        except ValueError as e:
+            fail(f"bad level {lv:g} for {param}: {e}")
+    _positive(episodes, "--episodes")
+    wanted = None
+    if algos is not None:
+        wanted = [a.strip() for a in algos.split(",") if a.strip()]
+        for a in wanted:
+            _choice(a, ALGORITHMS, "algorithm")
+    run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
+    configs = [(r, store.read_json(r / "config.json")) for r in run_paths]
+    if wanted is not None:
+        configs = [(r, c) for r, c in configs if c["algo"] in wanted]
+    if not configs:
+        fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
+             f"{' for ' + algos if algos else ''}; run: robustbench train sac --env {env}")
+    deltas_of: dict[str, set] = {}
+    for _, c in configs:
+        deltas_of.setdefault(c["algo"], set()).add(c.get("delta"))
+    runs = []
+    for r, c in configs:
+        label = c["algo"] if len(deltas_of[c["algo"]]) == 1 else f"{c['algo']}-delta{store.fmt_number(c['delta'])}"
+        runs.append((label, int(c["seed"]), Policy(r)))
+    summary, ep_path = sweep_runs(runs, env, param, level_list, episodes or p.episodes, results_dir, progress)
+    typer.echo(f"sweep: {summary}")
+    typer.echo(f"episodes: {ep_path}")
+
+
+@command()
+def report(
+    results_dir: Path = RESULTS_DIR,
+    preset: str = PRESET,
+):
+    """Figure-1-style plots per (env, param) and the training-time table from what is on disk."""
+    from robustbench_rl.report import write_report
+
+    _choice(preset, PRESET_NAMES, "preset")
+    has_runs = any(store.is_complete(r) for r in (Path(results_dir) / "runs").glob("*/*"))
+    has_sweeps = any((Path(results_dir) / "sweeps").glob("*/*.csv"))
+    if not (has_runs or has_sweeps):
+        fail(f"nothing to report under {results_dir}: no runs or sweeps; run: robustbench train sac, then robustbench sweep")
+    for path in write_report(results_dir):
+        typer.echo(str(path))
+    table = Path(results_dir) / "tables" / "training_time.md"
+    typer.echo(table.read_text(encoding="utf-8"))
+
+
+@command("envs")
+def list_envs():
+    """Environments, their parameters (nominal values, level units) and noise dimensions."""
+    for key, spec in envs.ENVS.items():
+        dims = "all" if spec.noise_dims is None else ",".join(map(str, spec.noise_dims))
+        typer.echo(f"{key}  ({spec.gym_id}, {spec.max_episode_steps} steps, obs {spec.obs_dim}, act {spec.act_dim}, noise dims {dims})")
+        for p in spec.params:
+            unit = "level = factor on nominal" if p.unit == "factor" else "level = absolute value"
+            typer.echo(f"    {p.name:<18} nominal {p.nominal:g}  ({unit})")
+        typer.echo("    " + ", ".join(envs.PERTURBATION_KINDS) + "  (level = std / scale / probability)")
+
+
+@command("algos")
+def list_algos():
+    """Algorithms and their default configs."""
+    import dataclasses
+
+    for name, spec in ALGORITHMS.items():
+        typer.echo(f"{name:<16} {'robust' if spec.robust else 'non-robust'}  {spec.description}")
+        defaults = {f.name: f.default for f in dataclasses.fields(spec.config_cls)}
+        defaults.update(dict(spec.fixed))
+        typer.echo("    " + ", ".join(f"{k}={v}" for k, v in defaults.items()))
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,240 @@
+"""Offline datasets: a behavior policy trained online with d3rlpy, then epsilon-greedy collection.
+
+A dataset is a directory of ``.npy`` arrays and a ``manifest.json`` holding the env, the behavior
+algorithm and its steps, epsilon, seed, counts, library versions and the SHA-256 of every array
+file; :func:`load_dataset` verifies every hash. Actions are stored in the env's own action space;
+``terminated`` and ``truncated`` are kept apart (a time-out is not a terminal state).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import envs
+from robustbench_rl import store
+from robustbench_rl.progress import Progress
+
+ARRAYS = ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")
+BEHAVIORS = ("td3", "sac")
+
+# reward transforms of the authors' code, applied when training reads the data (SPEC section 3)
+REWARD_TRANSFORMS = {
+    "pendulum": lambda r: (r + 8.0) / 8.0,
+    "lunarlander": lambda r: np.where(r <= -100.0, -10.0, r),
+}
+
+
+@dataclass(frozen=True)
+class Dataset:
+    path: Path
+    manifest: dict
+    observations: np.ndarray  # [N, S] float32
+    actions: np.ndarray  # [N, A] float32, env action space
+    rewards: np.ndarray  # [N] float32, raw env reward
+    next_observations: np.ndarray  # [N, S]
+    terminated: np.ndarray  # [N] bool
+    truncated: np.ndarray  # [N] bool
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+
+def import_d3rlpy():
+    """d3rlpy, imported with its old-gym banner silenced and its info logs off."""
+    import contextlib
+    import io
+    import logging
+
+    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+        import d3rlpy
+    import structlog
+
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+    return d3rlpy
+
+
+def library_versions() -> dict[str, str]:
+    import torch
+
+    d3rlpy = import_d3rlpy()
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "gymnasium": gym.__version__,
+        "torch": torch.__version__,
+        "d3rlpy": d3rlpy.__version__,
+    }
+
+
+def _normalized_env(env: gym.Env) -> gym.Env:
+    """The env with actions rescaled to [-1, 1], the space d3rlpy's tanh policies act in."""
+    return gym.wrappers.RescaleAction(env, -1.0, 1.0)
+
+
+def train_behavior_policy(env_key: str, behavior: str, steps: int, seed: int, progress: bool = True):
+    """Train TD3 or SAC online with d3rlpy on the nominal env; returns the d3rlpy algorithm."""
+    d3rlpy = import_d3rlpy()
+
+    d3rlpy.seed(seed)
+    env = _normalized_env(envs.make(env_key, seed=seed))
+    env.reset(seed=seed)
+    if behavior == "td3":
+        algo = d3rlpy.algos.TD3Config(batch_size=256).create(device="cpu:0")
+        explorer = d3rlpy.algos.NormalNoise(std=0.1)
+    elif behavior == "sac":
+        algo = d3rlpy.algos.SACConfig(batch_size=256).create(device="cpu:0")
+        explorer = None
+    else:
+        raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
+    warmup = min(1_000, max(steps // 5, 1))
+    bar = Progress(steps, f"behavior {behavior}", enabled=progress)
+    returns: list[float] = []
+
+    def callback(algo, epoch, total_step):
+        bar.update(total_step, {"return": returns[-1] if returns else float("nan")})
+
+    buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=max(steps, 1_000), env=env)
+    algo.fit_online(
+        env, buffer, explorer, n_steps=steps, n_steps_per_epoch=max(steps, 1), update_start_step=warmup,
+        random_steps=warmup, logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False,
+        callback=callback, save_interval=10**9,
+    )
+    bar.close()
+    return algo
+
+
+def collect(
+    env_key: str, policy, samples: int, epsilon: float, seed: int, n_envs: int = 16, progress: bool = True
+) -> dict[str, np.ndarray]:
+    """Epsilon-greedy collection: with probability epsilon a uniformly random action, else the
+    behavior policy's. ``policy(obs_batch) -> actions in [-1, 1]``. n_envs streams are stepped in
+    lockstep with one batched policy call; each stream's transitions stay contiguous (episodes in
+    order, as d3rlpy's MDPDataset wants) and the last one of a stream cut short is marked truncated.
+    """
+    rng = np.random.default_rng(seed)
+    streams = [envs.make(env_key, seed=seed + 1000 + i) for i in range(n_envs)]
+    space = streams[0].action_space
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    per_stream = -(-samples // n_envs)
+    obs = np.stack([e.reset(seed=seed + 1000 + i)[0] for i, e in enumerate(streams)])
+    buf = {k: [[] for _ in range(n_envs)] for k in ARRAYS}
+    bar = Progress(per_stream * n_envs, "collect", enabled=progress)
+    for t in range(per_stream):
+        act_norm = np.asarray(policy(obs.astype(np.float32)), dtype=np.float64).reshape(n_envs, -1)
+        random_mask = rng.random(n_envs) < epsilon
+        act_norm[random_mask] = rng.uniform(-1.0, 1.0, size=(int(random_mask.sum()), act_norm.shape[1]))
+        actions = low + (np.clip(act_norm, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
+        for i, e in enumerate(streams):
+            nxt, r, term, trunc, _ = e.step(actions[i].astype(space.dtype))
+            for k, v in zip(ARRAYS, (obs[i], actions[i], r, nxt, term, trunc)):
+                buf[k][i].append(v)
+            obs[i] = e.reset()[0] if (term or trunc) else nxt
+        bar.update((t + 1) * n_envs)
+    bar.close()
+    for i in range(n_envs):
+        if not (buf["terminated"][i][-1] or buf["truncated"][i][-1]):
+            buf["truncated"][i][-1] = True
+    out = {k: np.concatenate([np.asarray(s) for s in buf[k]])[:samples] for k in ARRAYS}
+    if not (out["terminated"][-1] or out["truncated"][-1]):
+        out["truncated"][-1] = True
+    dtypes = {"terminated": bool, "truncated": bool}
+    return {k: np.ascontiguousarray(v, dtype=dtypes.get(k, np.float32)) for k, v in out.items()}
+
+
+def generate_dataset(
+    data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
+    progress: bool = True,
+) -> Path:
+    """Train the behavior policy, collect, and write the dataset directory atomically."""
+    t0 = time.perf_counter()
+    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress)
+    t_behavior = time.perf_counter() - t0
+    arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress)
+    spec = envs.get_spec(env_key)
+    space = envs.make(env_key).action_space
+    final = store.dataset_dir(data_dir, env_key, store.dataset_name(behavior, behavior_steps, epsilon, samples, seed))
+    with store.staging_dir(final) as tmp:
+        hashes = {}
+        for k in ARRAYS:
+            np.save(tmp / f"{k}.npy", arrays[k])
+            hashes[f"{k}.npy"] = store.sha256_file(tmp / f"{k}.npy")
+        manifest = {
+            "format_version": store.FORMAT_VERSION,
+            "kind": "robustbench-dataset",
+            "env": env_key,
+            "gym_id": spec.gym_id,
+            "parameters": {p.name: p.nominal for p in spec.params},
+            "behavior": {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy",
+                         "train_seconds": round(t_behavior, 2)},
+            "epsilon": epsilon,
+            "seed": seed,
+            "counts": {
+                "transitions": int(len(arrays["rewards"])),
+                "terminated": int(arrays["terminated"].sum()),
+                "truncated": int(arrays["truncated"].sum()),
+            },
+            "observation_dim": int(arrays["observations"].shape[1]),
+            "action_dim": int(arrays["actions"].shape[1]),
+            "action_low": space.low.tolist(),
+            "action_high": space.high.tolist(),
+            "mean_reward": float(arrays["rewards"].mean()),
+            "versions": library_versions(),
+            "sha256": hashes,
+        }
+        store.atomic_write_json(tmp / "manifest.json", manifest)
+    return final
+
+
+def load_dataset(path: Path) -> Dataset:
+    """Read a dataset directory, verifying its format version and the SHA-256 of every array."""
+    path = Path(path)
+    manifest_path = path / "manifest.json"
+    manifest = store.read_json(manifest_path)
+    if manifest.get("kind") != "robustbench-dataset" or manifest.get("format_version") != store.FORMAT_VERSION:
+        raise store.StoreError(
+            f"{manifest_path}: not a robustbench dataset of format version {store.FORMAT_VERSION} "
+            f"(found kind={manifest.get('kind')!r}, format_version={manifest.get('format_version')!r})"
+        )
+    arrays = {}
+    for k in ARRAYS:
+        f = path / f"{k}.npy"
+        if not f.is_file():
+            raise store.StoreError(f"{f}: missing")
+        digest = store.sha256_file(f)
+        if digest != manifest["sha256"].get(f"{k}.npy"):
+            raise store.StoreError(f"{f}: checksum mismatch (SHA-256 {digest[:12]}... differs from the manifest)")
+        try:
+            arrays[k] = np.load(f, allow_pickle=False)
+        except ValueError as e:
+            raise store.StoreError(f"{f}: unreadable ({e})") from None
+    return Dataset(path=path, manifest=manifest, **arrays)
+
+
+def find_datasets(data_dir: Path, env_key: str) -> list[Path]:
+    base = Path(data_dir) / env_key
+    if not base.is_dir():
+        return []
+    return sorted(p for p in base.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "manifest.json").is_file())
+
+
+def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None):
+    """The dataset as a d3rlpy ``MDPDataset`` (actions in [-1, 1]; terminals and time-outs kept apart)."""
+    d3rlpy = import_d3rlpy()
+
+    low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
+    high = np.asarray(ds.manifest["action_high"], dtype=np.float32)
+    rewards = ds.rewards if reward_transform is None else REWARD_TRANSFORMS[reward_transform](ds.rewards)
+    return d3rlpy.dataset.MDPDataset(
+        observations=ds.observations,
+        actions=2.0 * (ds.actions - low) / (high - low) - 1.0,
+        rewards=np.asarray(rewards, dtype=np.float32).reshape(-1, 1),
+        terminals=ds.terminated.astype(np.float32),
+        timeouts=ds.truncated.astype(np.float32),
+    )

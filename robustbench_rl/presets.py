@@ -1,0 +1,130 @@
+"""Presets: the paper's numbers (Tables 2 and 3, sections C.1 and C.2) and a quick variant, as data.
+
+``paper`` is the settings of the paper; ``quick`` runs the same code paths in minutes on a 2-core
+CPU (fewer behavior steps, samples, gradient steps, next-state samples and episodes). Nothing else
+in the project branches on an env's name: every per-env number lives in these tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+
+PRESET_NAMES = ("quick", "paper")
+
+
+def _levels(start: float, stop: float, step: float) -> tuple[float, ...]:
+    n = int(round((stop - start) / step))
+    return tuple(round(start + i * step, 6) for i in range(n + 1))
+
+
+@dataclass(frozen=True)
+class EnvPreset:
+    # dataset generation (Table 3)
+    behavior: str
+    behavior_steps: int
+    epsilon: float
+    samples: int
+    # training (Table 2, section C.1)
+    lr: float  # lambda_psi
+    dual_lr: float  # lambda_eta
+    n_critics: int
+    latent_dim: int
+    delta: float  # best KL radius of section C.2
+    hidden_layers: int  # hidden layers of 256 in actor and critics
+    vae_lr: float
+    vae_pretrain_steps: int
+    n_next_samples: int  # m
+    train_steps: MappingProxyType  # algo -> gradient steps
+    reward_transform: str | None  # see robustbench_rl.datasets.REWARD_TRANSFORMS
+    # evaluation
+    episodes: int
+    sweep_levels: MappingProxyType  # param -> levels
+    batch_size: int = 256
+
+    def steps_for(self, algo: str) -> int:
+        return self.train_steps.get(algo, self.train_steps["default"])
+
+
+def _m(**kw) -> MappingProxyType:
+    return MappingProxyType(dict(kw))
+
+
+_NOISE_LEVELS = {
+    "obs_noise": _levels(0.0, 0.5, 0.05),
+    "obs_cauchy": _levels(0.0, 0.5, 0.05),
+    "random_action": _levels(0.0, 1.0, 0.1),
+}
+
+PAPER = MappingProxyType(
+    {
+        "pendulum": EnvPreset(
+            behavior="td3", behavior_steps=50_000, epsilon=0.5, samples=1_000_000,
+            lr=5e-4, dual_lr=5e-5, n_critics=2, latent_dim=5, delta=0.5, hidden_layers=2,
+            vae_lr=5e-5, vae_pretrain_steps=5_000, n_next_samples=200,
+            train_steps=_m(default=10_000, sac=10_000, drsac=15_000, **{"drsac-accurate": 8_000}),
+            reward_transform="pendulum", episodes=50,
+            sweep_levels=_m(length=_levels(1.0, 1.6, 0.1), mass=_levels(1.0, 2.4, 0.2),
+                            gravity=_levels(1.0, 1.6, 0.1), **_NOISE_LEVELS),
+        ),
+        "cartpole": EnvPreset(
+            behavior="sac", behavior_steps=500_000, epsilon=0.5, samples=1_000_000,
+            lr=3e-4, dual_lr=5e-4, n_critics=2, latent_dim=5, delta=0.75, hidden_layers=2,
+            vae_lr=5e-4, vae_pretrain_steps=0, n_next_samples=200,
+            train_steps=_m(default=8_000), reward_transform=None, episodes=50,
+            sweep_levels=_m(force_mag=_levels(0.2, 1.0, 0.1), length=_levels(1.0, 2.0, 0.2),
+                            masspole=_levels(1.0, 3.0, 0.4), masscart=_levels(1.0, 3.0, 0.4),
+                            gravity=_levels(1.0, 2.0, 0.2), **_NOISE_LEVELS),
+        ),
+        "lunarlander": EnvPreset(
+            behavior="td3", behavior_steps=300_000, epsilon=0.5, samples=1_000_000,
+            lr=5e-4, dual_lr=5e-4, n_critics=2, latent_dim=10, delta=0.25, hidden_layers=2,
+            vae_lr=5e-4, vae_pretrain_steps=10_000, n_next_samples=200,
+            train_steps=_m(default=50_000), reward_transform="lunarlander", episodes=50,
+            sweep_levels=_m(engine_power=_levels(0.7, 1.3, 0.1), main_engine_power=_levels(0.7, 1.3, 0.1),
+                            side_engine_power=_levels(0.7, 1.3, 0.1), wind_power=_levels(0.0, 20.0, 5.0),
+                            gravity=_levels(0.6, 1.2, 0.1), **_NOISE_LEVELS),
+        ),
+        "reacher": EnvPreset(
+            behavior="td3", behavior_steps=1_000_000, epsilon=0.3, samples=1_000_000,
+            lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=10, delta=0.2, hidden_layers=4,
+            vae_lr=5e-4, vae_pretrain_steps=5_000, n_next_samples=200,
+            train_steps=_m(default=50_000), reward_transform=None, episodes=50,
+            sweep_levels=_m(joint_damping=_levels(1.0, 7.0, 1.0), **_NOISE_LEVELS),
+        ),
+        "halfcheetah": EnvPreset(
+            behavior="td3", behavior_steps=1_000_000, epsilon=0.3, samples=1_000_000,
+            lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=32, delta=0.2, hidden_layers=4,
+            vae_lr=5e-4, vae_pretrain_steps=100_000, n_next_samples=200,
+            train_steps=_m(default=500_000, drsac=600_000), reward_transform=None, episodes=50,
+            sweep_levels=_m(back_stiff=_levels(1.0, 1.8, 0.1), back_damping=_levels(1.0, 1.8, 0.1),
+                            front_stiff=_levels(1.0, 1.8, 0.1), front_damping=_levels(1.0, 1.8, 0.1),
+                            **_NOISE_LEVELS),
+        ),
+    }
+)
+
+
+def _quick(p: EnvPreset) -> EnvPreset:
+    return replace(
+        p,
+        behavior_steps=min(p.behavior_steps, 4_000),
+        samples=min(p.samples, 20_000),
+        vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
+        n_next_samples=32,
+        train_steps=_m(default=2_000, drsac=1_500, **{"drsac-accurate": 500}),
+        episodes=10,
+        sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),
+    )
+
+
+PRESETS = MappingProxyType({"paper": PAPER, "quick": MappingProxyType({k: _quick(v) for k, v in PAPER.items()})})
+
+
+def get_preset(preset: str, env: str) -> EnvPreset:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset '{preset}'; valid: {', '.join(PRESET_NAMES)}")
+    table = PRESETS[preset]
+    if env not in table:
+        raise ValueError(f"no preset for env '{env}'; valid: {', '.join(sorted(table))}")
+    return table[env]

@@ -1,0 +1,151 @@
+"""The on-disk layout, in one place, and the crash-safe primitives every writer uses.
+
+Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (default ``./results``)::
+
+    datasets/<env>/<behavior><steps>_eps<epsilon>_n<samples>_seed<seed>/  arrays *.npy + manifest.json
+    results/runs/<env>/<algo>[_delta<delta>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
+                                                          training_time.json, COMPLETE
+    results/sweeps/<env>/<param>.csv, <param>_episodes.csv
+    results/figures/<env>_<param>.png
+    results/tables/training_time.csv, training_time.md
+
+Every file is written to a temporary name in the same directory, fsynced and renamed into place;
+a run's ``COMPLETE`` marker is written last, so a half-written run is never taken as done.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from contextlib import contextmanager
+from pathlib import Path
+
+FORMAT_VERSION = 1
+COMPLETE = "COMPLETE"
+
+
+class StoreError(Exception):
+    """A file on disk is missing, corrupt or foreign; the message names the file and the reason."""
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp_path)``, fsync the file, then rename it to ``path`` in one step."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        write(tmp_path)
+        with open(tmp_path, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp_path, path)
+        _fsync_dir(path.parent)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
+
+
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def read_json(path: Path) -> dict:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise StoreError(f"{path}: missing") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise StoreError(f"{path}: not valid JSON ({e.msg if hasattr(e, 'msg') else e})") from None
+
+
+@contextmanager
+def staging_dir(final: Path):
+    """A temporary sibling directory, renamed to ``final`` when the block succeeds (replacing it)."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        yield tmp
+        if final.exists():
+            old = final.with_name(f".{final.name}.old")
+            if old.exists():
+                _rmtree(old)
+            os.replace(final, old)
+            os.replace(tmp, final)
+            _rmtree(old)
+        else:
+            os.replace(tmp, final)
+        _fsync_dir(final.parent)
+    except BaseException:
+        if tmp.exists():
+            _rmtree(tmp)
+        raise
+
+
+def _rmtree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+# -- keys and paths -------------------------------------------------------------------------------
+def fmt_number(x: float) -> str:
+    """A stable short text for a number in a key: 0.5 -> '0.5', 50000 -> '50000', 1e-05 -> '1e-05'."""
+    return f"{x:g}"
+
+
+def dataset_name(behavior: str, behavior_steps: int, epsilon: float, samples: int, seed: int) -> str:
+    return f"{behavior}{behavior_steps}_eps{fmt_number(epsilon)}_n{samples}_seed{seed}"
+
+
+def dataset_dir(data_dir: Path, env: str, name: str) -> Path:
+    return Path(data_dir) / env / name
+
+
+def run_name(algo: str, delta: float | None, seed: int) -> str:
+    tag = "" if delta is None else f"_delta{fmt_number(delta)}"
+    return f"{algo}{tag}_seed{seed}"
+
+
+def runs_dir(results_dir: Path, env: str) -> Path:
+    return Path(results_dir) / "runs" / env
+
+
+def run_dir(results_dir: Path, env: str, algo: str, delta: float | None, seed: int) -> Path:
+    return runs_dir(results_dir, env) / run_name(algo, delta, seed)
+
+
+def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:
+    base = Path(results_dir) / "sweeps" / env
+    return base / f"{param}.csv", base / f"{param}_episodes.csv"
+
+
+def is_complete(run: Path) -> bool:
+    return (Path(run) / COMPLETE).is_file()

@@ -1,0 +1,168 @@
+"""Offline training of one run (env, algo, delta, seed) into its run directory.
+
+The run directory is assembled in a staging directory and renamed into place when complete, so a
+killed run leaves no half-written run behind. It holds ``config.json`` (the full resolved config),
+``metrics.csv`` (step, wall time, losses), ``checkpoint.pt``, ``training_time.json`` and the
+``COMPLETE`` marker, written last.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from algorithms import ALGORITHMS, AlgoSpec
+from algorithms.common import Batch
+from robustbench_rl import store
+from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
+from robustbench_rl.presets import EnvPreset
+from robustbench_rl.progress import Progress
+
+
+def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrides: dict | None = None):
+    """The algorithm's config from the preset's fields it has, then ``delta``, then user overrides."""
+    fields = {f.name for f in dataclasses.fields(spec.config_cls)}
+    values = {f.name: getattr(preset, f.name) for f in dataclasses.fields(preset) if f.name in fields}
+    if spec.robust and delta is not None:
+        for radius in ("delta", "rho"):
+            if radius in fields:
+                values[radius] = delta
+    for k, v in (overrides or {}).items():
+        if k not in fields:
+            raise ValueError(f"unknown option '{k}' for {spec.name}; valid: {', '.join(sorted(fields))}")
+        values[k] = v
+    values.update(dict(spec.fixed))
+    return spec.config_cls(**values)
+
+
+def tensors_from_dataset(ds: Dataset, reward_transform: str | None, timeouts_as_terminals: bool = False) -> Batch:
+    """The whole dataset as tensors: actions normalized to [-1, 1], the preset's reward transform."""
+    low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
+    high = np.asarray(ds.manifest["action_high"], dtype=np.float32)
+    rewards = ds.rewards if reward_transform is None else REWARD_TRANSFORMS[reward_transform](ds.rewards)
+    terminals = ds.terminated | ds.truncated if timeouts_as_terminals else ds.terminated
+    t = lambda x: torch.as_tensor(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
+    return Batch(
+        observations=t(ds.observations),
+        actions=t(2.0 * (ds.actions - low) / (high - low) - 1.0).clamp(-1.0, 1.0),
+        rewards=t(rewards).reshape(-1, 1),
+        next_observations=t(ds.next_observations),
+        terminals=t(terminals).reshape(-1, 1),
+    )
+
+
+class BatchSampler:
+    """Uniform minibatches with replacement, from a seeded generator of the run's own."""
+
+    def __init__(self, data: Batch, batch_size: int, seed: int) -> None:
+        self.data, self.batch_size = data, batch_size
+        self.n = data.rewards.shape[0]
+        self.generator = torch.Generator().manual_seed(10_007 * seed + 1)
+
+    def sample(self) -> Batch:
+        idx = torch.randint(self.n, (self.batch_size,), generator=self.generator)
+        return Batch(*(x[idx] for x in self.data))
+
+
+def train(
+    run_path: Path,
+    run_config: dict,
+    dataset: Dataset,
+    preset: EnvPreset,
+    steps: int,
+    overrides: dict | None = None,
+    log_every: int = 100,
+    progress: bool = True,
+) -> Path:
+    """Train ``run_config['algo']`` on the dataset for ``steps`` gradient steps into ``run_path``.
+
+    Returns ``run_path``. ``run_config`` holds env, algo, delta, seed, preset (recorded as is).
+    """
+    spec = ALGORITHMS[run_config["algo"]]
+    seed = int(run_config["seed"])
+    config = build_config(spec, preset, run_config.get("delta"), overrides)
+    data = tensors_from_dataset(dataset, preset.reward_transform)
+    obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
+    algo = spec.cls(obs_dim, act_dim, config, seed=seed)
+    sampler = BatchSampler(data, getattr(config, "batch_size", preset.batch_size), seed)
+    pretrain = int(getattr(config, "vae_pretrain_steps", 0))
+    total = steps + pretrain
+
+    rows: list[dict] = []
+    keys: list[str] = []
+    bar = Progress(total, f"train {spec.name} seed {seed}", enabled=progress)
+    t0 = time.perf_counter()
+    for i in range(1, total + 1):
+        metrics = algo.update(sampler.sample())
+        if i % log_every == 0 or i == total:
+            row = {"step": i, "wall_time": round(time.perf_counter() - t0, 4), **metrics}
+            for k in row:
+                if k not in keys:
+                    keys.append(k)
+            rows.append(row)
+            bar.update(i, {k: v for k, v in metrics.items() if k in ("train/q_loss", "train/vae_loss")})
+    seconds = time.perf_counter() - t0
+    bar.close()
+
+    full_config = {
+        **run_config,
+        "steps": steps,
+        "gradient_steps": total,
+        "algo_config": dataclasses.asdict(config),
+        "reward_transform": preset.reward_transform,
+        "dataset": {"path": str(dataset.path), "name": dataset.path.name, "sha256": dataset.manifest["sha256"],
+                    "transitions": len(dataset)},
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "action_low": dataset.manifest["action_low"],
+        "action_high": dataset.manifest["action_high"],
+        "versions": library_versions(),
+        "format_version": store.FORMAT_VERSION,
+    }
+    with store.staging_dir(run_path) as tmp:
+        store.atomic_write_json(tmp / "config.json", full_config)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=keys, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+        store.atomic_write_text(tmp / "metrics.csv", buf.getvalue())
+        store.atomic_write(tmp / "checkpoint.pt", lambda p: torch.save(algo.state_dict(), p))
+        ckpt_hash = store.sha256_file(tmp / "checkpoint.pt")
+        store.atomic_write_json(
+            tmp / "training_time.json",
+            {"seconds": round(seconds, 3), "minutes": round(seconds / 60, 4), "gradient_steps": total,
+             "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf},
+        )
+        store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": ckpt_hash})
+    return run_path
+
+
+class Policy:
+    """A trained run as a policy over env-space actions: ``policy(obs [N, S]) -> actions [N, A]``."""
+
+    def __init__(self, run_path: Path) -> None:
+        run_path = Path(run_path)
+        if not store.is_complete(run_path):
+            raise store.StoreError(f"{run_path}: incomplete run (no {store.COMPLETE} marker); rerun train")
+        self.config = store.read_json(run_path / "config.json")
+        marker = store.read_json(run_path / store.COMPLETE)
+        ckpt = run_path / "checkpoint.pt"
+        if store.sha256_file(ckpt) != marker.get("checkpoint_sha256"):
+            raise store.StoreError(f"{ckpt}: checksum mismatch with the run's {store.COMPLETE} marker")
+        spec = ALGORITHMS[self.config["algo"]]
+        config = spec.config_cls(**self.config["algo_config"])
+        self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])
+        self.algo.load_state_dict(torch.load(ckpt, weights_only=False))
+        self.low = np.asarray(self.config["action_low"], dtype=np.float32)
+        self.high = np.asarray(self.config["action_high"], dtype=np.float32)
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        a = self.algo.act(np.asarray(observations, dtype=np.float32), deterministic=True)
+        return self.low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)
