@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
-from algorithms.common import Batch, TransitionVAE, mlp
+from algorithms.common import Batch, mlp
+from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import SAC, SACConfig
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
@@ -133,6 +134,7 @@ class DRSACConfig(SACConfig):
     vae_hidden_layers: int = 2
     vae_pretrain_steps: int = 0  # VAE-only updates before the first policy update
     accurate: bool = False  # DR-SAC-Accurate: solve the dual per (s, a) instead of fitting g_eta
+    generative_model: str = "vae"  # vae | diffusion | flow (the ablations of Figures 9 and 10)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -140,6 +142,8 @@ class DRSACConfig(SACConfig):
             raise ValueError(f"delta must be > 0, got {self.delta}")
         if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
             raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
+        if self.generative_model not in GENERATIVE_MODELS:
+            raise ValueError(f"unknown generative_model '{self.generative_model}'; valid: {', '.join(GENERATIVE_MODELS)}")
 
 
 class DRSAC(SAC):
@@ -150,7 +154,9 @@ class DRSAC(SAC):
 
     def _build_extra(self) -> None:
         c = self.config
-        self.vae = TransitionVAE(self.obs_dim, self.act_dim, c.latent_dim, c.vae_hidden, c.vae_hidden_layers)
+        self.vae = make_generative_model(
+            c.generative_model, self.obs_dim, self.act_dim, c.latent_dim, c.vae_hidden, c.vae_hidden_layers
+        )
         self.dual_net = mlp(self.obs_dim + self.act_dim, 1, c.hidden, c.hidden_layers)
         self.vae_opt = torch.optim.Adam(self.vae.parameters(), lr=c.vae_lr)
         self.dual_opt = torch.optim.Adam(self.dual_net.parameters(), lr=c.dual_lr)
@@ -174,22 +180,19 @@ class DRSAC(SAC):
         """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20)."""
         c = self.config
         v_next = self.robust_next_values(batch)  # [B, m]
+        metrics: dict[str, float] = {"train/nominal_value": v_next.mean().item()}
         if c.accurate:
             robust = kl_robust_value_exact(v_next, c.delta).unsqueeze(-1)
-            beta_mean = float("nan")
         else:
             sa = torch.cat([batch.observations, batch.actions], -1)
             beta = fit_dual(self.dual_net, self.dual_opt, sa, v_next, c.delta, c.dual_steps)
             with torch.no_grad():
                 robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
-            beta_mean = beta.mean().item()
+            metrics["train/beta"] = beta.mean().item()
         with torch.no_grad():
             target = batch.rewards + c.gamma * (1.0 - batch.terminals) * robust
-        return target, {
-            "train/dual_value": robust.mean().item(),
-            "train/nominal_value": v_next.mean().item(),
-            "train/beta": beta_mean,
-        }
+        metrics["train/dual_value"] = robust.mean().item()
+        return target, metrics
 
     def update(self, batch: Batch) -> dict[str, float]:
         vae_loss = self.vae_update(batch)

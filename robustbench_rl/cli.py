@@ -19,7 +19,32 @@ from algorithms import ALGORITHMS
 from robustbench_rl import store
 from robustbench_rl.presets import PRESET_NAMES, get_preset
 
+class OneLineErrors(typer.core.TyperGroup):
+    """Usage errors (unknown option, missing argument) as one line on stderr, exit code 2."""
+
+    def main(self, *args, standalone_mode: bool = True, **kwargs):
+        import sys
+
+        click = getattr(typer.core, "_click", None) or __import__("click")  # typer >= 0.22 vendors click
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        abort = getattr(click.exceptions, "Abort", KeyboardInterrupt)
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except click.exceptions.ClickException as e:
+            if type(e).__name__ == "NoArgsIsHelpError" and e.ctx is not None:
+                typer.echo(e.ctx.get_help())
+            else:
+                typer.echo(f"Error: {e.format_message()}", err=True)
+            sys.exit(e.exit_code)
+        except abort:
+            typer.echo("Aborted.", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=OneLineErrors,
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -267,6 +292,7 @@ def sweep(
     episodes: Optional[int] = typer.Option(None, help="Episodes per level (default: the preset's)."),
     algos: Optional[str] = typer.Option(None, help="Only these algorithms, e.g. sac,drsac."),
     preset: str = PRESET,
+    data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
     progress: bool = PROGRESS,
 ):
@@ -287,7 +313,7 @@ def sweep(
         fail(f"no default levels for {env} {param}; give --levels, e.g. --levels 1.0,1.2,1.4")
     for lv in level_list:
         try:
-            envs.Perturbation.single(param, lv)
+            spec.validate(envs.Perturbation.single(param, lv))
         except ValueError as e:
             fail(f"bad level {lv:g} for {param}: {e}")
     _positive(episodes, "--episodes")
@@ -318,6 +344,7 @@ def sweep(
 @command()
 def report(
     results_dir: Path = RESULTS_DIR,
+    data_dir: Path = DATA_DIR,
     preset: str = PRESET,
 ):
     """Figure-1-style plots per (env, param) and the training-time table from what is on disk."""

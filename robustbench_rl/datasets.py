@@ -75,7 +75,8 @@ def library_versions() -> dict[str, str]:
 
 def _normalized_env(env: gym.Env) -> gym.Env:
     """The env with actions rescaled to [-1, 1], the space d3rlpy's tanh policies act in."""
-    return gym.wrappers.RescaleAction(env, -1.0, 1.0)
+    shape = env.action_space.shape
+    return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))
 
 
 def train_behavior_policy(env_key: str, behavior: str, steps: int, seed: int, progress: bool = True):
@@ -95,10 +96,9 @@ def train_behavior_policy(env_key: str, behavior: str, steps: int, seed: int, pr
         raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
     warmup = min(1_000, max(steps // 5, 1))
     bar = Progress(steps, f"behavior {behavior}", enabled=progress)
-    returns: list[float] = []
 
     def callback(algo, epoch, total_step):
-        bar.update(total_step, {"return": returns[-1] if returns else float("nan")})
+        bar.update(total_step)
 
     buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=max(steps, 1_000), env=env)
     algo.fit_online(

@@ -1,0 +1,127 @@
+"""SAC and DR-SAC: learning on a tiny problem, the robust target, determinism, save/load."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from algorithms import ALGORITHMS
+from algorithms.common import Batch
+from algorithms.dr_sac import DRSAC, DRSACConfig, dual_objective, kl_robust_value_exact
+from algorithms.sac import SAC, SACConfig
+
+TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5)
+TINY_DR = dict(TINY, latent_dim=2, vae_hidden=64, vae_lr=3e-3, n_next_samples=16, dual_lr=1e-2)
+
+
+def contextual_bandit(n=4000, seed=0):
+    """r = 1 - 4 (a - 0.8 s_0)^2, next state independent of (s, a): the best action is a = 0.8 s_0."""
+    g = torch.Generator().manual_seed(seed)
+    s = torch.rand(n, 2, generator=g) * 2 - 1
+    a = torch.rand(n, 1, generator=g) * 2 - 1
+    r = 1.0 - 4.0 * (a - 0.8 * s[:, :1]).pow(2)
+    s_next = torch.rand(n, 2, generator=g) * 2 - 1
+    return Batch(s, a, r, s_next, torch.zeros(n, 1))
+
+
+def action_error(algo, seed=1):
+    s = torch.rand(500, 2, generator=torch.Generator().manual_seed(seed)) * 2 - 1
+    a = algo.act(s.numpy())
+    return float(np.abs(a[:, 0] - 0.8 * s[:, 0].numpy()).mean())
+
+
+def train(algo, data, steps, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    metrics = []
+    for _ in range(steps):
+        idx = torch.randint(data.rewards.shape[0], (algo.config.batch_size,), generator=g)
+        metrics.append(algo.update(Batch(*(x[idx] for x in data))))
+    return metrics
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: SAC(2, 1, SACConfig(**TINY)),
+        lambda: SAC(2, 1, SACConfig(**TINY, use_v_network=False)),
+        lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1)),
+    ],
+    ids=["sac", "sac-no-v", "drsac"],
+)
+def test_learns_the_best_action_of_a_contextual_bandit(make):
+    algo = make()
+    before = action_error(algo)
+    metrics = train(algo, contextual_bandit(), 700)
+    after = action_error(algo)
+    assert before > 0.3
+    assert after < 0.12, (before, after)
+    assert all(np.isfinite(v) for m in metrics for v in m.values())
+
+
+def test_drsac_robust_target_is_the_dual_at_the_fitted_g_and_masks_terminals():
+    torch.manual_seed(0)
+    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5))
+    data = contextual_bandit(256)
+    terminals = (torch.arange(256) % 3 == 0).float().unsqueeze(-1)
+    batch = data._replace(terminals=terminals)
+    state = algo.generator.get_state()
+    target, info = algo.q_target(batch)
+    # recompute by hand from the same samples: r + gamma (1 - d) f~((s,a), g*(s,a))
+    algo2 = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5))
+    algo2.generator.set_state(state)
+    v_next = algo2.robust_next_values(batch)
+    sa = torch.cat([batch.observations, batch.actions], -1)
+    from algorithms.dr_sac import fit_dual
+
+    beta = fit_dual(algo2.dual_net, algo2.dual_opt, sa, v_next, 0.5, algo2.config.dual_steps)
+    want = batch.rewards + 0.5 * (1 - terminals) * dual_objective(v_next, beta, 0.5).unsqueeze(-1)
+    assert torch.allclose(target, want, atol=1e-6)
+    assert torch.equal(target[terminals.bool().squeeze()], batch.rewards[terminals.bool().squeeze()])
+    # robust <= exact robust <= nominal mean
+    robust = dual_objective(v_next, beta, 0.5)
+    assert torch.all(robust <= kl_robust_value_exact(v_next, 0.5) + 1e-5)
+    assert torch.all(kl_robust_value_exact(v_next, 0.5) <= v_next.mean(-1) + 1e-6)
+    assert info["train/dual_value"] <= info["train/nominal_value"]
+
+
+def test_accurate_target_uses_the_exact_dual():
+    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5, accurate=True))
+    batch = contextual_bandit(64)
+    state = algo.generator.get_state()
+    target, _ = algo.q_target(batch)
+    algo.generator.set_state(state)
+    v_next = algo.robust_next_values(batch)
+    want = batch.rewards + 0.5 * kl_robust_value_exact(v_next, 0.5).unsqueeze(-1)
+    assert torch.allclose(target, want, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_contract_determinism_and_save_load(name, tmp_path):
+    spec = ALGORITHMS[name]
+    fields = {f.name for f in dataclasses.fields(spec.config_cls)}
+    kw = {k: v for k, v in TINY_DR.items() if k in fields}
+    if "vae_pretrain_steps" in fields:
+        kw["vae_pretrain_steps"] = 3
+    config = spec.config_cls(**kw, **dict(spec.fixed))
+    data = contextual_bandit(512)
+    runs = []
+    for _ in range(2):
+        algo = spec.cls(2, 1, config, seed=3)
+        runs.append((algo, train(algo, data, 12, seed=5)))
+    (a1, m1), (a2, m2) = runs
+    assert m1 == m2  # identical metrics for the same seed
+    assert a1.step == 12
+    for m in m1[4:]:
+        assert all(isinstance(v, float) for v in m.values())
+        assert all(np.isfinite(v) for v in m.values())
+    obs = np.random.default_rng(0).uniform(-1, 1, (16, 2)).astype(np.float32)
+    torch.save(a1.state_dict(), tmp_path / "ckpt.pt")
+    fresh = spec.cls(2, 1, config, seed=99)
+    fresh.load_state_dict(torch.load(tmp_path / "ckpt.pt", weights_only=False))
+    np.testing.assert_array_equal(fresh.act(obs), a1.act(obs))
+    assert fresh.step == a1.step
+    # and training continues identically after the load
+    assert train(fresh, data, 3, seed=8) == train(a1, data, 3, seed=8)
+    other = spec.cls(2, 1, config, seed=4)
+    assert train(other, data, 12, seed=5) != m1  # the seed matters

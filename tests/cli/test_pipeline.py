@@ -1,0 +1,187 @@
+"""The whole Pendulum journey through the CLI, in process, on a tiny preset: files and exit codes."""
+
+import json
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from robustbench_rl.cli import app
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """gen-data, train sac and drsac, sweep, report: a tiny but real pipeline, run once for the module."""
+    root = tmp_path_factory.mktemp("pipeline")
+    data, results = root / "datasets", root / "results"
+    common = ["--preset", "quick", "--no-progress"]
+    r = invoke("gen-data", "pendulum", "--behavior-steps", 300, "--samples", 1200, "--data-dir", data, *common)
+    assert r.exit_code == 0, r.output
+    r = invoke("train", "sac", "--steps", 60, "--data-dir", data, "--results-dir", results, *common)
+    assert r.exit_code == 0, r.output
+    r = invoke("train", "drsac", "--delta", 0.5, "--steps", 40, "--option", "vae_pretrain_steps=5",
+               "--option", "n_next_samples=8", "--data-dir", data, "--results-dir", results, *common)
+    assert r.exit_code == 0, r.output
+    r = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,1.2,1.4", "--episodes", 3,
+               "--results-dir", results, *common)
+    assert r.exit_code == 0, r.output
+    r = invoke("report", "--results-dir", results)
+    assert r.exit_code == 0, r.output
+    return root
+
+
+def test_dataset_directory_and_manifest(workdir):
+    (ds,) = list((workdir / "datasets" / "pendulum").iterdir())
+    manifest = json.loads((ds / "manifest.json").read_text())
+    assert manifest["env"] == "pendulum" and manifest["behavior"] == {
+        "algorithm": "td3", "steps": 300, "library": "d3rlpy", "train_seconds": manifest["behavior"]["train_seconds"]}
+    assert manifest["epsilon"] == 0.5 and manifest["counts"]["transitions"] == 1200
+    assert set(manifest["sha256"]) == {f"{k}.npy" for k in
+                                       ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")}
+    # Pendulum never terminates; its 200-step time-outs are truncations, stored apart
+    assert manifest["counts"]["terminated"] == 0 and manifest["counts"]["truncated"] >= 1200 // 200
+    assert {"gymnasium", "d3rlpy", "torch", "numpy"} <= set(manifest["versions"])
+
+
+def test_run_directories(workdir):
+    runs = workdir / "results" / "runs" / "pendulum"
+    assert sorted(p.name for p in runs.iterdir()) == ["drsac_delta0.5_seed0", "sac_seed0"]
+    for run in runs.iterdir():
+        assert {"config.json", "metrics.csv", "checkpoint.pt", "training_time.json", "COMPLETE"} <= {
+            p.name for p in run.iterdir()}
+        metrics = pd.read_csv(run / "metrics.csv")
+        assert {"step", "wall_time", "train/q_loss"} <= set(metrics.columns)
+        assert metrics["step"].iloc[-1] == json.loads((run / "config.json").read_text())["gradient_steps"]
+    cfg = json.loads((runs / "drsac_delta0.5_seed0" / "config.json").read_text())
+    assert cfg["algo_config"]["delta"] == 0.5 and cfg["algo_config"]["n_next_samples"] == 8
+    assert cfg["reward_transform"] == "pendulum" and cfg["preset"] == "quick"
+
+
+def test_sweep_csv_and_report(workdir):
+    results = workdir / "results"
+    df = pd.read_csv(results / "sweeps" / "pendulum" / "length.csv")
+    assert list(df.columns) == ["env", "algo", "seed", "param", "level", "return_mean", "return_std", "episodes"]
+    assert len(df) == 2 * 3 and set(df["algo"]) == {"sac", "drsac"} and set(df["level"]) == {1.0, 1.2, 1.4}
+    assert (df["episodes"] == 3).all() and (df["return_mean"] < 0).all()  # Pendulum returns are negative
+    episodes = pd.read_csv(results / "sweeps" / "pendulum" / "length_episodes.csv")
+    assert len(episodes) == 2 * 3 * 3
+    back = episodes.groupby(["algo", "level"])["return"].mean()
+    for _, row in df.iterrows():
+        assert back[(row["algo"], row["level"])] == pytest.approx(row["return_mean"])
+    png = results / "figures" / "pendulum_length.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = pd.read_csv(results / "tables" / "training_time.csv", index_col=0)
+    assert {"sac", "drsac"} <= set(table.columns) and table.loc["pendulum", "sac"] > 0
+    assert "| pendulum |" in (results / "tables" / "training_time.md").read_text()
+
+
+def test_same_seed_twice_gives_identical_metrics(workdir, tmp_path):
+    data = workdir / "datasets"
+    frames = []
+    for i in range(2):
+        out = tmp_path / f"r{i}"
+        r = invoke("train", "sac", "--steps", 30, "--seed", 4, "--data-dir", data, "--results-dir", out,
+                   "--preset", "quick", "--no-progress")
+        assert r.exit_code == 0, r.output
+        frames.append(pd.read_csv(out / "runs" / "pendulum" / "sac_seed4" / "metrics.csv").drop(columns="wall_time"))
+    pd.testing.assert_frame_equal(frames[0], frames[1])
+
+
+def test_eval_is_deterministic_and_same_initial_states_for_every_algorithm(workdir, tmp_path):
+    import shutil
+
+    results = tmp_path / "results"
+    shutil.copytree(workdir / "results" / "runs", results / "runs")
+    r = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,1.2,1.4", "--episodes", 3,
+               "--results-dir", results, "--no-progress", "--preset", "quick")
+    assert r.exit_code == 0
+    pd.testing.assert_frame_equal(pd.read_csv(results / "sweeps" / "pendulum" / "length.csv"),
+                                  pd.read_csv(workdir / "results" / "sweeps" / "pendulum" / "length.csv"))
+
+
+def test_complete_run_is_skipped_on_rerun(workdir):
+    r = invoke("train", "sac", "--steps", 60, "--data-dir", workdir / "datasets", "--results-dir",
+               workdir / "results", "--preset", "quick", "--no-progress")
+    assert r.exit_code == 0 and "skip (complete)" in r.output
+
+
+def _snapshot(root):
+    return sorted((str(p.relative_to(root)), p.stat().st_mtime_ns) for p in root.rglob("*"))
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["train", "sac", "--env", "pendulm"], "did you mean 'pendulum'"),
+        (["train", "sacc"], "valid:"),
+        (["train", "drsac", "--delta", "-0.5"], "--delta must be > 0"),
+        (["train", "drsac", "--delta", "abc"], "malformed --delta"),
+        (["train", "sac", "--steps", "0"], "--steps must be >= 1"),
+        (["train", "sac", "--seeds", "0,x"], "malformed --seeds"),
+        (["train", "sac", "--option", "nope=1"], "unknown option 'nope'"),
+        (["gen-data", "pendulum", "--epsilon", "1.5"], "--epsilon must be in [0, 1]"),
+        (["gen-data", "hopper"], "unknown env 'hopper'"),
+        (["gen-data", "pendulum", "--samples", "0"], "--samples must be >= 1"),
+        (["gen-data", "pendulum", "--behavior", "ppo"], "valid: sac, td3"),
+        (["sweep", "--env", "pendulum", "--param", "lenght"], "did you mean 'length'"),
+        (["sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,,x"], "malformed --levels"),
+        (["sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,-1"], "bad level"),
+        (["sweep", "--env", "pendulum", "--param", "length", "--episodes", "0"], "--episodes must be >= 1"),
+        (["sweep", "--param", "length"], "choose one with --env"),
+        (["sweep", "--env", "pendulum", "--param", "length", "--preset", "fast"], "valid: paper, quick"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_touches_nothing(workdir, args, needle):
+    before = _snapshot(workdir)
+    r = runner.invoke(app, args + ["--data-dir", str(workdir / "datasets"), "--results-dir", str(workdir / "results")]
+                      if args[0] != "gen-data" else args + ["--data-dir", str(workdir / "datasets")])
+    assert r.exit_code == 2, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error:") and needle in lines[0], r.stderr
+    assert "Traceback" not in r.output
+    assert _snapshot(workdir) == before
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["train", "sac"], "robustbench gen-data pendulum"),
+        (["sweep", "--env", "pendulum", "--param", "length"], "robustbench train"),
+        (["report"], "nothing to report"),
+    ],
+)
+def test_missing_inputs_name_the_command_to_run(tmp_path, args, needle):
+    r = runner.invoke(app, args + ["--results-dir", str(tmp_path / "results")]
+                      + (["--data-dir", str(tmp_path / "datasets")] if args[0] == "train" else []))
+    assert r.exit_code == 2 and needle in r.stderr
+    assert not (tmp_path / "results").exists() and not (tmp_path / "datasets").exists()
+
+
+def test_corrupt_dataset_is_refused_with_checksum(workdir, tmp_path):
+    import shutil
+
+    data = tmp_path / "datasets"
+    shutil.copytree(workdir / "datasets", data)
+    (ds,) = list((data / "pendulum").iterdir())
+    f = ds / "rewards.npy"
+    raw = bytearray(f.read_bytes())
+    raw[-1] ^= 0x01
+    f.write_bytes(bytes(raw))
+    r = runner.invoke(app, ["train", "sac", "--steps", "5", "--data-dir", str(data), "--results-dir",
+                            str(tmp_path / "results"), "--preset", "quick"])
+    assert r.exit_code == 2 and "checksum" in r.stderr and "rewards.npy" in r.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_envs_and_algos_listings():
+    r = invoke("envs")
+    assert r.exit_code == 0 and "pendulum" in r.output and "length" in r.output and "nominal 10" in r.output
+    r = invoke("algos")
+    assert r.exit_code == 0 and "drsac" in r.output and "delta=0.5" in r.output
