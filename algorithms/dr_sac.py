@@ -26,6 +26,7 @@ from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import SAC, SACConfig
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
+SAMPLE_PRECISIONS = ("float32", "bfloat16")
 
 
 def dual_objective(v_next: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
@@ -135,6 +136,9 @@ class DRSACConfig(SACConfig):
     vae_pretrain_steps: int = 0  # VAE-only updates before the first policy update
     accurate: bool = False  # DR-SAC-Accurate: solve the dual per (s, a) instead of fitting g_eta
     generative_model: str = "vae"  # vae | diffusion | flow (the ablations of Figures 9 and 10)
+    # the B x m sample path (generative model + V target on the samples), the cost of DR-SAC:
+    sample_precision: str = "float32"  # or "bfloat16": hidden layers in bf16 (AMX), output layers in fp32
+    sample_chunk: int = 8192  # rows of B x m per pass, so activations stay in cache
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -142,6 +146,10 @@ class DRSACConfig(SACConfig):
             raise ValueError(f"delta must be > 0, got {self.delta}")
         if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
             raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
+        if self.sample_precision not in SAMPLE_PRECISIONS:
+            raise ValueError(f"unknown sample_precision '{self.sample_precision}'; valid: {', '.join(SAMPLE_PRECISIONS)}")
+        if self.sample_chunk < 1:
+            raise ValueError(f"sample_chunk must be >= 1, got {self.sample_chunk}")
         if self.generative_model not in GENERATIVE_MODELS:
             raise ValueError(f"unknown generative_model '{self.generative_model}'; valid: {', '.join(GENERATIVE_MODELS)}")
 
@@ -171,10 +179,33 @@ class DRSAC(SAC):
         return loss.item()
 
     def robust_next_values(self, batch: Batch) -> torch.Tensor:
-        """Vbar at m VAE-sampled next states per (s, a): ``[B, m]``, evaluated once per step."""
+        """Vbar at m sampled next states per (s, a): ``[B, m]``, evaluated once per step.
+
+        Rows are processed in chunks of about ``sample_chunk`` samples so that the activations stay
+        in cache. With ``sample_precision="bfloat16"`` the hidden layers run in bf16 (AMX on these
+        CPUs) and V's output layer in fp32; a test bounds the effect on the robust target.
+        """
+        c = self.config
+        m = c.n_next_samples
+        rows = max(1, c.sample_chunk // m)
+        bf16 = c.sample_precision == "bfloat16"
+        out = []
         with torch.no_grad():
-            samples = self.vae.sample_next(batch.observations, batch.actions, self.config.n_next_samples, self.generator)
-            return self.next_state_value(samples).squeeze(-1)
+            for s, a in zip(batch.observations.split(rows), batch.actions.split(rows)):
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                    samples = self.vae.sample_next(s, a, m, self.generator)
+                out.append(self._value_on_samples(samples.float(), bf16).squeeze(-1))
+        return torch.cat(out)
+
+    def _value_on_samples(self, samples: torch.Tensor, bf16: bool) -> torch.Tensor:
+        if not bf16:
+            return self.next_state_value(samples)
+        if self.value_target is not None:  # hidden layers in bf16, the output layer in fp32
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                hidden = self.value_target[:-1](samples)
+            return self.value_target[-1](hidden.float())
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return self.next_state_value(samples).float()
 
     def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20)."""

@@ -125,3 +125,33 @@ def test_contract_determinism_and_save_load(name, tmp_path):
     assert train(fresh, data, 3, seed=8) == train(a1, data, 3, seed=8)
     other = spec.cls(2, 1, config, seed=4)
     assert train(other, data, 12, seed=5) != m1  # the seed matters
+
+
+def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
+    """Stated tolerance: the bf16 sample path moves the robust value by under 1% of the mean |V|."""
+    batch = contextual_bandit(256)
+    values = {}
+    for precision in ("float32", "bfloat16"):
+        algo = DRSAC(2, 1, DRSACConfig(hidden=256, latent_dim=5, n_next_samples=200, delta=0.5,
+                                       sample_precision=precision, sample_chunk=4096), seed=0)
+        with torch.no_grad():  # V of the size of Pendulum's returns (up to ~100)
+            algo.value_target[-1].weight.mul_(300.0)
+            algo.value_target[-1].bias.fill_(-40.0)
+        v_next = algo.robust_next_values(batch)
+        values[precision] = (v_next, kl_robust_value_exact(v_next, 0.5))
+    (v32, r32), (v16, r16) = values["float32"], values["bfloat16"]
+    scale = v32.abs().mean()
+    assert scale > 10
+    assert (r16 - r32).abs().max() < 0.01 * scale
+    assert (v16 - v32).abs().mean() < 0.01 * scale
+
+
+def test_chunking_does_not_change_the_sample_path_statistics():
+    batch = contextual_bandit(64)
+    outs = []
+    for chunk in (64 * 16, 16 * 3):
+        algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=chunk), seed=0)
+        outs.append(algo.robust_next_values(batch))
+    assert outs[0].shape == outs[1].shape == (64, 16)
+    # the same networks; only the order of the random draws differs
+    assert torch.allclose(outs[0].mean(), outs[1].mean(), atol=0.02)
