@@ -9,8 +9,8 @@ dataclass; the suite fills the fields it has from the env's preset and the user'
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
+from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
 from algorithms.dr_sac import DRSAC, DRSACConfig
 from algorithms.sac import SAC, SACConfig
 
@@ -44,3 +44,5 @@ register(
         fixed=(("accurate", True),),
     )
 )
+register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)"))
+register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline"))

@@ -14,6 +14,7 @@ target :math:`\bar V`:
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass
 
@@ -196,6 +197,7 @@ class SAC:
         return state
 
     def load_state_dict(self, state: dict) -> None:
+        state = copy.deepcopy(state)  # optimizers keep the loaded tensors: never alias the caller's
         for k, m in self._modules().items():
             if m is not None:
                 m.load_state_dict(state[k])
