@@ -23,6 +23,11 @@ class AlgoSpec:
     robust: bool  # takes an uncertainty radius (delta)
     description: str
     fixed: tuple[tuple[str, object], ...] = ()  # config fields this entry pins (e.g. accurate=True)
+    preset_fields: tuple[str, ...] = ()  # config fields the suite fills from the env's preset
+
+
+SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size")
+DRSAC_FIELDS = SAC_FIELDS + ("dual_lr", "latent_dim", "vae_lr", "vae_pretrain_steps", "n_next_samples")
 
 
 ALGORITHMS: dict[str, AlgoSpec] = {}
@@ -35,14 +40,18 @@ def register(spec: AlgoSpec) -> AlgoSpec:
     return spec
 
 
-register(AlgoSpec("sac", SAC, SACConfig, False, "SAC-N with a V network (SAC-v1), the non-robust baseline"))
-register(AlgoSpec("drsac", DRSAC, DRSACConfig, True, "DR-SAC (Algorithm 1): KL-robust target, VAE, dual network g"))
+register(AlgoSpec("sac", SAC, SACConfig, False, "SAC-N with a V network (SAC-v1), the non-robust baseline",
+                  preset_fields=SAC_FIELDS))
+register(AlgoSpec("drsac", DRSAC, DRSACConfig, True, "DR-SAC (Algorithm 1): KL-robust target, VAE, dual network g",
+                  preset_fields=DRSAC_FIELDS))
 register(
     AlgoSpec(
         "drsac-accurate", DRSAC, DRSACConfig, True,
         "DR-SAC-Accurate (C.3.1): the KL dual solved per (s, a), no dual network",
-        fixed=(("accurate", True),),
+        fixed=(("accurate", True),), preset_fields=DRSAC_FIELDS,
     )
 )
-register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)"))
-register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline"))
+register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)",
+                  preset_fields=("hidden_layers", "batch_size")))
+register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline",
+                  preset_fields=("hidden_layers", "batch_size")))

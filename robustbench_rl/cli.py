@@ -361,6 +361,48 @@ def report(
     typer.echo(table.read_text(encoding="utf-8"))
 
 
+@command()
+def reproduce(
+    env: str = typer.Argument(..., help="Env key, see `robustbench envs`."),
+    seeds: str = typer.Option("0", help="Training seeds, e.g. 0,1,2."),
+    preset: str = PRESET,
+    data_dir: Path = DATA_DIR,
+    results_dir: Path = RESULTS_DIR,
+    progress: bool = PROGRESS,
+):
+    """The env's whole pipeline: gen-data, every algorithm of the paper, every sweep of its figures,
+    report. Stages whose outputs exist and are complete are skipped."""
+    import pandas as pd
+
+    env = _env(env)
+    p = _preset(preset, env)
+    seed_list = _ints(seeds, "--seeds")
+    missing = [a for a in p.algorithms if a not in ALGORITHMS]
+    if missing:
+        fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")
+    name = store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0)
+    if (store.dataset_dir(data_dir, env, name) / "manifest.json").is_file():
+        typer.echo(f"skip (exists): dataset {name}")
+    else:
+        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, seed=0, preset=preset,
+                 data_dir=data_dir, progress=progress)
+    for algo in p.algorithms:
+        train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
+              dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False,
+              preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
+    runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
+    for param in p.figure_params:
+        summary, _ = store.sweep_paths(results_dir, env, param)
+        if summary.is_file():
+            done = pd.read_csv(summary)
+            if len(done.groupby(["algo", "seed"])) >= len(runs) and set(done["level"]) >= set(p.sweep_levels[param]):
+                typer.echo(f"skip (exists): sweep {env} {param}")
+                continue
+        sweep(param=param, env=env, levels=None, episodes=None, algos=None, preset=preset, data_dir=data_dir,
+              results_dir=results_dir, progress=progress)
+    report(results_dir=results_dir, data_dir=data_dir, preset=preset)
+
+
 @command("envs")
 def list_envs():
     """Environments, their parameters (nominal values, level units) and noise dimensions."""

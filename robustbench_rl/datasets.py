@@ -133,7 +133,7 @@ def collect(
         actions = low + (np.clip(act_norm, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
         for i, e in enumerate(streams):
             nxt, r, term, trunc, _ = e.step(actions[i].astype(space.dtype))
-            for k, v in zip(ARRAYS, (obs[i], actions[i], r, nxt, term, trunc)):
+            for k, v in zip(ARRAYS, (obs[i].copy(), actions[i].copy(), r, nxt, term, trunc)):
                 buf[k][i].append(v)
             obs[i] = e.reset()[0] if (term or trunc) else nxt
         bar.update((t + 1) * n_envs)
@@ -157,22 +157,36 @@ def generate_dataset(
     algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress)
     t_behavior = time.perf_counter() - t0
     arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress)
+    final = store.dataset_dir(data_dir, env_key, store.dataset_name(behavior, behavior_steps, epsilon, samples, seed))
+    behavior_info = {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy",
+                     "train_seconds": round(t_behavior, 2)}
+    return write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
+                         behavior_model=lambda path: algo.save(str(path)))
+
+
+def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], behavior: dict, epsilon: float,
+                  seed: int, behavior_model=None) -> Path:
+    """Write the arrays and their manifest in a staging directory, then rename it to ``final``.
+
+    ``behavior_model(path)``, if given, saves the behavior policy (d3rlpy's ``.d3`` file) beside them.
+    """
     spec = envs.get_spec(env_key)
     space = envs.make(env_key).action_space
-    final = store.dataset_dir(data_dir, env_key, store.dataset_name(behavior, behavior_steps, epsilon, samples, seed))
     with store.staging_dir(final) as tmp:
         hashes = {}
         for k in ARRAYS:
             np.save(tmp / f"{k}.npy", arrays[k])
             hashes[f"{k}.npy"] = store.sha256_file(tmp / f"{k}.npy")
+        if behavior_model is not None:
+            behavior_model(tmp / "behavior_policy.d3")
+            hashes["behavior_policy.d3"] = store.sha256_file(tmp / "behavior_policy.d3")
         manifest = {
             "format_version": store.FORMAT_VERSION,
             "kind": "robustbench-dataset",
             "env": env_key,
             "gym_id": spec.gym_id,
             "parameters": {p.name: p.nominal for p in spec.params},
-            "behavior": {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy",
-                         "train_seconds": round(t_behavior, 2)},
+            "behavior": behavior,
             "epsilon": epsilon,
             "seed": seed,
             "counts": {

@@ -41,6 +41,11 @@ class EnvPreset:
     episodes: int
     sweep_levels: MappingProxyType  # param -> levels
     batch_size: int = 256
+    # algorithms of the paper's comparison for this env, the perturbations of its figures, and
+    # config options per algorithm (e.g. fewer RFQI dual steps in the quick preset)
+    algorithms: tuple[str, ...] = ("sac", "drsac", "fqi", "rfqi", "cql", "ddpg")
+    figure_params: tuple[str, ...] = ()
+    algo_options: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
 
     def steps_for(self, algo: str) -> int:
         return self.train_steps.get(algo, self.train_steps["default"])
@@ -66,12 +71,15 @@ PAPER = MappingProxyType(
             reward_transform="pendulum", episodes=50,
             sweep_levels=_m(length=_levels(1.0, 1.6, 0.1), mass=_levels(1.0, 2.4, 0.2),
                             gravity=_levels(1.0, 1.6, 0.1), **_NOISE_LEVELS),
+            algorithms=("sac", "drsac", "fqi", "ddpg"),  # RFQI omitted in the paper (C.2)
+            figure_params=("length", "mass", "gravity", "obs_cauchy"),
         ),
         "cartpole": EnvPreset(
             behavior="sac", behavior_steps=500_000, epsilon=0.5, samples=1_000_000,
             lr=3e-4, dual_lr=5e-4, n_critics=2, latent_dim=5, delta=0.75, hidden_layers=2,
             vae_lr=5e-4, vae_pretrain_steps=0, n_next_samples=200,
             train_steps=_m(default=8_000), reward_transform=None, episodes=50,
+            figure_params=("random_action", "obs_noise", "force_mag"),
             sweep_levels=_m(force_mag=_levels(0.2, 1.0, 0.1), length=_levels(1.0, 2.0, 0.2),
                             masspole=_levels(1.0, 3.0, 0.4), masscart=_levels(1.0, 3.0, 0.4),
                             gravity=_levels(1.0, 2.0, 0.2), **_NOISE_LEVELS),
@@ -81,6 +89,7 @@ PAPER = MappingProxyType(
             lr=5e-4, dual_lr=5e-4, n_critics=2, latent_dim=10, delta=0.25, hidden_layers=2,
             vae_lr=5e-4, vae_pretrain_steps=10_000, n_next_samples=200,
             train_steps=_m(default=50_000), reward_transform="lunarlander", episodes=50,
+            figure_params=("engine_power", "wind_power"),
             sweep_levels=_m(engine_power=_levels(0.7, 1.3, 0.1), main_engine_power=_levels(0.7, 1.3, 0.1),
                             side_engine_power=_levels(0.7, 1.3, 0.1), wind_power=_levels(0.0, 20.0, 5.0),
                             gravity=_levels(0.6, 1.2, 0.1), **_NOISE_LEVELS),
@@ -90,6 +99,7 @@ PAPER = MappingProxyType(
             lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=10, delta=0.2, hidden_layers=4,
             vae_lr=5e-4, vae_pretrain_steps=5_000, n_next_samples=200,
             train_steps=_m(default=50_000), reward_transform=None, episodes=50,
+            figure_params=("obs_noise", "joint_damping"),
             sweep_levels=_m(joint_damping=_levels(1.0, 7.0, 1.0), **_NOISE_LEVELS),
         ),
         "halfcheetah": EnvPreset(
@@ -97,6 +107,7 @@ PAPER = MappingProxyType(
             lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=32, delta=0.2, hidden_layers=4,
             vae_lr=5e-4, vae_pretrain_steps=100_000, n_next_samples=200,
             train_steps=_m(default=500_000, drsac=600_000), reward_transform=None, episodes=50,
+            figure_params=("back_damping", "front_stiff", "front_damping", "back_stiff"),
             sweep_levels=_m(back_stiff=_levels(1.0, 1.8, 0.1), back_damping=_levels(1.0, 1.8, 0.1),
                             front_stiff=_levels(1.0, 1.8, 0.1), front_damping=_levels(1.0, 1.8, 0.1),
                             **_NOISE_LEVELS),
@@ -112,8 +123,9 @@ def _quick(p: EnvPreset) -> EnvPreset:
         samples=min(p.samples, 20_000),
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
-        train_steps=_m(default=2_000, drsac=1_500, **{"drsac-accurate": 500}),
+        train_steps=_m(default=2_000, drsac=1_500, fqi=500, rfqi=300, **{"drsac-accurate": 500}),
         episodes=10,
+        algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),
         sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),
     )
 

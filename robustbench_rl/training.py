@@ -27,13 +27,13 @@ from robustbench_rl.progress import Progress
 
 
 def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrides: dict | None = None):
-    """The algorithm's config from the preset's fields it has, then ``delta``, then user overrides."""
+    """The algorithm's config: its defaults, the preset's fields it takes, the radius ``delta``, the
+    preset's options for this algorithm, then the user's overrides; fields an entry pins come last."""
     fields = {f.name for f in dataclasses.fields(spec.config_cls)}
-    values = {f.name: getattr(preset, f.name) for f in dataclasses.fields(preset) if f.name in fields}
+    values = {name: getattr(preset, name) for name in spec.preset_fields}
     if spec.robust and delta is not None:
-        for radius in ("delta", "rho"):
-            if radius in fields:
-                values[radius] = delta
+        values["delta" if "delta" in fields else "rho"] = delta
+    values.update(preset.algo_options.get(spec.name, {}))
     for k, v in (overrides or {}).items():
         if k not in fields:
             raise ValueError(f"unknown option '{k}' for {spec.name}; valid: {', '.join(sorted(fields))}")

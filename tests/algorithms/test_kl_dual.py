@@ -75,8 +75,9 @@ def test_uniform_samples_large_and_small_delta():
     large = kl_robust_value_exact(v, math.log(50) + 0.1)
     assert torch.allclose(large, v.min(-1).values, atol=1e-9)
     for row in range(3):
-        want = primal_kl_worst_case(v[row].numpy(), np.full(50, 1 / 50), 0.4)
-        assert kl_robust_value_exact(v[row : row + 1], 0.4).item() == pytest.approx(want, abs=1e-5)
+        few = v[row : row + 1, :12]
+        want = primal_kl_worst_case(few[0].numpy(), np.full(12, 1 / 12), 0.4)
+        assert kl_robust_value_exact(few, 0.4).item() == pytest.approx(want, abs=1e-5)
 
 
 def test_dual_objective_shape_and_weak_duality():

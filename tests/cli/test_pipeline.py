@@ -42,8 +42,9 @@ def test_dataset_directory_and_manifest(workdir):
     assert manifest["env"] == "pendulum" and manifest["behavior"] == {
         "algorithm": "td3", "steps": 300, "library": "d3rlpy", "train_seconds": manifest["behavior"]["train_seconds"]}
     assert manifest["epsilon"] == 0.5 and manifest["counts"]["transitions"] == 1200
-    assert set(manifest["sha256"]) == {f"{k}.npy" for k in
-                                       ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")}
+    assert set(manifest["sha256"]) == {"behavior_policy.d3"} | {f"{k}.npy" for k in (
+        "observations", "actions", "rewards", "next_observations", "terminated", "truncated")}
+    assert (ds / "behavior_policy.d3").stat().st_size > 1000
     # Pendulum never terminates; its 200-step time-outs are truncations, stored apart
     assert manifest["counts"]["terminated"] == 0 and manifest["counts"]["truncated"] >= 1200 // 200
     assert {"gymnasium", "d3rlpy", "torch", "numpy"} <= set(manifest["versions"])

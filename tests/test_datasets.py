@@ -1,0 +1,75 @@
+"""Datasets: epsilon-greedy collection, the manifest and its hashes, the d3rlpy conversion."""
+
+import json
+
+import numpy as np
+import pytest
+
+from robustbench_rl import store
+from robustbench_rl.datasets import collect, load_dataset, to_mdp_dataset, write_dataset
+
+
+def zero_policy(obs):
+    return np.zeros((len(obs), 1), np.float32)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    arrays = collect("pendulum", zero_policy, 1000, epsilon=0.3, seed=0, n_envs=4, progress=False)
+    path = tmp_path_factory.mktemp("data") / "pendulum" / "zero_eps0.3"
+    return write_dataset(path, "pendulum", arrays, {"algorithm": "zero"}, 0.3, 0), arrays
+
+
+def test_epsilon_greedy_fraction_and_stored_actions(dataset):
+    _, arrays = dataset
+    assert arrays["observations"].shape == (1000, 3) and arrays["actions"].shape == (1000, 1)
+    random_fraction = float((arrays["actions"][:, 0] != 0.0).mean())  # the policy always says 0
+    assert 0.24 < random_fraction < 0.36
+    assert np.all(np.abs(arrays["actions"]) <= 2.0)  # env action space, not [-1, 1]
+    # consecutive transitions chain within an episode
+    cont = ~(arrays["terminated"] | arrays["truncated"])[:-1]
+    np.testing.assert_allclose(arrays["next_observations"][:-1][cont], arrays["observations"][1:][cont])
+
+
+def test_collection_is_seeded():
+    a = collect("pendulum", zero_policy, 300, 0.5, seed=3, n_envs=2, progress=False)
+    b = collect("pendulum", zero_policy, 300, 0.5, seed=3, n_envs=2, progress=False)
+    c = collect("pendulum", zero_policy, 300, 0.5, seed=4, n_envs=2, progress=False)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["actions"], c["actions"])
+
+
+def test_manifest_hashes_and_corruption(dataset, tmp_path):
+    import shutil
+
+    path, _ = dataset
+    ds = load_dataset(path)
+    assert len(ds) == 1000 and ds.manifest["counts"]["truncated"] == int(ds.truncated.sum())
+    copy = tmp_path / "copy"
+    shutil.copytree(path, copy)
+    raw = bytearray((copy / "observations.npy").read_bytes())
+    raw[200] ^= 0x10
+    (copy / "observations.npy").write_bytes(bytes(raw))
+    with pytest.raises(store.StoreError, match="observations.npy: checksum mismatch"):
+        load_dataset(copy)
+    shutil.rmtree(copy)
+    shutil.copytree(path, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["format_version"] = 99
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(store.StoreError, match="format version"):
+        load_dataset(copy)
+
+
+def test_d3rlpy_conversion_keeps_terminals_and_timeouts_apart(dataset):
+    path, arrays = dataset
+    ds = load_dataset(path)
+    mdp = to_mdp_dataset(ds, reward_transform="pendulum")
+    ends = int((arrays["terminated"] | arrays["truncated"]).sum())
+    assert len(mdp.episodes) == ends
+    assert sum(ep.terminated for ep in mdp.episodes) == int(arrays["terminated"].sum()) == 0
+    assert sum(len(ep.rewards) for ep in mdp.episodes) == 1000
+    np.testing.assert_allclose(mdp.episodes[0].rewards[:, 0], (arrays["rewards"][: len(mdp.episodes[0].rewards)] + 8) / 8,
+                               rtol=1e-6)
+    acts = np.concatenate([ep.actions for ep in mdp.episodes])
+    assert acts.min() >= -1.0 and acts.max() <= 1.0
