@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
 from algorithms.dr_sac import DRSAC, DRSACConfig
+from algorithms.fqi import FQI, FQIConfig
+from algorithms.rfqi import RFQI, RFQIConfig
 from algorithms.sac import SAC, SACConfig
 
 
@@ -55,3 +57,5 @@ register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2
                   preset_fields=("hidden_layers", "batch_size")))
 register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline",
                   preset_fields=("hidden_layers", "batch_size")))
+register(AlgoSpec("fqi", FQI, FQIConfig, False, "FQI (BCQ-based, Panaganti et al. 2022), RFQI without the dual"))
+register(AlgoSpec("rfqi", RFQI, RFQIConfig, True, "RFQI: TV-robust FQI, eta network fitted per (s, a); radius rho = delta"))

@@ -211,6 +211,7 @@ def train(
     dataset_seed: int = typer.Option(0, help="Seed of the dataset to use when --dataset is not given."),
     option: list[str] = typer.Option([], "--option", help="Algorithm config override key=value (repeatable)."),
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
+    eval_episodes: Optional[int] = typer.Option(None, help="Nominal-env episodes after training (default: the preset's; 0: none)."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -225,6 +226,8 @@ def train(
     p = _preset(preset, env)
     spec = ALGORITHMS[algo]
     _positive(steps, "--steps")
+    if eval_episodes is not None and eval_episodes < 0:
+        fail(f"--eval-episodes must be >= 0, got {eval_episodes}")
     if seeds is not None and seed is not None:
         fail("give either --seeds or --seed, not both")
     seed_list = _ints(seeds, "--seeds") if seeds is not None else [seed if seed is not None else 0]
@@ -253,12 +256,12 @@ def train(
     n_steps = steps or p.steps_for(algo)
     for d in deltas:
         for s in seed_list:
-            run_path = store.run_dir(results_dir, env, algo, d, s)
+            run_path = store.run_dir(results_dir, env, algo, d, s, overrides)
             if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides)):
                 typer.echo(f"skip (complete): {run_path}")
                 continue
-            run_config = {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset}
-            train_run(run_path, run_config, ds, p, n_steps, overrides, progress=progress)
+            run_config = {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset, "options": overrides}
+            train_run(run_path, run_config, ds, p, n_steps, overrides, progress=progress, eval_episodes=eval_episodes)
             typer.echo(f"run: {run_path}")
 
 
@@ -269,8 +272,28 @@ def _same_run(run_path: Path, steps: int, ds, config) -> bool:
         cfg = store.read_json(run_path / "config.json")
     except store.StoreError:
         return False
+    import json
+
+    as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
     return (cfg.get("steps") == steps and cfg.get("dataset", {}).get("sha256") == ds.manifest["sha256"]
-            and cfg.get("algo_config") == dataclasses.asdict(config))
+            and cfg.get("algo_config") == as_json)
+
+
+def run_labels(configs: list[dict]) -> list[str]:
+    """The algorithm name of each run, with its delta where an algorithm has runs of several deltas,
+    and its non-default options (ablations) in brackets: 'drsac-delta0.25', 'sac[use_v_network=False]'."""
+    deltas_of: dict[str, set] = {}
+    for c in configs:
+        deltas_of.setdefault(c["algo"], set()).add(c.get("delta"))
+    labels = []
+    for c in configs:
+        label = c["algo"]
+        if len(deltas_of[c["algo"]]) > 1 and c.get("delta") is not None:
+            label += f"-delta{store.fmt_number(c['delta'])}"
+        if c.get("options"):
+            label += f"[{store.options_tag(c['options'])}]"
+        labels.append(label)
+    return labels
 
 
 def _infer_env(param: str) -> str:
@@ -329,13 +352,7 @@ def sweep(
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
              f"{' for ' + algos if algos else ''}; run: robustbench train sac --env {env}")
-    deltas_of: dict[str, set] = {}
-    for _, c in configs:
-        deltas_of.setdefault(c["algo"], set()).add(c.get("delta"))
-    runs = []
-    for r, c in configs:
-        label = c["algo"] if len(deltas_of[c["algo"]]) == 1 else f"{c['algo']}-delta{store.fmt_number(c['delta'])}"
-        runs.append((label, int(c["seed"]), Policy(r)))
+    runs = [(label, int(c["seed"]), Policy(r)) for (r, c), label in zip(configs, run_labels([c for _, c in configs]))]
     summary, ep_path = sweep_runs(runs, env, param, level_list, episodes or p.episodes, results_dir, progress)
     typer.echo(f"sweep: {summary}")
     typer.echo(f"episodes: {ep_path}")
@@ -388,7 +405,7 @@ def reproduce(
                  data_dir=data_dir, progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
-              dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False,
+              dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False, eval_episodes=None,
               preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
     runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     for param in p.figure_params:

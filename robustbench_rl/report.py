@@ -69,8 +69,10 @@ def plot_sweep(env_key: str, param: str, summary: pd.DataFrame, episodes: pd.Dat
 
 
 def training_times(results_dir: Path) -> pd.DataFrame:
-    """One row per complete run: env, algo, delta, seed, minutes, gradient steps."""
-    rows = []
+    """One row per complete run: env, algo, delta, options, seed, steps, minutes, unperturbed return."""
+    from robustbench_rl.cli import run_labels
+
+    rows, configs = [], []
     base = Path(results_dir) / "runs"
     if base.is_dir():
         for run in sorted(base.glob("*/*")):
@@ -78,24 +80,49 @@ def training_times(results_dir: Path) -> pd.DataFrame:
                 continue
             cfg = store.read_json(run / "config.json")
             t = store.read_json(run / "training_time.json")
-            rows.append({"env": cfg["env"], "algo": cfg["algo"], "delta": cfg.get("delta"), "seed": cfg["seed"],
-                         "preset": cfg.get("preset"), "gradient_steps": t["gradient_steps"], "minutes": t["minutes"]})
-    return pd.DataFrame(rows, columns=["env", "algo", "delta", "seed", "preset", "gradient_steps", "minutes"])
+            ev = store.read_json(run / "evaluation.json") if (run / "evaluation.json").is_file() else {}
+            configs.append(cfg)
+            rows.append({"env": cfg["env"], "algo": cfg["algo"], "delta": cfg.get("delta"),
+                         "options": store.options_tag(cfg.get("options")), "seed": cfg["seed"],
+                         "preset": cfg.get("preset"), "gradient_steps": t["gradient_steps"], "minutes": t["minutes"],
+                         "steps_per_s": t.get("steps_per_s"), "dual_steps": cfg["algo_config"].get("dual_steps"),
+                         "return_mean": ev.get("return_mean"), "return_std": ev.get("return_std")})
+    columns = ["env", "algo", "label", "delta", "options", "seed", "preset", "gradient_steps", "minutes",
+               "steps_per_s", "dual_steps", "return_mean", "return_std"]
+    df = pd.DataFrame(rows, columns=[c for c in columns if c != "label"])
+    df.insert(2, "label", run_labels(configs) if configs else [])
+    return df
+
+
+def functional_vs_accurate_table(times: pd.DataFrame) -> pd.DataFrame:
+    """Table 5's layout: steps, minutes and unperturbed return of SAC, DR-SAC and DR-SAC-Accurate."""
+    sub = times[times["algo"].isin(["sac", "drsac", "drsac-accurate"]) & (times["options"] == "")]
+    return sub.groupby(["env", "algo"]).agg(steps=("gradient_steps", "mean"), minutes=("minutes", "mean"),
+                                            return_mean=("return_mean", "mean")).round(2)
+
+
+def rfqi_dual_steps_table(times: pd.DataFrame) -> pd.DataFrame:
+    """Table 6's layout: RFQI's dual (GD) steps vs training time and unperturbed return."""
+    sub = times[times["algo"] == "rfqi"]
+    return sub.groupby(["env", "dual_steps"]).agg(steps=("gradient_steps", "mean"), minutes=("minutes", "mean"),
+                                                  return_mean=("return_mean", "mean")).round(2)
 
 
 def training_time_table(times: pd.DataFrame) -> pd.DataFrame:
-    """Table 1's layout: minutes per algorithm (columns) per env (rows), mean over seeds and deltas."""
+    """Table 1's layout: minutes per algorithm (columns, ablations by label) per env (rows), mean over seeds."""
     if times.empty:
         return pd.DataFrame()
-    return times.pivot_table(index="env", columns="algo", values="minutes", aggfunc="mean").round(2)
+    return times.pivot_table(index="env", columns="label", values="minutes", aggfunc="mean").round(2)
 
 
 def to_markdown(table: pd.DataFrame, title: str) -> str:
-    cols = [table.index.name or ""] + [str(c) for c in table.columns]
+    names = [n or "" for n in table.index.names]
+    cols = names + [str(c) for c in table.columns]
     lines = [f"# {title}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for idx, row in table.iterrows():
+        idx = idx if isinstance(idx, tuple) else (idx,)
         cells = ["" if pd.isna(v) else f"{v:g}" for v in row.to_numpy()]
-        lines.append("| " + " | ".join([str(idx)] + cells) + " |")
+        lines.append("| " + " | ".join([str(i) for i in idx] + cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -112,4 +139,11 @@ def write_report(results_dir: Path) -> list[Path]:
     store.atomic_write_text(tables / "training_time.md", to_markdown(table, "Training time (minutes)"))
     store.atomic_write_text(tables / "training_runs.csv", times.to_csv(index=False))
     written += [tables / "training_time.csv", tables / "training_time.md", tables / "training_runs.csv"]
+    for name, title, fn in (("functional_vs_accurate", "DR-SAC functional vs accurate (Table 5)", functional_vs_accurate_table),
+                            ("rfqi_dual_steps", "RFQI dual steps (Table 6)", rfqi_dual_steps_table)):
+        t = fn(times) if not times.empty else pd.DataFrame()
+        if len(t):
+            store.atomic_write_text(tables / f"{name}.csv", t.to_csv())
+            store.atomic_write_text(tables / f"{name}.md", to_markdown(t, title))
+            written += [tables / f"{name}.csv", tables / f"{name}.md"]
     return written

@@ -3,7 +3,7 @@
 Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (default ``./results``)::
 
     datasets/<env>/<behavior><steps>_eps<epsilon>_n<samples>_seed<seed>/  arrays *.npy + manifest.json
-    results/runs/<env>/<algo>[_delta<delta>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
+    results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
                                                           training_time.json, COMPLETE
     results/sweeps/<env>/<param>.csv, <param>_episodes.csv
     results/figures/<env>_<param>.png
@@ -129,8 +129,15 @@ def dataset_dir(data_dir: Path, env: str, name: str) -> Path:
     return Path(data_dir) / env / name
 
 
-def run_name(algo: str, delta: float | None, seed: int) -> str:
+def options_tag(options: dict | None) -> str:
+    """Non-default algorithm options as text for names and labels: 'latent_dim=20,use_v_network=False'."""
+    return ",".join(f"{k}={options[k]}" for k in sorted(options or {}))
+
+
+def run_name(algo: str, delta: float | None, seed: int, options: dict | None = None) -> str:
     tag = "" if delta is None else f"_delta{fmt_number(delta)}"
+    if options:
+        tag += "_" + options_tag(options).replace("/", "-")
     return f"{algo}{tag}_seed{seed}"
 
 
@@ -138,8 +145,8 @@ def runs_dir(results_dir: Path, env: str) -> Path:
     return Path(results_dir) / "runs" / env
 
 
-def run_dir(results_dir: Path, env: str, algo: str, delta: float | None, seed: int) -> Path:
-    return runs_dir(results_dir, env) / run_name(algo, delta, seed)
+def run_dir(results_dir: Path, env: str, algo: str, delta: float | None, seed: int, options: dict | None = None) -> Path:
+    return runs_dir(results_dir, env) / run_name(algo, delta, seed, options)
 
 
 def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:

@@ -80,10 +80,13 @@ def train(
     overrides: dict | None = None,
     log_every: int = 100,
     progress: bool = True,
+    eval_episodes: int | None = None,
 ) -> Path:
     """Train ``run_config['algo']`` on the dataset for ``steps`` gradient steps into ``run_path``.
 
-    Returns ``run_path``. ``run_config`` holds env, algo, delta, seed, preset (recorded as is).
+    Returns ``run_path``. ``run_config`` holds env, algo, delta, seed, preset (recorded as is). The
+    trained policy is then evaluated on the nominal env (``eval_episodes``, default the preset's;
+    0 skips it) into ``evaluation.json``: the unperturbed return of Tables 5 and 6.
     """
     spec = ALGORITHMS[run_config["algo"]]
     seed = int(run_config["seed"])
@@ -110,6 +113,15 @@ def train(
             bar.update(i, {k: v for k, v in metrics.items() if k in ("train/q_loss", "train/vae_loss")})
     seconds = time.perf_counter() - t0
     bar.close()
+    low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
+    high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
+    n_eval = preset.episodes if eval_episodes is None else eval_episodes
+    evaluation = None
+    if n_eval > 0:
+        from robustbench_rl.evaluation import evaluate
+
+        returns = evaluate(lambda obs: to_env_action(algo.act(obs), low, high), run_config["env"], None, n_eval)
+        evaluation = {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "episodes": n_eval}
 
     full_config = {
         **run_config,
@@ -140,8 +152,17 @@ def train(
             {"seconds": round(seconds, 3), "minutes": round(seconds / 60, 4), "gradient_steps": total,
              "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf},
         )
+        if evaluation is not None:
+            store.atomic_write_json(tmp / "evaluation.json", evaluation)
         store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": ckpt_hash})
     return run_path
+
+
+def config_from_dict(cls, values: dict):
+    """A config back from its JSON form (JSON has no tuples: lists become tuples where the default is one)."""
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    fixed = {k: tuple(v) if isinstance(v, list) and isinstance(defaults.get(k), tuple) else v for k, v in values.items()}
+    return cls(**fixed)
 
 
 class Policy:
@@ -157,12 +178,16 @@ class Policy:
         if store.sha256_file(ckpt) != marker.get("checkpoint_sha256"):
             raise store.StoreError(f"{ckpt}: checksum mismatch with the run's {store.COMPLETE} marker")
         spec = ALGORITHMS[self.config["algo"]]
-        config = spec.config_cls(**self.config["algo_config"])
+        config = config_from_dict(spec.config_cls, self.config["algo_config"])
         self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])
         self.algo.load_state_dict(torch.load(ckpt, weights_only=False))
         self.low = np.asarray(self.config["action_low"], dtype=np.float32)
         self.high = np.asarray(self.config["action_high"], dtype=np.float32)
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        a = self.algo.act(np.asarray(observations, dtype=np.float32), deterministic=True)
-        return self.low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)
+        return to_env_action(self.algo.act(np.asarray(observations, dtype=np.float32)), self.low, self.high)
+
+
+def to_env_action(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """[-1, 1] -> the env's action box."""
+    return low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (high - low)

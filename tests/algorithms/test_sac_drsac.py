@@ -13,6 +13,9 @@ from algorithms.sac import SAC, SACConfig
 
 TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5)
 TINY_DR = dict(TINY, latent_dim=2, vae_hidden=64, vae_lr=3e-3, n_next_samples=16, dual_lr=1e-2)
+TINY_BCQ = dict(actor_hidden=(32, 32), critic_hidden=(32, 32), vae_hidden=(32, 32), batch_size=64, gamma=0.5)
+TINY_BY_ALGO = {"fqi": TINY_BCQ, "rfqi": dict(TINY_BCQ, dual_steps=10), "cql": dict(hidden=32, batch_size=64),
+                "ddpg": dict(hidden=32, batch_size=64)}
 
 
 def contextual_bandit(n=4000, seed=0):
@@ -100,7 +103,7 @@ def test_accurate_target_uses_the_exact_dual():
 def test_contract_determinism_and_save_load(name, tmp_path):
     spec = ALGORITHMS[name]
     fields = {f.name for f in dataclasses.fields(spec.config_cls)}
-    kw = {k: v for k, v in TINY_DR.items() if k in fields}
+    kw = TINY_BY_ALGO.get(name) or {k: v for k, v in TINY_DR.items() if k in fields}
     if "vae_pretrain_steps" in fields:
         kw["vae_pretrain_steps"] = 3
     config = spec.config_cls(**kw, **dict(spec.fixed))

@@ -25,8 +25,7 @@ def workdir(tmp_path_factory):
     assert r.exit_code == 0, r.output
     r = invoke("train", "sac", "--steps", 60, "--data-dir", data, "--results-dir", results, *common)
     assert r.exit_code == 0, r.output
-    r = invoke("train", "drsac", "--delta", 0.5, "--steps", 40, "--option", "vae_pretrain_steps=5",
-               "--option", "n_next_samples=8", "--data-dir", data, "--results-dir", results, *common)
+    r = invoke("train", "drsac", "--delta", 0.5, "--steps", 40, "--data-dir", data, "--results-dir", results, *common)
     assert r.exit_code == 0, r.output
     r = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,1.2,1.4", "--episodes", 3,
                "--results-dir", results, *common)
@@ -60,7 +59,7 @@ def test_run_directories(workdir):
         assert {"step", "wall_time", "train/q_loss"} <= set(metrics.columns)
         assert metrics["step"].iloc[-1] == json.loads((run / "config.json").read_text())["gradient_steps"]
     cfg = json.loads((runs / "drsac_delta0.5_seed0" / "config.json").read_text())
-    assert cfg["algo_config"]["delta"] == 0.5 and cfg["algo_config"]["n_next_samples"] == 8
+    assert cfg["algo_config"]["delta"] == 0.5 and cfg["algo_config"]["n_next_samples"] == 32  # quick preset
     assert cfg["reward_transform"] == "pendulum" and cfg["preset"] == "quick"
 
 
@@ -104,6 +103,29 @@ def test_eval_is_deterministic_and_same_initial_states_for_every_algorithm(workd
     assert r.exit_code == 0
     pd.testing.assert_frame_equal(pd.read_csv(results / "sweeps" / "pendulum" / "length.csv"),
                                   pd.read_csv(workdir / "results" / "sweeps" / "pendulum" / "length.csv"))
+
+
+def test_ablation_options_get_their_own_run_and_label(workdir, tmp_path):
+    import shutil
+
+    results = tmp_path / "results"
+    shutil.copytree(workdir / "results" / "runs", results / "runs")
+    r = invoke("train", "sac", "--steps", 20, "--option", "use_v_network=false", "--data-dir", workdir / "datasets",
+               "--results-dir", results, "--preset", "quick", "--no-progress")
+    assert r.exit_code == 0, r.output
+    run = results / "runs" / "pendulum" / "sac_use_v_network=False_seed0"
+    assert json.loads((run / "config.json").read_text())["algo_config"]["use_v_network"] is False
+    assert (results / "runs" / "pendulum" / "sac_seed0" / "COMPLETE").is_file()  # the base run is untouched
+    r = invoke("sweep", "--env", "pendulum", "--param", "mass", "--levels", "1.0,1.5", "--episodes", 2,
+               "--results-dir", results, "--no-progress", "--preset", "quick")
+    assert r.exit_code == 0
+    algos = set(pd.read_csv(results / "sweeps" / "pendulum" / "mass.csv")["algo"])
+    assert algos == {"sac", "drsac", "sac[use_v_network=False]"}
+    r = invoke("report", "--results-dir", results)
+    table = pd.read_csv(results / "tables" / "training_time.csv", index_col=0)
+    assert "sac[use_v_network=False]" in table.columns
+    runs = pd.read_csv(results / "tables" / "training_runs.csv")
+    assert runs["return_mean"].notna().all()  # every run evaluated on the nominal env after training
 
 
 def test_complete_run_is_skipped_on_rerun(workdir):

@@ -1,0 +1,314 @@
+r"""FQI: the non-robust baseline of RFQI (Panaganti et al. 2022), built on BCQ.
+
+Three learned pieces, as in the public RFQI code (github zaiyan-x/RFQI):
+
+- a behavior VAE :math:`G_\omega(s, z) \to a` with encoder :math:`q(z|s,a) = N(\mu, \sigma^2)`
+  (750-750, latent :math:`2\dim A`), loss
+
+  .. math:: \tfrac{1}{A}\|a - \hat a\|^2 + \tfrac12 \cdot \tfrac{-1}{2L}\textstyle\sum_l
+            (1 + \log\sigma_l^2 - \mu_l^2 - \sigma_l^2)
+
+  (batch means, so recon + 0.5 KL); sampled with :math:`z \sim N(0, I)` clipped to [-0.5, 0.5];
+- a perturbation actor :math:`\xi_\phi(s, a) = \mathrm{clip}(a + \Phi \tanh(f_\phi(s, a)), -1, 1)`,
+  :math:`\Phi = 0.05` (400-300), trained by DPG: :math:`-Q_1(s, \xi_\phi(s, G_\omega(s, z)))`;
+- twin critics :math:`Q_1, Q_2` (400-300) with targets :math:`\bar Q_i`, :math:`\bar\xi`, loss
+  :math:`\sum_i (Q_i(s,a) - y)^2` (batch means) with
+
+  .. math:: y = r + \gamma (1 - d) V(s'), \qquad
+            V(s') = \max_{j \le 10}\ \lambda \min_i \bar Q_i(s', a_j) + (1 - \lambda) \max_i \bar Q_i(s', a_j),
+
+  :math:`a_j = \bar\xi(s', G_\omega(s', z_j))`, :math:`\lambda = 0.75` (soft clipped double Q).
+
+Acting: n actions per state from the VAE, perturbed, the argmax of :math:`Q_1`. RFQI
+(:mod:`algorithms.rfqi`) replaces :math:`V(s')` in the target by its total-variation robust dual.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from algorithms.common import Batch, EnsembleLinear, frozen_copy, polyak_update
+
+LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # the public code's clamp of the encoder's log std
+LATENT_CLIP = 0.5  # z ~ N(0, I) clipped to [-0.5, 0.5] when sampling from the prior
+TARGET_CHUNK = 1000  # rows per pass in the target's B x n candidate actions
+
+
+@dataclass(frozen=True)
+class FQIConfig:
+    actor_hidden: tuple[int, ...] = (400, 300)
+    critic_hidden: tuple[int, ...] = (400, 300)
+    vae_hidden: tuple[int, ...] = (750, 750)
+    latent_dim: int | None = None  # None: 2 * dim(A)
+    phi: float = 0.05  # perturbation scale Phi (actions are normalized, max_action = 1)
+    lmbda: float = 0.75  # lambda of the soft clipped double Q
+    n_target_actions: int = 10  # VAE actions per next state in V(s')
+    n_act_samples: int = 100  # VAE actions per state when acting (the public code's select_action)
+    actor_lr: float = 6e-4
+    critic_lr: float = 1e-3
+    vae_lr: float = 1e-3  # the public code's Adam default
+    adam_eps: float = 1e-6  # actor and critic optimizers (the VAE keeps Adam's 1e-8)
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 1000
+
+    def __post_init__(self) -> None:
+        for name in ("actor_hidden", "critic_hidden", "vae_hidden"):
+            widths = tuple(int(w) for w in getattr(self, name))  # lists from JSON become tuples
+            object.__setattr__(self, name, widths)
+            if not widths or min(widths) < 1:
+                raise ValueError(f"{name} must be a non-empty sequence of widths >= 1, got {widths}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not 0.0 <= self.lmbda <= 1.0:
+            raise ValueError(f"lmbda must be in [0, 1], got {self.lmbda}")
+        if not 0.0 <= self.phi <= 2.0:
+            raise ValueError(f"phi must be in [0, 2], got {self.phi}")
+        for name in ("n_target_actions", "n_act_samples", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.latent_dim is not None and self.latent_dim < 1:
+            raise ValueError(f"latent_dim must be >= 1 or None, got {self.latent_dim}")
+        for name in ("actor_lr", "critic_lr", "vae_lr", "adam_eps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+def mlp_widths(in_dim: int, out_dim: int, widths: tuple[int, ...]) -> nn.Sequential:
+    """``[in] + widths + [out]`` with ReLU between layers (the public code's 400-300 and 750-750).
+
+    The ReLUs act in place (a Linear's backward does not need its output): fewer large allocations.
+    """
+    dims = [in_dim, *widths]
+    layers: list[nn.Module] = []
+    for d_in, d_out in zip(dims[:-1], dims[1:]):
+        layers += [nn.Linear(d_in, d_out), nn.ReLU(inplace=True)]
+    layers.append(nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*layers)
+
+
+class BehaviorVAE(nn.Module):
+    """BCQ's conditional VAE of the behavior policy: q(z|s,a) and a decoder (s, z) -> a in [-1, 1]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, latent_dim: int, widths: tuple[int, ...]) -> None:
+        super().__init__()
+        self.encoder = mlp_widths(obs_dim + act_dim, 2 * latent_dim, widths)  # -> (mu, log sigma)
+        self.decoder = mlp_widths(obs_dim + latent_dim, act_dim, widths)
+        self.latent_dim = latent_dim
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.decoder(torch.cat([obs, z], -1)))
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """a = G(s, z), z ~ N(0, I) clipped to [-0.5, 0.5]; one action per row of ``obs [..., S]``."""
+        z = torch.randn((*obs.shape[:-1], self.latent_dim), generator=generator, dtype=obs.dtype, device=obs.device)
+        return self.decode(obs, z.clamp(-LATENT_CLIP, LATENT_CLIP))
+
+    def loss(self, obs: torch.Tensor, act: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """recon + 0.5 KL, each a mean over batch and dimensions (the public code's scaling)."""
+        mu, log_std = self.encoder(torch.cat([obs, act], -1)).chunk(2, dim=-1)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        std = log_std.exp()
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        recon = self.decode(obs, mu + std * eps)
+        recon_loss = F.mse_loss(recon, act)
+        kl = -0.5 * (1.0 + 2.0 * log_std - mu.pow(2) - std.pow(2)).mean()
+        return recon_loss + 0.5 * kl
+
+
+class PerturbationActor(nn.Module):
+    """xi(s, a) = clip(a + phi tanh(f(s, a)), -1, 1): a small correction of a VAE action."""
+
+    def __init__(self, obs_dim: int, act_dim: int, widths: tuple[int, ...], phi: float) -> None:
+        super().__init__()
+        self.net = mlp_widths(obs_dim + act_dim, act_dim, widths)
+        self.phi = phi
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return (act + self.phi * torch.tanh(self.net(torch.cat([obs, act], -1)))).clamp(-1.0, 1.0)
+
+
+class TwinCritic(nn.Module):
+    """Q_1, Q_2 as one vectorized ensemble of two MLPs (weights ``[2, in, out]``), any widths."""
+
+    def __init__(self, obs_dim: int, act_dim: int, widths: tuple[int, ...]) -> None:
+        super().__init__()
+        dims = [obs_dim + act_dim, *widths, 1]
+        self.layers = nn.ModuleList(EnsembleLinear(a, b, 2) for a, b in zip(dims[:-1], dims[1:]))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs, act], -1).unsqueeze(0).expand(2, -1, -1)  # [2, B, S+A]
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = F.relu(x, inplace=True)
+        return x  # [2, B, 1]
+
+    def q1(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Q_1 alone ``[B, 1]`` (the actor's loss and action selection use only Q_1)."""
+        x = torch.cat([obs, act], -1)
+        for i, layer in enumerate(self.layers):
+            x = torch.addmm(layer.bias[0], x, layer.weight[0])
+            if i < len(self.layers) - 1:
+                x = F.relu(x, inplace=True)
+        return x
+
+
+def soft_clipped_q(q: torch.Tensor, lmbda: float) -> torch.Tensor:
+    """lambda min_i Q_i + (1 - lambda) max_i Q_i over the critic axis: ``[2, N, 1] -> [N, 1]``."""
+    return lmbda * q.min(0).values + (1.0 - lmbda) * q.max(0).values
+
+
+def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """sum_i mean (Q_i(s, a) - y)^2; q ``[2, B, 1]``, target ``[B, 1]``."""
+    return (q - target.detach().unsqueeze(0)).pow(2).mean(dim=(1, 2)).sum()
+
+
+def actor_loss(q1_perturbed: torch.Tensor) -> torch.Tensor:
+    """DPG through the perturbation: -mean Q_1(s, xi(s, G(s, z)))."""
+    return -q1_perturbed.mean()
+
+
+class FQI:
+    """BCQ-style fitted Q iteration; the learner composes the losses above (one step of each per update)."""
+
+    name = "fqi"
+
+    def __init__(self, obs_dim: int, act_dim: int, config: FQIConfig, seed: int = 0) -> None:
+        self.config, self.obs_dim, self.act_dim, self.seed = config, obs_dim, act_dim, seed
+        self.generator = torch.Generator().manual_seed(seed)
+        c = config
+        latent = 2 * act_dim if c.latent_dim is None else c.latent_dim
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.vae = BehaviorVAE(obs_dim, act_dim, latent, c.vae_hidden)
+            self.actor = PerturbationActor(obs_dim, act_dim, c.actor_hidden, c.phi)
+            self.critic = TwinCritic(obs_dim, act_dim, c.critic_hidden)
+            self._build_extra()
+        self.actor_target = frozen_copy(self.actor)
+        self.critic_target = frozen_copy(self.critic)
+        self.vae_opt = torch.optim.Adam(self.vae.parameters(), lr=c.vae_lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, eps=c.adam_eps)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr, eps=c.adam_eps)
+        self.step = 0
+
+    def _build_extra(self) -> None:
+        """Hook for subclasses to build more networks under the same seeded init."""
+
+    @torch.no_grad()
+    def next_state_value(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """V(s') = max over n VAE actions (perturbed by the target actor) of the soft-clipped twin Qbar: ``[B, 1]``.
+
+        The B * n candidate rows go through the networks in chunks of TARGET_CHUNK rows, so that the
+        750-wide activations stay in cache (row by row the same computation; the latents are drawn first).
+        """
+        n = self.config.n_target_actions
+        obs = torch.repeat_interleave(next_obs, n, dim=0)  # [B * n, S], the n copies of a row adjacent
+        z = torch.randn((obs.shape[0], self.vae.latent_dim), generator=self.generator, dtype=obs.dtype, device=obs.device)
+        z.clamp_(-LATENT_CLIP, LATENT_CLIP)
+        q = obs.new_empty(obs.shape[0], 1)
+        for i in range(0, obs.shape[0], TARGET_CHUNK):
+            o = obs[i : i + TARGET_CHUNK]
+            act = self.actor_target(o, self.vae.decode(o, z[i : i + TARGET_CHUNK]))
+            q[i : i + TARGET_CHUNK] = soft_clipped_q(self.critic_target(o, act), self.config.lmbda)
+        return q.reshape(next_obs.shape[0], n).max(-1, keepdim=True).values
+
+    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """y = r + gamma (1 - terminated) V(s')."""
+        v_next = self.next_state_value(batch.next_observations)
+        target = batch.rewards + self.config.gamma * (1.0 - batch.terminals) * v_next
+        return target, {"train/nominal_value": v_next.mean().item()}
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One step of the VAE, the critics and the actor, then the target networks (the public code's order)."""
+        c = self.config
+        loss_vae = self.vae.loss(batch.observations, batch.actions, self.generator)
+        self.vae_opt.zero_grad(set_to_none=True)
+        loss_vae.backward()
+        self.vae_opt.step()
+
+        target, metrics = self.q_target(batch)
+        q = self.critic(batch.observations, batch.actions)
+        loss_q = critic_loss(q, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_opt.step()
+
+        with torch.no_grad():
+            sampled = self.vae.sample(batch.observations, self.generator)
+        loss_pi = actor_loss(self.critic.q1(batch.observations, self.actor(batch.observations, sampled)))
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss_pi.backward()  # also fills the critic's grads; its next zero_grad clears them
+        self.actor_opt.step()
+
+        polyak_update(self.critic_target, self.critic, c.tau)
+        polyak_update(self.actor_target, self.actor, c.tau)
+        self.step += 1
+        metrics.update(
+            {
+                "train/vae_loss": loss_vae.item(),
+                "train/critic_loss": loss_q.item(),
+                "train/actor_loss": loss_pi.item(),
+                "train/q_target_mean": target.mean().item(),
+                "train/q_mean": q.mean().item(),
+            }
+        )
+        return metrics
+
+    @torch.inference_mode()
+    def act(self, observations: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Normalized actions in [-1, 1] for observations ``[N, S]``: the argmax of Q_1 over n perturbed VAE actions.
+
+        BCQ's policy samples its candidates. ``deterministic=True`` draws them from latents fixed by the
+        seed (the same n latents for every state), so the action is a function of the state alone;
+        ``deterministic=False`` draws fresh latents from ``self.generator``.
+        """
+        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+        if obs.dim() == 1:
+            return self.act(obs[None].numpy(), deterministic)[0]
+        n_obs, n = obs.shape[0], self.config.n_act_samples
+        latent = self.vae.latent_dim
+        if deterministic:
+            z = torch.randn((1, n, latent), generator=torch.Generator().manual_seed(self.seed)).expand(n_obs, -1, -1)
+        else:
+            z = torch.randn((n_obs, n, latent), generator=self.generator)
+        obs_rep = obs.unsqueeze(1).expand(-1, n, -1).reshape(n_obs * n, -1)  # [N * n, S]
+        act = self.actor(obs_rep, self.vae.decode(obs_rep, z.reshape(n_obs * n, latent).clamp(-LATENT_CLIP, LATENT_CLIP)))
+        best = self.critic.q1(obs_rep, act).reshape(n_obs, n).argmax(-1)  # [N]
+        return act.reshape(n_obs, n, -1)[torch.arange(n_obs), best].numpy()
+
+    def _modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
+        return {
+            "vae": self.vae,
+            "actor": self.actor,
+            "critic": self.critic,
+            "actor_target": self.actor_target,
+            "critic_target": self.critic_target,
+            "vae_opt": self.vae_opt,
+            "actor_opt": self.actor_opt,
+            "critic_opt": self.critic_opt,
+        }
+
+    def state_dict(self) -> dict:
+        state = {k: m.state_dict() for k, m in self._modules().items()}
+        state["step"] = self.step
+        state["seed"] = self.seed  # fixes the latents of deterministic actions
+        state["generator"] = self.generator.get_state()
+        state["config"] = asdict(self.config)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        state = copy.deepcopy(state)  # optimizers keep the loaded tensors: never alias the caller's
+        for k, m in self._modules().items():
+            m.load_state_dict(state[k])
+        self.step = int(state["step"])
+        self.seed = int(state["seed"])
+        self.generator.set_state(state["generator"])
