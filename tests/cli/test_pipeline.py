@@ -208,3 +208,27 @@ def test_envs_and_algos_listings():
     assert r.exit_code == 0 and "pendulum" in r.output and "length" in r.output and "nominal 10" in r.output
     r = invoke("algos")
     assert r.exit_code == 0 and "drsac" in r.output and "delta=0.5" in r.output
+
+
+def test_sweep_infers_the_env_from_a_parameter_only_one_env_has(tmp_path):
+    r = runner.invoke(app, ["sweep", "--param", "back_damping", "--results-dir", str(tmp_path)])
+    assert r.exit_code == 2 and "no trained runs for halfcheetah" in r.stderr
+    r = runner.invoke(app, ["sweep", "--param", "engine_power", "--results-dir", str(tmp_path)])
+    assert r.exit_code == 2 and "no trained runs for lunarlander" in r.stderr
+    r = runner.invoke(app, ["sweep", "--param", "obs_noise", "--results-dir", str(tmp_path)])
+    assert r.exit_code == 2 and "choose one with --env" in r.stderr and "reacher" in r.stderr
+
+
+def test_every_figure_param_of_every_env_has_default_levels():
+    import envs
+    from robustbench_rl.presets import PRESETS
+
+    for preset in PRESETS.values():
+        for key, p in preset.items():
+            spec = envs.get_spec(key)
+            assert p.figure_params, key
+            for param in p.figure_params:
+                levels = p.sweep_levels[param]
+                assert len(levels) >= 5, (key, param)
+                for level in levels:
+                    spec.validate(envs.Perturbation.single(param, level))
