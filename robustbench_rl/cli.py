@@ -165,12 +165,13 @@ def gen_data(
     samples: Optional[int] = typer.Option(None, help="Transitions to collect."),
     epsilon: Optional[float] = typer.Option(None, help="Probability of a uniformly random action."),
     seed: int = typer.Option(0, help="Seed."),
+    force: bool = typer.Option(False, help="Regenerate a dataset that already exists."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     progress: bool = PROGRESS,
 ):
     """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
-    from robustbench_rl.datasets import BEHAVIORS, generate_dataset
+    from robustbench_rl.datasets import BEHAVIORS, generate_dataset, load_dataset
 
     env = _env(env)
     p = _preset(preset, env)
@@ -182,8 +183,13 @@ def gen_data(
     eps = p.epsilon if epsilon is None else epsilon
     if not (0.0 <= eps <= 1.0):
         fail(f"--epsilon must be in [0, 1], got {eps}")
-    path = generate_dataset(data_dir, env, behavior, behavior_steps or p.behavior_steps, samples or p.samples, eps,
-                            seed, progress=progress)
+    steps, n = behavior_steps or p.behavior_steps, samples or p.samples
+    existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed))
+    if existing.is_dir() and not force:
+        load_dataset(existing)  # verified, or a one-line error naming the bad file
+        typer.echo(f"skip (exists, verified): {existing}  (--force regenerates it)")
+        return
+    path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress)
     typer.echo(f"dataset: {path}")
 
 
@@ -401,8 +407,8 @@ def reproduce(
     if (store.dataset_dir(data_dir, env, name) / "manifest.json").is_file():
         typer.echo(f"skip (exists): dataset {name}")
     else:
-        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, seed=0, preset=preset,
-                 data_dir=data_dir, progress=progress)
+        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, seed=0, force=False,
+                 preset=preset, data_dir=data_dir, progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False, eval_episodes=None,

@@ -128,6 +128,12 @@ def test_ablation_options_get_their_own_run_and_label(workdir, tmp_path):
     assert runs["return_mean"].notna().all()  # every run evaluated on the nominal env after training
 
 
+def test_existing_dataset_is_verified_and_skipped(workdir):
+    r = invoke("gen-data", "pendulum", "--behavior-steps", 300, "--samples", 1200, "--data-dir",
+               workdir / "datasets", "--preset", "quick", "--no-progress")
+    assert r.exit_code == 0 and "skip (exists, verified)" in r.output
+
+
 def test_complete_run_is_skipped_on_rerun(workdir):
     r = invoke("train", "sac", "--steps", 60, "--data-dir", workdir / "datasets", "--results-dir",
                workdir / "results", "--preset", "quick", "--no-progress")
