@@ -320,14 +320,18 @@ def sweep(
     levels: Optional[str] = typer.Option(None, help="Levels, e.g. 1.0,1.2,1.4 (default: the preset's grid)."),
     episodes: Optional[int] = typer.Option(None, help="Episodes per level (default: the preset's)."),
     algos: Optional[str] = typer.Option(None, help="Only these algorithms, e.g. sac,drsac."),
+    executor: str = typer.Option("local", help="local (a process pool) | ray (--address, or a local Ray instance)."),
+    workers: Optional[int] = typer.Option(None, help="Local worker processes (default: the machine's cores)."),
+    address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
     progress: bool = PROGRESS,
 ):
-    """Evaluate every trained run of the env at each level of one perturbation."""
-    from robustbench_rl.evaluation import sweep_runs
-    from robustbench_rl.training import Policy
+    """Evaluate every trained run of the env at each level of one perturbation (finished jobs are kept
+    and skipped on a rerun)."""
+    from robustbench_rl.evaluation import EvalJob, sweep_runs
+    from robustbench_rl.executors import EXECUTORS
 
     env = _env(env) if env is not None else _infer_env(param)
     spec = envs.get_spec(env)
@@ -346,6 +350,13 @@ def sweep(
         except ValueError as e:
             fail(f"bad level {lv:g} for {param}: {e}")
     _positive(episodes, "--episodes")
+    _positive(workers, "--workers")
+    executor = _choice(executor, EXECUTORS, "executor")
+    if executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
     wanted = None
     if algos is not None:
         wanted = [a.strip() for a in algos.split(",") if a.strip()]
@@ -358,8 +369,12 @@ def sweep(
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
              f"{' for ' + algos if algos else ''}; run: robustbench train sac --env {env}")
-    runs = [(label, int(c["seed"]), Policy(r)) for (r, c), label in zip(configs, run_labels([c for _, c in configs]))]
-    summary, ep_path = sweep_runs(runs, env, param, level_list, episodes or p.episodes, results_dir, progress)
+    n_episodes = episodes or p.episodes
+    jobs = []
+    for (r, c), label in zip(configs, run_labels([c for _, c in configs])):
+        sha = store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")
+        jobs += [EvalJob(str(r), label, int(c["seed"]), env, param, float(lv), n_episodes, sha) for lv in level_list]
+    summary, ep_path = sweep_runs(jobs, results_dir, executor, workers, address, progress)
     typer.echo(f"sweep: {summary}")
     typer.echo(f"episodes: {ep_path}")
 
@@ -421,8 +436,8 @@ def reproduce(
             if len(done.groupby(["algo", "seed"])) >= len(runs) and set(done["level"]) >= set(p.sweep_levels[param]):
                 typer.echo(f"skip (exists): sweep {env} {param}")
                 continue
-        sweep(param=param, env=env, levels=None, episodes=None, algos=None, preset=preset, data_dir=data_dir,
-              results_dir=results_dir, progress=progress)
+        sweep(param=param, env=env, levels=None, episodes=None, algos=None, executor="local", workers=None,
+              address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
     report(results_dir=results_dir, data_dir=data_dir, preset=preset)
 
 
@@ -452,3 +467,7 @@ def list_algos():
 
 def main() -> None:
     app()
+
+
+if __name__ == "__main__":
+    main()

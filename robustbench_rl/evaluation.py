@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,31 +60,85 @@ def level_label(spec: envs.EnvSpec, param: str) -> tuple[str, bool]:
     return f"{param}", False
 
 
+@dataclass(frozen=True)
+class EvalJob:
+    """One evaluation: a trained run at one level of one perturbation. ``key`` is stable across reruns."""
+
+    run_path: str
+    label: str
+    seed: int
+    env: str
+    param: str
+    level: float
+    episodes: int
+    checkpoint_sha256: str
+
+    @property
+    def key(self) -> str:
+        return f"{Path(self.run_path).name}__{self.param}={store.fmt_number(self.level)}__ep{self.episodes}"
+
+
+def run_eval_job(job: EvalJob) -> dict:
+    """Evaluate one job; the result holds the summary row and the per-episode returns."""
+    from robustbench_rl.training import Policy
+
+    returns = evaluate(Policy(Path(job.run_path)), job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
+    return {"checkpoint_sha256": job.checkpoint_sha256, "returns": [float(r) for r in returns]}
+
+
+def job_path(results_dir: Path, job: EvalJob) -> Path:
+    return Path(results_dir) / "sweeps" / job.env / ".jobs" / job.param / f"{job.key}.json"
+
+
+def load_job_result(path: Path, job: EvalJob) -> dict | None:
+    """A finished job's result, or None when absent, unreadable or made by another checkpoint."""
+    try:
+        result = store.read_json(path)
+    except store.StoreError:
+        return None
+    if result.get("checkpoint_sha256") != job.checkpoint_sha256 or len(result.get("returns", [])) != job.episodes:
+        return None
+    return result
+
+
 def sweep_runs(
-    runs: Sequence[tuple[str, int, Callable]],
-    env_key: str,
-    param: str,
-    levels: Sequence[float],
-    episodes: int,
+    jobs: Sequence[EvalJob],
     results_dir: Path,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
     progress: bool = True,
 ) -> tuple[Path, Path]:
-    """Evaluate every (algo label, seed, policy) at each level; write the tidy CSV and episode file."""
-    rows, episode_rows = [], []
-    bar = Progress(len(runs) * len(levels), f"sweep {env_key} {param}", enabled=progress, unit="evals")
-    done = 0
-    for level in levels:
-        perturbation = envs.Perturbation.single(param, float(level))
-        for label, seed, policy in runs:
-            returns = evaluate(policy, env_key, perturbation, episodes)
-            rows.append({"env": env_key, "algo": label, "seed": seed, "param": param, "level": float(level),
-                         "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                         "episodes": episodes})
-            episode_rows += [{"env": env_key, "algo": label, "seed": seed, "param": param, "level": float(level),
-                              "episode": i, "return": float(r)} for i, r in enumerate(returns)]
-            done += 1
-            bar.update(done, {"return": float(returns.mean())})
+    """Run every evaluation job not already done, then write the tidy CSV and the episode file.
+
+    Each finished job is saved on its own (atomically) before the next is collected, so a killed
+    sweep, rerun, redoes only the jobs that had not finished and gives the same rows.
+    """
+    from robustbench_rl.executors import execute
+
+    results: dict[str, dict] = {}
+    todo = []
+    for job in jobs:
+        done = load_job_result(job_path(results_dir, job), job)
+        if done is None:
+            todo.append(job)
+        else:
+            results[job.key] = done
+    env_key, param = jobs[0].env, jobs[0].param
+    bar = Progress(len(jobs), f"sweep {env_key} {param}", enabled=progress, unit="evals")
+    bar.update(len(results), force=True)
+    for job, result in execute(run_eval_job, todo, executor, workers, address):
+        store.atomic_write_json(job_path(results_dir, job), result)
+        results[job.key] = result
+        bar.update(len(results), {"return": float(np.mean(result["returns"]))})
     bar.close()
+    rows, episode_rows = [], []
+    for job in sorted(jobs, key=lambda j: (j.level, j.label, j.seed)):
+        returns = np.asarray(results[job.key]["returns"])
+        base = {"env": job.env, "algo": job.label, "seed": job.seed, "param": job.param, "level": float(job.level)}
+        rows.append({**base, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+                     "episodes": job.episodes})
+        episode_rows += [{**base, "episode": i, "return": float(r)} for i, r in enumerate(returns)]
     summary, episodes_path = store.sweep_paths(results_dir, env_key, param)
     store.atomic_write_text(summary, _csv(rows, SWEEP_COLUMNS))
     store.atomic_write_text(episodes_path, _csv(episode_rows, ("env", "algo", "seed", "param", "level", "episode", "return")))

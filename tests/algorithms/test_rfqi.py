@@ -22,10 +22,10 @@ def tiny_rfqi(**kw) -> RFQIConfig:
     return RFQIConfig(**{**TINY, "dual_hidden": 16, "dual_steps": 10, **kw})
 
 
-def random_batch(gen: torch.Generator, b: int = 64, obs_dim: int = 3, act_dim: int = 1, p_terminal: float = 0.3) -> Batch:
+def random_batch(gen: torch.Generator, b: int = 64, obs_dim: int = 3, p_terminal: float = 0.3) -> Batch:
     return Batch(
         torch.randn(b, obs_dim, generator=gen),
-        torch.rand(b, act_dim, generator=gen) * 2 - 1,
+        torch.rand(b, 1, generator=gen) * 2 - 1,
         torch.randn(b, 1, generator=gen),
         torch.randn(b, obs_dim, generator=gen),
         (torch.rand(b, 1, generator=gen) < p_terminal).float(),
@@ -67,6 +67,9 @@ def test_exact_value_is_the_max_over_eta(rho: float, m: int) -> None:
         grid = dense_grid_max(v, rho, 0.0, eta_max)
         assert np.all(clipped >= grid - 1e-12) and np.all(clipped <= grid + eta_max / 20000)
         assert np.all(clipped <= exact + 1e-12)
+    # all values negative: on eta >= 0 the optimum is eta = 0 and the value is the nominal mean
+    negative = torch.as_tensor(-np.abs(v) - 0.1)
+    torch.testing.assert_close(tv_robust_value_exact(negative, rho, eta_min=0.0), negative.mean(-1))
 
 
 def tv_primal_lp(v: np.ndarray, rho: float) -> float:
@@ -137,9 +140,9 @@ def test_hand_written_eta_fit_equals_autograd_adam() -> None:
         opt.step()
     fast.fit(sa, v, rho, steps, lr, eps)
     assert int(fast.adam_step) == steps
-    torch.testing.assert_close(fast(sa), ref(sa).detach(), rtol=0, atol=1e-5)
+    torch.testing.assert_close(fast(sa), ref(sa).detach(), rtol=0, atol=1e-6)  # bitwise equal on this CPU
     for layer, new in zip(ref[::2], fast.as_module()[::2]):
-        torch.testing.assert_close(new.weight, layer.weight.detach(), rtol=0, atol=1e-5)
+        torch.testing.assert_close(new.weight, layer.weight.detach(), rtol=0, atol=1e-6)
     # warm: two fits of n steps are one fit of 2n steps (moments and bias correction carry over)
     a, b = EtaNetwork(4, 8), EtaNetwork(4, 8)
     b.load_state_dict(a.state_dict())
