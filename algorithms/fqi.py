@@ -212,7 +212,7 @@ class FQI:
         """
         n = self.config.n_target_actions
         obs = torch.repeat_interleave(next_obs, n, dim=0)  # [B * n, S], the n copies of a row adjacent
-        z = torch.randn((obs.shape[0], self.vae.latent_dim), generator=self.generator, dtype=obs.dtype, device=obs.device)
+        z = torch.randn((obs.shape[0], self.vae.latent_dim), generator=self.generator, dtype=obs.dtype)
         z.clamp_(-LATENT_CLIP, LATENT_CLIP)
         q = obs.new_empty(obs.shape[0], 1)
         for i in range(0, obs.shape[0], TARGET_CHUNK):
@@ -281,7 +281,8 @@ class FQI:
         else:
             z = torch.randn((n_obs, n, latent), generator=self.generator)
         obs_rep = obs.unsqueeze(1).expand(-1, n, -1).reshape(n_obs * n, -1)  # [N * n, S]
-        act = self.actor(obs_rep, self.vae.decode(obs_rep, z.reshape(n_obs * n, latent).clamp(-LATENT_CLIP, LATENT_CLIP)))
+        z = z.reshape(n_obs * n, latent).clamp(-LATENT_CLIP, LATENT_CLIP)
+        act = self.actor(obs_rep, self.vae.decode(obs_rep, z))
         best = self.critic.q1(obs_rep, act).reshape(n_obs, n).argmax(-1)  # [N]
         return act.reshape(n_obs, n, -1)[torch.arange(n_obs), best].numpy()
 

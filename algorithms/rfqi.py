@@ -1,7 +1,7 @@
 r"""RFQI: robust fitted Q iteration with a total-variation uncertainty set (Panaganti et al. 2022).
 
 For a TV ball of radius :math:`\rho` around the nominal next-state distribution :math:`p^0`, and
-values with :math:`\inf_s V(s) = 0`, the worst-case expectation has the dual (their Prop. 1)
+values with :math:`\inf_s V(s) = 0`, the worst-case expectation has the dual used by RFQI
 
 .. math::
     \inf_{TV(p, p^0) \le \rho} E_p[V] = \sup_{\eta \in \mathbb R}\ E_{p^0}\big[-(\eta - V(s'))_+\big] + (1 - \rho)\,\eta ,
@@ -16,12 +16,14 @@ Adam steps on the batch mean of :func:`tv_dual_objective`, with :math:`V(s')` th
     \eta(s,a) \in [0, 1 / (\rho (1 - \gamma))] \ \text{(clipped)} .
 
 Unlike the public code, eta has shape ``[B, 1]`` like V (the public ``[B]`` broadcasts to ``[B, B]`` and
-fits every pair of rows) and the robust target is masked on terminal transitions.
+fits every pair of rows) and the robust target is masked on terminal transitions. The clip at 0 keeps the
+paper's behaviour where V(s') < 0 (negative rewards, e.g. Pendulum): the per-(s, a) optimum is then eta = 0,
+where the bracket is V(s') itself, the nominal value (the dual assumes a state of value 0 below all others).
 
-Speed: the 1000 dual steps are overhead-bound at these sizes, so :class:`EtaNetwork` does them with a
-hand-written forward/backward of the two-hidden-layer MLP into preallocated buffers and Adam's update
-on one flat parameter vector: the same operations, in the same order, as autograd + ``torch.optim.Adam``
-(the tests check the two agree), in about a quarter of the time.
+Speed: 1000 dual steps on a 64-64 MLP are bound by per-op overhead and small matmuls, so :class:`EtaNetwork` does
+them with a hand-written forward/backward into preallocated buffers and Adam's update on one flat
+parameter vector: the same floating-point operations as autograd + ``torch.optim.Adam`` (the tests check
+that the two agree), about 3x faster. V(s') is computed once per update, outside the dual loop.
 """
 
 from __future__ import annotations
@@ -57,8 +59,9 @@ def tv_robust_value_exact(
 
         F(eta*) = (1/m) sum_{j <= k} v_(j) + (1 - rho - k/m) v_(k),
 
-    the mean of the lowest (1 - rho) of the probability mass: the worst case moves mass rho from the
-    highest values to a value of 0 (the paper's inf V = 0). On a bounded interval the maximum of the
+    the integral of V over the lowest (1 - rho) of the probability mass: the worst case moves mass rho
+    from the highest values to a state of value 0 (the paper's inf V = 0; the tests check it against
+    that primal, solved as an LP). On a bounded interval the maximum of the
     concave F is at eta* clipped to it (RFQI's interval is [0, 1 / (rho (1 - gamma))]; None: unbounded).
     """
     if not 0.0 < rho <= 1.0:
@@ -152,7 +155,9 @@ class EtaNetwork(nn.Module):
         eps: float,
         betas: tuple[float, float] = (0.9, 0.999),
     ) -> None:
-        """``steps`` Adam steps maximizing ``mean_b tv_dual_objective(v_next_b, eta(sa_b), rho)``; sa ``[B, S+A]``, v_next ``[B, 1]``.
+        """``steps`` Adam steps maximizing ``mean_b tv_dual_objective(v_next_b, eta(sa_b), rho)``.
+
+        sa ``[B, S+A]``, v_next ``[B, 1]`` (computed once by the caller).
 
         The loss -mean(objective) has d loss / d eta_b = (1[eta_b >= v_b] - (1 - rho)) / B (the
         subgradient autograd takes for ``clamp(min=0)``); the rest is the chain rule through the two
@@ -231,7 +236,7 @@ class RFQI(FQI):
         self.eta_net = EtaNetwork(self.obs_dim + self.act_dim, self.config.dual_hidden)
 
     def fit_eta(self, observations: torch.Tensor, actions: torch.Tensor, v_next: torch.Tensor) -> torch.Tensor:
-        """Fit eta(s, a) to the batch (fresh or warm) and return it clipped to [0, eta_max]: ``[B, 1]``."""
+        """Fit eta(s, a) to the batch (fresh or warm) and return it, not yet clipped: ``[B, 1]``."""
         c = self.config
         if c.reset_dual:
             self.eta_net.reset(self.generator)

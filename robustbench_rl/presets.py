@@ -123,7 +123,7 @@ def _quick(p: EnvPreset) -> EnvPreset:
         samples=min(p.samples, 20_000),
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
-        train_steps=_m(default=2_000, drsac=1_500, fqi=500, rfqi=300, cql=500, **{"drsac-accurate": 500}),
+        train_steps=_m(default=2_000, drsac=1_000, fqi=500, rfqi=300, cql=500, **{"drsac-accurate": 500}),
         episodes=10,
         algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),
         sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),
