@@ -18,11 +18,15 @@ import numpy as np
 from algorithms.common import Batch
 
 
-def _d3rlpy():
-    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
-        import d3rlpy  # noqa: F401  (its import prints the old-gym banner)
-    import d3rlpy
+def import_d3rlpy():
+    """d3rlpy, imported with its old-gym banner silenced and its info logs off."""
+    import logging
 
+    import structlog
+
+    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+        import d3rlpy
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
     return d3rlpy
 
 
@@ -45,7 +49,7 @@ class CQLConfig:
     batch_size: int = 256
 
     def d3rlpy_config(self):
-        d3rlpy = _d3rlpy()
+        d3rlpy = import_d3rlpy()
         enc = d3rlpy.models.VectorEncoderFactory(hidden_units=[self.hidden] * self.hidden_layers)
         return d3rlpy.algos.CQLConfig(
             actor_learning_rate=self.actor_lr, critic_learning_rate=self.critic_lr,
@@ -70,7 +74,7 @@ class DDPGConfig:
     batch_size: int = 256
 
     def d3rlpy_config(self):
-        d3rlpy = _d3rlpy()
+        d3rlpy = import_d3rlpy()
         enc = d3rlpy.models.VectorEncoderFactory(hidden_units=[self.hidden] * self.hidden_layers)
         return d3rlpy.algos.DDPGConfig(
             actor_learning_rate=self.actor_lr, critic_learning_rate=self.critic_lr, n_critics=self.n_critics,
@@ -85,7 +89,7 @@ class D3RLPyAlgorithm:
     name = "d3rlpy"
 
     def __init__(self, obs_dim: int, act_dim: int, config, seed: int = 0) -> None:
-        d3rlpy = _d3rlpy()
+        d3rlpy = import_d3rlpy()
         self.config, self.obs_dim, self.act_dim, self.seed = config, obs_dim, act_dim, seed
         d3rlpy.seed(seed)
         self.algo = config.d3rlpy_config().create(device="cpu:0")
@@ -93,7 +97,7 @@ class D3RLPyAlgorithm:
         self.step = 0
 
     def update(self, batch: Batch) -> dict[str, float]:
-        d3rlpy = _d3rlpy()
+        d3rlpy = import_d3rlpy()
         f = lambda x: np.ascontiguousarray(x.numpy(), dtype=np.float32)  # noqa: E731
         n = batch.rewards.shape[0]
         mini = d3rlpy.dataset.TransitionMiniBatch(

@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs
+from algorithms.d3rlpy_algos import import_d3rlpy
 from robustbench_rl import store
 from robustbench_rl.progress import Progress
 
@@ -43,20 +44,6 @@ class Dataset:
 
     def __len__(self) -> int:
         return len(self.rewards)
-
-
-def import_d3rlpy():
-    """d3rlpy, imported with its old-gym banner silenced and its info logs off."""
-    import contextlib
-    import io
-    import logging
-
-    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
-        import d3rlpy
-    import structlog
-
-    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
-    return d3rlpy
 
 
 def library_versions() -> dict[str, str]:
