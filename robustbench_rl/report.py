@@ -90,7 +90,12 @@ def training_times(results_dir: Path) -> pd.DataFrame:
     columns = ["env", "algo", "label", "delta", "options", "seed", "preset", "gradient_steps", "minutes",
                "steps_per_s", "dual_steps", "return_mean", "return_std"]
     df = pd.DataFrame(rows, columns=[c for c in columns if c != "label"])
-    df.insert(2, "label", run_labels(configs) if configs else [])
+    labels = [""] * len(configs)
+    for env in {c["env"] for c in configs}:  # an algorithm's delta shows only where one env has several
+        idx = [i for i, c in enumerate(configs) if c["env"] == env]
+        for i, label in zip(idx, run_labels([configs[i] for i in idx])):
+            labels[i] = label
+    df.insert(2, "label", labels)
     return df
 
 
