@@ -30,6 +30,15 @@ def import_d3rlpy():
     return d3rlpy
 
 
+def _shared_kwargs(cfg) -> dict:
+    """The arguments every d3rlpy actor-critic config takes, from the project's config fields."""
+    d3rlpy = import_d3rlpy()
+    enc = d3rlpy.models.VectorEncoderFactory(hidden_units=[cfg.hidden] * cfg.hidden_layers)
+    return dict(actor_learning_rate=cfg.actor_lr, critic_learning_rate=cfg.critic_lr, n_critics=cfg.n_critics,
+                gamma=cfg.gamma, tau=cfg.tau, batch_size=cfg.batch_size,
+                actor_encoder_factory=enc, critic_encoder_factory=enc)
+
+
 @dataclass(frozen=True)
 class CQLConfig:
     """d3rlpy's CQL (Kumar et al. 2020) with SAC's sizes: conservative weight on logsumexp Q - Q(data)."""
@@ -49,14 +58,10 @@ class CQLConfig:
     batch_size: int = 256
 
     def d3rlpy_config(self):
-        d3rlpy = import_d3rlpy()
-        enc = d3rlpy.models.VectorEncoderFactory(hidden_units=[self.hidden] * self.hidden_layers)
-        return d3rlpy.algos.CQLConfig(
-            actor_learning_rate=self.actor_lr, critic_learning_rate=self.critic_lr,
-            temp_learning_rate=self.temp_lr, alpha_learning_rate=self.alpha_lr, n_critics=self.n_critics,
+        return import_d3rlpy().algos.CQLConfig(
+            temp_learning_rate=self.temp_lr, alpha_learning_rate=self.alpha_lr,
             conservative_weight=self.conservative_weight, n_action_samples=self.n_action_samples,
-            initial_temperature=self.initial_temperature, gamma=self.gamma, tau=self.tau,
-            batch_size=self.batch_size, actor_encoder_factory=enc, critic_encoder_factory=enc,
+            initial_temperature=self.initial_temperature, **_shared_kwargs(self),
         )
 
 
@@ -74,13 +79,7 @@ class DDPGConfig:
     batch_size: int = 256
 
     def d3rlpy_config(self):
-        d3rlpy = import_d3rlpy()
-        enc = d3rlpy.models.VectorEncoderFactory(hidden_units=[self.hidden] * self.hidden_layers)
-        return d3rlpy.algos.DDPGConfig(
-            actor_learning_rate=self.actor_lr, critic_learning_rate=self.critic_lr, n_critics=self.n_critics,
-            gamma=self.gamma, tau=self.tau, batch_size=self.batch_size,
-            actor_encoder_factory=enc, critic_encoder_factory=enc,
-        )
+        return import_d3rlpy().algos.DDPGConfig(**_shared_kwargs(self))
 
 
 class D3RLPyAlgorithm:
