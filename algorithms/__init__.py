@@ -26,6 +26,7 @@ class AlgoSpec:
     description: str
     fixed: tuple[tuple[str, object], ...] = ()  # config fields this entry pins (e.g. accurate=True)
     preset_fields: tuple[str, ...] = ()  # config fields the suite fills from the env's preset
+    seed_vectorized: bool = False  # cls(..., seed=[s0, s1, ...]) trains the seeds as one model (member(i))
 
 
 SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size")
@@ -43,14 +44,14 @@ def register(spec: AlgoSpec) -> AlgoSpec:
 
 
 register(AlgoSpec("sac", SAC, SACConfig, False, "SAC-N with a V network (SAC-v1), the non-robust baseline",
-                  preset_fields=SAC_FIELDS))
+                  preset_fields=SAC_FIELDS, seed_vectorized=True))
 register(AlgoSpec("drsac", DRSAC, DRSACConfig, True, "DR-SAC (Algorithm 1): KL-robust target, VAE, dual network g",
-                  preset_fields=DRSAC_FIELDS))
+                  preset_fields=DRSAC_FIELDS, seed_vectorized=True))
 register(
     AlgoSpec(
         "drsac-accurate", DRSAC, DRSACConfig, True,
         "DR-SAC-Accurate (C.3.1): the KL dual solved per (s, a), no dual network",
-        fixed=(("accurate", True),), preset_fields=DRSAC_FIELDS,
+        fixed=(("accurate", True),), preset_fields=DRSAC_FIELDS, seed_vectorized=True,
     )
 )
 register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)",

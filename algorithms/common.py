@@ -52,7 +52,12 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleMLP(nn.Module):
-    """E MLPs evaluated in one batched matmul per layer."""
+    """E MLPs evaluated in one batched matmul per layer.
+
+    The ensemble axis holds critics, seeds, or both (seed-major: member ``k * n + j`` is seed k's
+    j-th critic). ``members`` (a slice) evaluates a contiguous subset; ``low_precision`` runs the
+    hidden layers in bf16 (AMX on these CPUs) and the output layer in fp32.
+    """
 
     def __init__(self, in_dim: int, out_dim: int, hidden: int, hidden_layers: int, ensemble: int) -> None:
         super().__init__()
@@ -60,45 +65,67 @@ class EnsembleMLP(nn.Module):
         self.layers = nn.ModuleList(EnsembleLinear(a, b, ensemble) for a, b in zip(dims[:-1], dims[1:]))
         self.ensemble = ensemble
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: slice | None = None, low_precision: bool = False) -> torch.Tensor:
+        params = [(layer.bias, layer.weight) for layer in self.layers]
+        if members is not None:
+            params = [(b[members], w[members]) for b, w in params]
+        e = params[0][1].shape[0]
         if x.dim() == 2:  # [B, in] shared by every member
-            x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
-        for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < len(self.layers) - 1:
-                x = F.relu(x)
-        return x  # [E, B, out]
+            x = x.unsqueeze(0).expand(e, -1, -1)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low_precision):
+            for bias, weight in params[:-1]:
+                x = F.relu(torch.baddbmm(bias, x, weight))
+        if low_precision:
+            x = x.float()
+        bias, weight = params[-1]
+        if weight.shape[-1] == 1:
+            # a single output column would go to a gemv kernel when E = 1 and to gemm otherwise, with
+            # different rounding: two columns keep every ensemble size on the same kernel
+            return torch.baddbmm(bias.expand(-1, -1, 2), x, weight.expand(-1, -1, 2))[..., :1]
+        return torch.baddbmm(bias, x, weight)  # [E, B, out]
 
 
 class EnsembleCritic(nn.Module):
-    """n Q functions Q_i(s, a) as one vectorized ensemble."""
+    """n Q functions Q_i(s, a) per seed, for S seeds, as one vectorized ensemble of S * n members."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, hidden_layers: int, n_critics: int) -> None:
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: int, hidden_layers: int, n_critics: int, seeds: int = 1
+    ) -> None:
         super().__init__()
-        self.net = EnsembleMLP(obs_dim + act_dim, 1, hidden, hidden_layers, n_critics)
+        self.n_critics, self.seeds = n_critics, seeds
+        self.net = EnsembleMLP(obs_dim + act_dim, 1, hidden, hidden_layers, n_critics * seeds)
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([obs, act], dim=-1))  # [n, B, 1]
+    def forward(
+        self, obs: torch.Tensor, act: torch.Tensor, seed: int | None = None, low_precision: bool = False
+    ) -> torch.Tensor:
+        """obs ``[S, B, .]`` (or ``[B, .]`` for one seed) -> ``[S, n, B, 1]``; ``seed`` picks one seed's critics."""
+        x = torch.cat([obs, act], dim=-1)
+        s = 1 if seed is not None else (x.shape[0] if x.dim() == 3 else self.seeds)
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(s, -1, -1)
+        n = self.n_critics
+        x = x.unsqueeze(1).expand(-1, n, -1, -1).reshape(s * n, *x.shape[1:])
+        members = None if seed is None else slice(seed * n, (seed + 1) * n)
+        return self.net(x, members, low_precision).reshape(s, n, *x.shape[1:-1], 1)
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 class TanhGaussianActor(nn.Module):
-    """pi(a|s): a = tanh(mu + sigma * eps), the reparameterized squashed Gaussian of SAC."""
+    """pi(a|s): a = tanh(mu + sigma * eps), the reparameterized squashed Gaussian of SAC, one per seed."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, hidden_layers: int) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, hidden_layers: int, seeds: int = 1) -> None:
         super().__init__()
-        self.trunk = mlp(obs_dim, 2 * act_dim, hidden, hidden_layers)
+        self.trunk = EnsembleMLP(obs_dim, 2 * act_dim, hidden, hidden_layers, seeds)
         self.act_dim = act_dim
 
     def forward(
-        self, obs: torch.Tensor, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, eps: torch.Tensor, members: slice | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sample a ~ pi(.|s) with its log-probability ``[..., 1]``."""
-        mu, log_std = self.trunk(obs).chunk(2, dim=-1)
+        """a ~ pi(.|s) from standard-normal noise ``eps`` with its log-probability: ``[S, B, A]``, ``[S, B, 1]``."""
+        mu, log_std = self.trunk(obs, members).chunk(2, dim=-1)
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
         pre_tanh = mu + log_std.exp() * eps
         action = torch.tanh(pre_tanh)
         # log N(pre_tanh; mu, sigma) - sum log(1 - tanh^2), the latter in its stable form
@@ -154,8 +181,7 @@ class TransitionVAE(nn.Module):
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- tau * source + (1 - tau) * target."""
-    for t, s in zip(target.parameters(), source.parameters()):
-        t.lerp_(s, tau)
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
 def frozen_copy(module: nn.Module) -> nn.Module:

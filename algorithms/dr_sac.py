@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import torch
 
-from algorithms.common import Batch, mlp
+from algorithms.common import Batch, EnsembleMLP
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
-from algorithms.sac import SAC, SACConfig
+from algorithms.sac import SAC, SACConfig, adam, seed_mean, step
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
 SAMPLE_PRECISIONS = ("float32", "bfloat16")
@@ -32,11 +32,11 @@ SAMPLE_PRECISIONS = ("float32", "bfloat16")
 def dual_objective(v_next: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
     """Eq. 18: ``-beta (logsumexp_j(-v_j / beta) - log m) - beta delta``.
 
-    v_next ``[B, m]`` (values of m equally likely next states), beta ``[B, 1]`` > 0 -> ``[B]``.
+    v_next ``[..., m]`` (values of m equally likely next states), beta ``[..., 1]`` > 0 -> ``[...]``.
     For every beta > 0 this lower-bounds the KL-robust value inf_{KL(p||p0)<=delta} E_p[V].
     """
     m = v_next.shape[-1]
-    beta = beta.reshape(-1, 1)
+    beta = beta.reshape(*v_next.shape[:-1], 1)
     lse = torch.logsumexp(-v_next / beta, dim=-1) - math.log(m)
     return -beta.squeeze(-1) * (lse + delta)
 
@@ -103,17 +103,15 @@ def fit_dual(
     delta: float,
     steps: int,
 ) -> torch.Tensor:
-    """Eq. 20: a few gradient steps of g_eta on the batch mean of the dual objective; returns g*(s,a) ``[B, 1]``.
+    """Eq. 20: a few gradient steps of g_eta on the batch mean of the dual objective; returns g*(s,a).
 
-    v_next ``[B, m]`` is computed once by the caller and reused across the steps.
+    sa ``[S, B, .]``, v_next ``[S, B, m]`` (computed once by the caller, reused across the steps)
+    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds.
     """
     v_next = v_next.detach()
     for _ in range(steps):
         beta = dual_value(dual_net, sa)
-        loss = -dual_objective(v_next, beta, delta).mean()
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+        step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
     with torch.no_grad():
         return dual_value(dual_net, sa)
 
@@ -155,88 +153,98 @@ class DRSACConfig(SACConfig):
 
 
 class DRSAC(SAC):
-    """Algorithm 1. Per step: VAE step, m next-state samples, Vbar on them once, g fit, robust Q target."""
+    """Algorithm 1. Per step: VAE step, m next-state samples, Vbar on them once, g fit, robust Q target.
+
+    The dual network g is vectorized over seeds like SAC's networks; the generative model is one
+    module per seed, looped over (its B x m sample path is large enough to gain nothing from stacking).
+    """
 
     name = "drsac"
     config: DRSACConfig
 
-    def _build_extra(self) -> None:
+    def _networks(self, n_seeds: int) -> dict:
         c = self.config
-        self.vae = make_generative_model(
-            c.generative_model, self.obs_dim, self.act_dim, c.latent_dim, c.vae_hidden, c.vae_hidden_layers
-        )
-        self.dual_net = mlp(self.obs_dim + self.act_dim, 1, c.hidden, c.hidden_layers)
-        self.vae_opt = torch.optim.Adam(self.vae.parameters(), lr=c.vae_lr)
-        self.dual_opt = torch.optim.Adam(self.dual_net.parameters(), lr=c.dual_lr)
+        return {**super()._networks(n_seeds),
+                "dual_net": EnsembleMLP(self.obs_dim + self.act_dim, 1, c.hidden, c.hidden_layers, n_seeds)}
+
+    def _per_seed_networks(self) -> dict:
+        c = self.config
+        return {"vae": make_generative_model(c.generative_model, self.obs_dim, self.act_dim, c.latent_dim,
+                                             c.vae_hidden, c.vae_hidden_layers)}
+
+    def _make_optimizers(self) -> None:
+        super()._make_optimizers()
+        self.vae_opt = adam(self.vae.parameters(), self.config.vae_lr)
+        self.dual_opt = adam(self.dual_net.parameters(), self.config.dual_lr)
         self.vae_steps = 0
 
-    def vae_update(self, batch: Batch) -> float:
-        loss = self.vae.loss(batch, self.generator)
-        self.vae_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.vae_opt.step()
+    def vae_update(self, batch: Batch) -> torch.Tensor:
+        """One step of every seed's generative model (eq. 28); the losses ``[S]``."""
+        losses = torch.stack(
+            [vae.loss(Batch(*(x[i] for x in batch)), g) for i, (vae, g) in enumerate(zip(self.vae, self.generators))]
+        )
+        step(self.vae_opt, losses.sum())
         self.vae_steps += 1
-        return loss.item()
+        return losses
 
     def robust_next_values(self, batch: Batch) -> torch.Tensor:
-        """Vbar at m sampled next states per (s, a): ``[B, m]``, evaluated once per step.
+        """Vbar at m sampled next states per (s, a): ``[S, B, m]``, evaluated once per step.
 
         Rows are processed in chunks of about ``sample_chunk`` samples so that the activations stay
         in cache. With ``sample_precision="bfloat16"`` the hidden layers run in bf16 (AMX on these
         CPUs) and V's output layer in fp32; a test bounds the effect on the robust target.
         """
+        batch = self._seed_batch(batch)
         c = self.config
         m = c.n_next_samples
         rows = max(1, c.sample_chunk // m)
         bf16 = c.sample_precision == "bfloat16"
-        out = []
+        per_seed = []
         with torch.no_grad():
-            for s, a in zip(batch.observations.split(rows), batch.actions.split(rows)):
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                    samples = self.vae.sample_next(s, a, m, self.generator)
-                out.append(self._value_on_samples(samples.float(), bf16).squeeze(-1))
-        return torch.cat(out)
+            for i, (vae, g) in enumerate(zip(self.vae, self.generators)):
+                out = []
+                for s, a in zip(batch.observations[i].split(rows), batch.actions[i].split(rows)):
+                    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                        samples = vae.sample_next(s, a, m, g)  # [r, m, D]
+                    flat = samples.float().reshape(1, -1, samples.shape[-1])
+                    out.append(self.next_state_value(flat, seed=i, low_precision=bf16).reshape(-1, m))
+                per_seed.append(torch.cat(out))
+        return torch.stack(per_seed)
 
-    def _value_on_samples(self, samples: torch.Tensor, bf16: bool) -> torch.Tensor:
-        if not bf16:
-            return self.next_state_value(samples)
-        if self.value_target is not None:  # hidden layers in bf16, the output layer in fp32
-            with torch.autocast("cpu", dtype=torch.bfloat16):
-                hidden = self.value_target[:-1](samples)
-            return self.value_target[-1](hidden.float())
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            return self.next_state_value(samples).float()
-
-    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20)."""
+    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20), ``[S, B, 1]``."""
         c = self.config
-        v_next = self.robust_next_values(batch)  # [B, m]
-        metrics: dict[str, float] = {"train/nominal_value": v_next.mean().item()}
+        v_next = self.robust_next_values(batch)  # [S, B, m]
+        n_seeds, b, m = v_next.shape
+        metrics = {"train/nominal_value": seed_mean(v_next)}
         if c.accurate:
-            robust = kl_robust_value_exact(v_next, c.delta).unsqueeze(-1)
+            robust = kl_robust_value_exact(v_next.reshape(-1, m), c.delta).reshape(n_seeds, b, 1)
         else:
             sa = torch.cat([batch.observations, batch.actions], -1)
             beta = fit_dual(self.dual_net, self.dual_opt, sa, v_next, c.delta, c.dual_steps)
             with torch.no_grad():
                 robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
-            metrics["train/beta"] = beta.mean().item()
+            metrics["train/beta"] = seed_mean(beta)
         with torch.no_grad():
             target = batch.rewards + c.gamma * (1.0 - batch.terminals) * robust
-        metrics["train/dual_value"] = robust.mean().item()
+        metrics["train/dual_value"] = seed_mean(robust)
         return target, metrics
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         vae_loss = self.vae_update(batch)
         if self.vae_steps <= self.config.vae_pretrain_steps:  # VAE pre-training phase
             self.step += 1
             return {"train/vae_loss": vae_loss}
-        metrics = super().update(batch)
+        metrics = super()._update(batch)
         metrics["train/vae_loss"] = vae_loss
         return metrics
 
+    def _copy_counters(self, single: SAC) -> None:
+        super()._copy_counters(single)
+        single.vae_steps = self.vae_steps
+
     def _modules(self):
-        return {**super()._modules(), "vae": self.vae, "dual_net": self.dual_net, "vae_opt": self.vae_opt,
-                "dual_opt": self.dual_opt}
+        return {**super()._modules(), "vae_opt": self.vae_opt, "dual_opt": self.dual_opt}
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), "vae_steps": self.vae_steps}

@@ -8,6 +8,12 @@ target :math:`\bar V`:
 - actor (26):  :math:`\alpha \log\pi(f(\epsilon;s)|s) - \min_i \bar Q_i(s, f(\epsilon;s))`
 - alpha (27):  :math:`-\alpha (\log\pi(a|s) + \bar{\mathcal H})`
 
+Several seeds train as one model: every network carries a leading seed axis S (the critics' ensemble
+axis holds S x n members, seed-major), each seed with its own initialization, random generator and
+optimizer state, and the losses are summed over seeds so that no gradient crosses seeds. Training
+seeds 0..4 together gives, seed by seed, exactly the numbers of training each alone; ``member(i)``
+takes one seed out as a single-seed model.
+
 ``use_v_network=False`` is the ablation of section C.3.3: the Q target becomes
 :math:`r + \gamma (1-d) (\min_i \bar Q_i(s', a') - \alpha \log\pi(a'|s'))`, :math:`a' \sim \pi(s')`.
 """
@@ -16,13 +22,14 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
-from algorithms.common import Batch, EnsembleCritic, TanhGaussianActor, frozen_copy, mlp, polyak_update
+from algorithms.common import Batch, EnsembleCritic, EnsembleMLP, TanhGaussianActor, frozen_copy, polyak_update
 
 
 @dataclass(frozen=True)
@@ -50,107 +57,182 @@ class SACConfig:
             raise ValueError("lr and init_alpha must be > 0")
 
 
+# Each loss takes tensors with a leading seed axis and returns one loss per seed, ``[S]``.
+
+
+def seed_mean(x: torch.Tensor) -> torch.Tensor:
+    """Mean over everything but the seed axis, ``[S]``.
+
+    One full reduction per seed, so that a seed's number does not depend on how many seeds share
+    the model (a row-wise reduction over ``[S, N]`` sums in another order than one over ``[N]``).
+    """
+    return torch.stack([row.mean() for row in x.reshape(x.shape[0], -1)])
+
+
 def v_loss(v: torch.Tensor, q_pi_min: torch.Tensor, alpha: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
-    """Eq. 24: 1/2 (V(s) - [min_i Qbar_i(s, a) - alpha log pi(a|s)])^2."""
+    """Eq. 24: 1/2 (V(s) - [min_i Qbar_i(s, a) - alpha log pi(a|s)])^2; ``[S, B, 1]`` -> ``[S]``."""
     target = (q_pi_min - alpha * log_prob).detach()
-    return 0.5 * (v - target).pow(2).mean()
+    return seed_mean(0.5 * (v - target).pow(2))
 
 
 def q_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """1/2 sum_i (Q_i(s, a) - y)^2, batch mean; q [n, B, 1], target [B, 1]."""
-    return 0.5 * (q - target.detach().unsqueeze(0)).pow(2).sum(0).mean()
+    """1/2 sum_i (Q_i(s, a) - y)^2, batch mean; q ``[S, n, B, 1]``, target ``[S, B, 1]`` -> ``[S]``."""
+    return seed_mean(0.5 * (q - target.detach().unsqueeze(1)).pow(2).sum(1))
 
 
 def actor_loss(alpha: torch.Tensor, log_prob: torch.Tensor, q_pi_min: torch.Tensor) -> torch.Tensor:
-    """Eq. 26: alpha log pi(f(eps; s)|s) - min_i Qbar_i(s, f(eps; s))."""
-    return (alpha.detach() * log_prob - q_pi_min).mean()
+    """Eq. 26: alpha log pi(f(eps; s)|s) - min_i Qbar_i(s, f(eps; s)); ``[S, B, 1]`` -> ``[S]``."""
+    return seed_mean(alpha.detach() * log_prob - q_pi_min)
 
 
 def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
-    """Eq. 27 in log-space: -log_alpha (log pi(a|s) + H_bar)."""
-    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+    """Eq. 27 in log-space: -log_alpha (log pi(a|s) + H_bar); log_alpha ``[S]`` -> ``[S]``."""
+    return seed_mean(-(log_alpha.view(-1, 1, 1) * (log_prob.detach() + target_entropy)))
+
+
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused CPU kernel: one pass over each parameter."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
 
 
 class SAC:
-    """SAC-N with a V network; the learner composes the losses above."""
+    """SAC-N with a V network for one seed or several at once; the learner composes the losses above.
+
+    ``seed`` is an int (one seed) or a sequence of seeds trained together. ``update`` takes a batch
+    ``[B, .]`` (one seed) or ``[S, B, .]`` (one minibatch per seed) and returns the metrics, a dict
+    of floats for one seed or a list of such dicts, one per seed.
+    """
 
     name = "sac"
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, seed: int = 0) -> None:
-        self.config, self.obs_dim, self.act_dim, self.seed = config, obs_dim, act_dim, seed
-        self.generator = torch.Generator().manual_seed(seed)
-        c = config
+    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, seed: int | Sequence[int] = 0) -> None:
+        self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
+        self.seeds = (int(seed),) if isinstance(seed, (int, np.integer)) else tuple(int(s) for s in seed)
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct and at least one, got {self.seeds}")
+        self.seed = self.seeds[0]
+        n_seeds = len(self.seeds)
+        self.generators = [torch.Generator().manual_seed(s) for s in self.seeds]
+        # each seed's networks are initialized exactly as if it were trained alone, then stacked
+        members = []
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            self.actor = TanhGaussianActor(obs_dim, act_dim, c.hidden, c.hidden_layers)
-            self.critic = EnsembleCritic(obs_dim, act_dim, c.hidden, c.hidden_layers, c.n_critics)
-            self.value = mlp(obs_dim, 1, c.hidden, c.hidden_layers) if c.use_v_network else None
-            self._build_extra()
+            for s in self.seeds:
+                torch.manual_seed(s)
+                members.append((self._networks(1), self._per_seed_networks()))
+            nets = members[0][0] if n_seeds == 1 else self._networks(n_seeds)
+        for name, net in nets.items():
+            if n_seeds > 1 and net is not None:
+                with torch.no_grad():
+                    for pname, p in net.named_parameters():
+                        p.copy_(torch.cat([m[0][name].get_parameter(pname) for m in members]))
+            setattr(self, name, net)
+        self._vectorized = tuple(nets)
+        self._per_seed = tuple(members[0][1])
+        for name in self._per_seed:
+            setattr(self, name, nn.ModuleList(m[1][name] for m in members))
         self.critic_target = frozen_copy(self.critic)
         self.value_target = frozen_copy(self.value) if self.value is not None else None
-        self.log_alpha = nn.Parameter(torch.tensor(math.log(c.init_alpha)))
-        self.target_entropy = float(-act_dim if c.target_entropy is None else c.target_entropy)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.lr)
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=c.lr) if self.value is not None else None
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.lr)
+        self.log_alpha = nn.Parameter(torch.full((n_seeds,), math.log(config.init_alpha)))
+        self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
+        self._make_optimizers()
         self.step = 0
 
-    def _build_extra(self) -> None:
-        """Hook for subclasses to build more networks under the same seeded init."""
+    # -- construction hooks -------------------------------------------------------------------------
+    def _networks(self, n_seeds: int) -> dict[str, nn.Module | None]:
+        """The vectorized networks for ``n_seeds`` seeds (subclasses add theirs)."""
+        c = self.config
+        return {
+            "actor": TanhGaussianActor(self.obs_dim, self.act_dim, c.hidden, c.hidden_layers, n_seeds),
+            "critic": EnsembleCritic(self.obs_dim, self.act_dim, c.hidden, c.hidden_layers, c.n_critics, n_seeds),
+            "value": EnsembleMLP(self.obs_dim, 1, c.hidden, c.hidden_layers, n_seeds) if c.use_v_network else None,
+        }
 
-    # -- the value of a next state, non-robust ---------------------------------------------------
-    def next_state_value(self, next_obs: torch.Tensor) -> torch.Tensor:
+    def _per_seed_networks(self) -> dict[str, nn.Module]:
+        """Networks kept one module per seed (looped over, not stacked); none in SAC."""
+        return {}
+
+    def _make_optimizers(self) -> None:
+        """One Adam (lambda_psi) over the actor, the critics, V and alpha."""
+        nets = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
+        self.optimizer = adam([p for net in nets for p in net.parameters()] + [self.log_alpha], self.config.lr)
+
+    # -- helpers over the seed axis -----------------------------------------------------------------
+    @property
+    def n_seeds(self) -> int:
+        return len(self.seeds)
+
+    def noise(self, shape: tuple[int, ...], seed: int | None = None) -> torch.Tensor:
+        """Standard-normal noise ``[S, *shape]``, each seed's from its own generator (or ``[1, *shape]``)."""
+        gens = self.generators if seed is None else [self.generators[seed]]
+        return torch.stack([torch.randn(shape, generator=g) for g in gens])
+
+    def _seed_batch(self, batch: Batch) -> Batch:
+        if batch.observations.dim() == 2:
+            if self.n_seeds != 1:
+                raise ValueError(f"a model of {self.n_seeds} seeds takes batches [S, B, .], one per seed")
+            return Batch(*(x.unsqueeze(0) for x in batch))
+        return batch
+
+    def _report(self, metrics: dict[str, torch.Tensor]) -> dict[str, float] | list[dict[str, float]]:
+        values = torch.stack([v.detach().reshape(self.n_seeds).float() for v in metrics.values()]).T.tolist()
+        per_seed = [dict(zip(metrics, row)) for row in values]
+        return per_seed[0] if self.n_seeds == 1 else per_seed
+
+    # -- the value of a next state, non-robust ------------------------------------------------------
+    def next_state_value(
+        self, next_obs: torch.Tensor, seed: int | None = None, low_precision: bool = False
+    ) -> torch.Tensor:
         """V(s') for the target: Vbar(s'), or min_i Qbar_i(s', a') - alpha log pi(a'|s') without V.
 
-        Accepts any leading shape ``[..., S]`` and returns ``[..., 1]``.
+        next_obs ``[S, R, D]`` for every seed, or ``[1, R, D]`` for seed index ``seed`` -> ``[., R, 1]``.
         """
+        members = None if seed is None else slice(seed, seed + 1)
         if self.value_target is not None:
-            return self.value_target(next_obs)
-        a_next, logp_next = self.actor(next_obs, self.generator)
-        flat_obs, flat_act = next_obs.reshape(-1, self.obs_dim), a_next.reshape(-1, self.act_dim)
-        q_next = self.critic_target(flat_obs, flat_act).min(0).values
-        v = q_next - self.log_alpha.exp() * logp_next.reshape(-1, 1)
-        return v.reshape(*next_obs.shape[:-1], 1)
+            return self.value_target(next_obs, members, low_precision)
+        eps = self.noise((next_obs.shape[1], self.act_dim), seed)
+        a_next, logp_next = self.actor(next_obs, eps, members)
+        q_next = self.critic_target(next_obs, a_next, seed, low_precision).min(1).values
+        alpha = self.log_alpha.exp()[members if members is not None else slice(None)].view(-1, 1, 1)
+        return q_next - alpha * logp_next
 
-    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """y = r + gamma (1 - terminated) V(s')."""
+    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """y = r + gamma (1 - terminated) V(s'), ``[S, B, 1]``."""
         with torch.no_grad():
             v_next = self.next_state_value(batch.next_observations)
             return batch.rewards + self.config.gamma * (1.0 - batch.terminals) * v_next, {}
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of every network (Algorithm 1, steps 6-10)."""
+    def update(self, batch: Batch) -> dict[str, float] | list[dict[str, float]]:
+        """One gradient step of every network of every seed (Algorithm 1, steps 6-10)."""
+        return self._report(self._update(self._seed_batch(batch)))
+
+    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         c = self.config
-        metrics: dict[str, float] = {}
+        metrics: dict[str, torch.Tensor] = {}
         target, extra = self.q_target(batch)
         metrics.update(extra)
-        alpha = self.log_alpha.exp()
+        alpha = self.log_alpha.exp().view(-1, 1, 1)
+        obs = batch.observations
 
-        action, log_prob = self.actor(batch.observations, self.generator)
-        q_pi_min = self.critic_target(batch.observations, action).min(0).values  # [B, 1]
+        action, log_prob = self.actor(obs, self.noise((obs.shape[1], self.act_dim)))
+        q_pi_min = self.critic_target(obs, action).min(1).values  # [S, B, 1]
 
-        if self.value is not None:
-            loss_v = v_loss(self.value(batch.observations), q_pi_min, alpha, log_prob)
-            self.value_opt.zero_grad(set_to_none=True)
-            loss_v.backward()
-            self.value_opt.step()
-            metrics["train/v_loss"] = loss_v.item()
-
-        loss_q = q_loss(self.critic(batch.observations, batch.actions), target)
-        self.critic_opt.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.critic_opt.step()
-
+        loss_q = q_loss(self.critic(obs, batch.actions), target)
         loss_pi = actor_loss(alpha, log_prob, q_pi_min)
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        self.actor_opt.step()
-
         loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
-        self.alpha_opt.zero_grad(set_to_none=True)
-        loss_alpha.backward()
-        self.alpha_opt.step()
+        total = loss_q.sum() + loss_pi.sum() + loss_alpha.sum()
+        if self.value is not None:
+            loss_v = v_loss(self.value(obs), q_pi_min, alpha, log_prob)
+            total = total + loss_v.sum()
+            metrics["train/v_loss"] = loss_v
+        # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
+        # are all taken at the same parameters: one backward and one fused Adam step update them all
+        step(self.optimizer, total)
 
         polyak_update(self.critic_target, self.critic, c.tau)
         if self.value is not None:
@@ -158,45 +240,85 @@ class SAC:
         self.step += 1
         metrics.update(
             {
-                "train/q_loss": loss_q.item(),
-                "train/actor_loss": loss_pi.item(),
-                "train/alpha_loss": loss_alpha.item(),
-                "train/alpha": alpha.item(),
-                "train/q_target_mean": target.mean().item(),
+                "train/q_loss": loss_q,
+                "train/actor_loss": loss_pi,
+                "train/alpha_loss": loss_alpha,
+                "train/alpha": alpha.reshape(-1),
+                "train/q_target_mean": seed_mean(target),
             }
         )
         return metrics
 
     @torch.inference_mode()
     def act(self, observations: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """Normalized actions in [-1, 1] for a batch of observations ``[N, S]``."""
+        """Normalized actions in [-1, 1] for observations ``[N, S]``: ``[N, A]`` (one seed) or ``[S, N, A]``."""
         obs = torch.as_tensor(observations, dtype=torch.float32)
         if deterministic:
-            return self.actor.mean_action(obs).numpy()
-        return self.actor(obs, self.generator)[0].numpy()
+            action = self.actor.mean_action(obs)
+        else:
+            action = self.actor(obs, self.noise((obs.shape[0], self.act_dim)))[0]
+        return action[0].numpy() if self.n_seeds == 1 else action.numpy()
 
+    # -- one seed out of several --------------------------------------------------------------------
+    def member(self, i: int) -> SAC:
+        """Seed ``seeds[i]`` as a single-seed model: its slices of every network and optimizer state."""
+        single = type(self)(self.obs_dim, self.act_dim, self.config, seed=self.seeds[i])
+        n = self.n_seeds
+        pairs: list[tuple[torch.Tensor, torch.Tensor, bool]] = []  # (ours, its, sliced)
+        with torch.no_grad():
+            for name in (*self._vectorized, "critic_target", "value_target"):
+                ours, its = getattr(self, name), getattr(single, name)
+                if ours is None:
+                    continue
+                for p, q in zip(ours.parameters(), its.parameters()):
+                    q.copy_(p.chunk(n)[i])
+                    pairs.append((p, q, True))
+            for name in self._per_seed:
+                ours, its = getattr(self, name)[i], getattr(single, name)[0]
+                its.load_state_dict(ours.state_dict())
+                pairs += [(p, q, False) for p, q in zip(ours.parameters(), its.parameters())]
+            single.log_alpha.copy_(self.log_alpha[i : i + 1])
+            pairs.append((self.log_alpha, single.log_alpha, True))
+        by_param = {id(p): (q, sliced) for p, q, sliced in pairs}
+        for name, opt in self._modules().items():
+            if not isinstance(opt, torch.optim.Optimizer):
+                continue
+            its_opt = getattr(single, name)
+            for p, st in opt.state.items():
+                if id(p) not in by_param:  # another seed's per-seed module
+                    continue
+                q, sliced = by_param[id(p)]
+                its_opt.state[q] = {
+                    k: (v.chunk(n)[i].clone() if sliced and v.dim() > 0 else v.clone()) for k, v in st.items()
+                }
+        single.generators[0].set_state(self.generators[i].get_state())
+        self._copy_counters(single)
+        return single
+
+    def _copy_counters(self, single: SAC) -> None:
+        single.step = self.step
+
+    # -- checkpoints --------------------------------------------------------------------------------
     def _modules(self) -> dict[str, nn.Module | torch.optim.Optimizer | None]:
         return {
-            "actor": self.actor,
-            "critic": self.critic,
+            **{name: getattr(self, name) for name in (*self._vectorized, *self._per_seed)},
             "critic_target": self.critic_target,
-            "value": self.value,
             "value_target": self.value_target,
-            "actor_opt": self.actor_opt,
-            "critic_opt": self.critic_opt,
-            "value_opt": self.value_opt,
-            "alpha_opt": self.alpha_opt,
+            "optimizer": self.optimizer,
         }
 
     def state_dict(self) -> dict:
         state = {k: m.state_dict() for k, m in self._modules().items() if m is not None}
         state["log_alpha"] = self.log_alpha.detach().clone()
         state["step"] = self.step
-        state["generator"] = self.generator.get_state()
+        state["seeds"] = list(self.seeds)
+        state["generators"] = [g.get_state() for g in self.generators]
         state["config"] = asdict(self.config)
         return state
 
     def load_state_dict(self, state: dict) -> None:
+        if len(state["seeds"]) != self.n_seeds:
+            raise ValueError(f"checkpoint holds {len(state['seeds'])} seeds, this model {self.n_seeds}")
         state = copy.deepcopy(state)  # optimizers keep the loaded tensors: never alias the caller's
         for k, m in self._modules().items():
             if m is not None:
@@ -204,4 +326,5 @@ class SAC:
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.step = int(state["step"])
-        self.generator.set_state(state["generator"])
+        for g, s in zip(self.generators, state["generators"]):
+            g.set_state(s)

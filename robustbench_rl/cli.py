@@ -211,7 +211,7 @@ def train(
     env: str = typer.Option("pendulum", help="Env key."),
     delta: Optional[str] = typer.Option(None, help="KL radius for robust algorithms, or a list 0.1,0.5 (default: the preset's)."),
     steps: Optional[int] = typer.Option(None, help="Gradient steps (default: the preset's)."),
-    seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0,1,2."),
+    seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0,1,2 (SAC and DR-SAC train them as one vectorized model)."),
     seed: Optional[int] = typer.Option(None, help="One seed (same as --seeds N)."),
     dataset: Optional[str] = typer.Option(None, help="Dataset directory or name (default: the preset's key)."),
     dataset_seed: int = typer.Option(0, help="Seed of the dataset to use when --dataset is not given."),
@@ -225,7 +225,7 @@ def train(
 ):
     """Train an algorithm offline on the env's dataset; one run directory per (env, algo, delta, seed)."""
     from robustbench_rl.datasets import load_dataset
-    from robustbench_rl.training import build_config, train as train_run
+    from robustbench_rl.training import build_config, train_seeds
 
     algo = _choice(algo, ALGORITHMS, "algorithm")
     env = _env(env)
@@ -236,7 +236,7 @@ def train(
         fail(f"--eval-episodes must be >= 0, got {eval_episodes}")
     if seeds is not None and seed is not None:
         fail("give either --seeds or --seed, not both")
-    seed_list = _ints(seeds, "--seeds") if seeds is not None else [seed if seed is not None else 0]
+    seed_list = list(dict.fromkeys(_ints(seeds, "--seeds"))) if seeds is not None else [seed if seed is not None else 0]
     if seed_list and min(seed_list) < 0:
         fail("seeds must be >= 0")
     if spec.robust:
@@ -261,14 +261,17 @@ def train(
         fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
     n_steps = steps or p.steps_for(algo)
     for d in deltas:
+        todo = []
         for s in seed_list:
             run_path = store.run_dir(results_dir, env, algo, d, s, overrides)
             if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides)):
                 typer.echo(f"skip (complete): {run_path}")
                 continue
-            run_config = {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset, "options": overrides}
-            train_run(run_path, run_config, ds, p, n_steps, overrides, progress=progress, eval_episodes=eval_episodes)
-            typer.echo(f"run: {run_path}")
+            todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
+                                    "options": overrides}))
+        if todo:  # the seeds of one (algo, delta) train as one model where the algorithm has a seed axis
+            for run_path in train_seeds(todo, ds, p, n_steps, overrides, progress=progress, eval_episodes=eval_episodes):
+                typer.echo(f"run: {run_path}")
 
 
 def _same_run(run_path: Path, steps: int, ds, config) -> bool:
@@ -439,6 +442,38 @@ def reproduce(
         sweep(param=param, env=env, levels=None, episodes=None, algos=None, executor="local", workers=None,
               address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
     report(results_dir=results_dir, data_dir=data_dir, preset=preset)
+
+
+@command()
+def bench(
+    env: str = typer.Option("pendulum", help="Env key: its shapes and the paper preset's network sizes."),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="Write the results here as JSON."),
+    repeats: int = typer.Option(5, help="Timed repeats per entry (the median is reported)."),
+    threads: Optional[int] = typer.Option(None, help="torch threads (default: torch's, the machine's cores)."),
+    tiny: bool = typer.Option(False, help="Tiny sizes: checks that every entry runs (figures meaningless)."),
+    progress: bool = PROGRESS,
+):
+    """Gradient steps/s of each algorithm and env steps/s of evaluation, side by side in one run."""
+    import dataclasses
+
+    import torch
+
+    from robustbench_rl.bench import TINY, BenchSize, format_table, run_bench
+
+    env = _env(env)
+    if repeats < 1:
+        fail(f"--repeats must be >= 1, got {repeats}")
+    if threads is not None:
+        if threads < 1:
+            fail(f"--threads must be >= 1, got {threads}")
+        torch.set_num_threads(threads)
+    size = dataclasses.replace(TINY if tiny else BenchSize(), repeats=repeats)
+    report = run_bench(env, size, log=(lambda line: typer.echo(line, err=True)) if progress else None)
+    typer.echo(format_table(report))
+    if json_path is not None:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        store.atomic_write_json(Path(json_path), report)
+        typer.echo(str(json_path))
 
 
 @command("envs")

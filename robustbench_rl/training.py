@@ -66,8 +66,11 @@ class BatchSampler:
         self.n = data.rewards.shape[0]
         self.generator = torch.Generator().manual_seed(10_007 * seed + 1)
 
+    def indices(self) -> torch.Tensor:
+        return torch.randint(self.n, (self.batch_size,), generator=self.generator)
+
     def sample(self) -> Batch:
-        idx = torch.randint(self.n, (self.batch_size,), generator=self.generator)
+        idx = self.indices()
         return Batch(*(x[idx] for x in self.data))
 
 
@@ -88,31 +91,71 @@ def train(
     trained policy is then evaluated on the nominal env (``eval_episodes``, default the preset's;
     0 skips it) into ``evaluation.json``: the unperturbed return of Tables 5 and 6.
     """
-    spec = ALGORITHMS[run_config["algo"]]
-    seed = int(run_config["seed"])
-    config = build_config(spec, preset, run_config.get("delta"), overrides)
+    train_seeds([(run_path, run_config)], dataset, preset, steps, overrides, log_every, progress, eval_episodes)
+    return run_path
+
+
+def train_seeds(
+    runs: list[tuple[Path, dict]],
+    dataset: Dataset,
+    preset: EnvPreset,
+    steps: int,
+    overrides: dict | None = None,
+    log_every: int = 100,
+    progress: bool = True,
+    eval_episodes: int | None = None,
+) -> list[Path]:
+    """Train runs that differ only in their seed; one run directory each, as :func:`train` writes.
+
+    Algorithms with a seed axis (``AlgoSpec.seed_vectorized``) train all the seeds as one model, each
+    seed with its own minibatch order, initialization, optimizer state and noise: the same numbers
+    as training each seed alone, for a fraction of the time. Other algorithms train one seed after
+    another.
+    """
+    spec = ALGORITHMS[runs[0][1]["algo"]]
+    if len(runs) > 1 and not spec.seed_vectorized:
+        return [train_seeds([run], dataset, preset, steps, overrides, log_every, progress, eval_episodes)[0]
+                for run in runs]
+    seeds = [int(rc["seed"]) for _, rc in runs]
+    config = build_config(spec, preset, runs[0][1].get("delta"), overrides)
     data = tensors_from_dataset(dataset, preset.reward_transform)
     obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
-    algo = spec.cls(obs_dim, act_dim, config, seed=seed)
-    sampler = BatchSampler(data, getattr(config, "batch_size", preset.batch_size), seed)
+    vectorized = len(runs) > 1
+    algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])
+    batch_size = getattr(config, "batch_size", preset.batch_size)
+    samplers = [BatchSampler(data, batch_size, s) for s in seeds]
     pretrain = int(getattr(config, "vae_pretrain_steps", 0))
     total = steps + pretrain
 
-    rows: list[dict] = []
+    rows: list[list[dict]] = [[] for _ in seeds]
     keys: list[str] = []
-    bar = Progress(total, f"train {spec.name} seed {seed}", enabled=progress)
+    bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
+                   enabled=progress)
     t0 = time.perf_counter()
     for i in range(1, total + 1):
-        metrics = algo.update(sampler.sample())
+        if vectorized:
+            idx = torch.stack([s.indices() for s in samplers])  # [S, B]: each seed its own minibatch
+            per_seed = algo.update(Batch(*(x[idx] for x in data)))
+        else:
+            per_seed = [algo.update(samplers[0].sample())]
         if i % log_every == 0 or i == total:
-            row = {"step": i, "wall_time": round(time.perf_counter() - t0, 4), **metrics}
-            for k in row:
-                if k not in keys:
-                    keys.append(k)
-            rows.append(row)
-            bar.update(i, {k: v for k, v in metrics.items() if k in ("train/q_loss", "train/vae_loss")})
+            wall = round(time.perf_counter() - t0, 4)
+            for k, metrics in enumerate(per_seed):
+                row = {"step": i, "wall_time": wall, **metrics}
+                keys.extend(key for key in row if key not in keys)
+                rows[k].append(row)
+            bar.update(i, {k: v for k, v in per_seed[0].items() if k in ("train/q_loss", "train/vae_loss")})
     seconds = time.perf_counter() - t0
     bar.close()
+    models = [algo.member(k) for k in range(len(seeds))] if vectorized else [algo]
+    for (run_path, run_config), model, seed_rows in zip(runs, models, rows):
+        _write_run(run_path, run_config, model, config, seed_rows, keys, seconds, total, len(seeds), dataset,
+                   preset, steps, eval_episodes, obs_dim, act_dim)
+    return [run_path for run_path, _ in runs]
+
+
+def _write_run(run_path, run_config, algo, config, rows, keys, seconds, total, seeds_in_model, dataset, preset,
+               steps, eval_episodes, obs_dim, act_dim) -> None:
     low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
     high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
     n_eval = preset.episodes if eval_episodes is None else eval_episodes
@@ -147,15 +190,16 @@ def train(
         store.atomic_write_text(tmp / "metrics.csv", buf.getvalue())
         store.atomic_write(tmp / "checkpoint.pt", lambda p: torch.save(algo.state_dict(), p))
         ckpt_hash = store.sha256_file(tmp / "checkpoint.pt")
+        # seeds trained as one model share its wall-clock time
         store.atomic_write_json(
             tmp / "training_time.json",
             {"seconds": round(seconds, 3), "minutes": round(seconds / 60, 4), "gradient_steps": total,
-             "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf},
+             "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf,
+             "seeds_in_model": seeds_in_model},
         )
         if evaluation is not None:
             store.atomic_write_json(tmp / "evaluation.json", evaluation)
         store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": ckpt_hash})
-    return run_path
 
 
 def config_from_dict(cls, values: dict):

@@ -110,10 +110,9 @@ def test_registry_names_the_valid_kinds():
 @pytest.mark.parametrize("kind", ["diffusion", "flow"])
 def test_swaps_into_drsac(kind):
     config = DRSACConfig(hidden=16, hidden_layers=1, batch_size=32, n_next_samples=7, vae_hidden=16,
-                         vae_hidden_layers=1, vae_lr=1e-3)
+                         vae_hidden_layers=1, vae_lr=1e-3, generative_model=kind)
     agent = DRSAC(3, 1, config, seed=0)
-    agent.vae = make_generative_model(kind, 3, 1, config.latent_dim, config.vae_hidden, config.vae_hidden_layers)
-    agent.vae_opt = torch.optim.Adam(agent.vae.parameters(), lr=config.vae_lr)
+    assert type(agent.vae[0]) is GENERATIVE_MODELS[kind]
     batch = random_batch(3, 1, n=32)
     before = [p.detach().clone() for p in agent.vae.parameters()]
     for _ in range(3):

@@ -68,16 +68,17 @@ def test_drsac_robust_target_is_the_dual_at_the_fitted_g_and_masks_terminals():
     data = contextual_bandit(256)
     terminals = (torch.arange(256) % 3 == 0).float().unsqueeze(-1)
     batch = data._replace(terminals=terminals)
-    state = algo.generator.get_state()
-    target, info = algo.q_target(batch)
+    state = algo.generators[0].get_state()
+    target, info = algo.q_target(algo._seed_batch(batch))
     # recompute by hand from the same samples: r + gamma (1 - d) f~((s,a), g*(s,a))
     algo2 = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5))
-    algo2.generator.set_state(state)
-    v_next = algo2.robust_next_values(batch)
-    sa = torch.cat([batch.observations, batch.actions], -1)
+    algo2.generators[0].set_state(state)
+    v_next = algo2.robust_next_values(batch)  # [1, B, m]: one seed
+    sa = torch.cat([batch.observations, batch.actions], -1).unsqueeze(0)
     from algorithms.dr_sac import fit_dual
 
     beta = fit_dual(algo2.dual_net, algo2.dual_opt, sa, v_next, 0.5, algo2.config.dual_steps)
+    v_next, beta, target = v_next[0], beta[0], target[0]
     want = batch.rewards + 0.5 * (1 - terminals) * dual_objective(v_next, beta, 0.5).unsqueeze(-1)
     assert torch.allclose(target, want, atol=1e-6)
     assert torch.equal(target[terminals.bool().squeeze()], batch.rewards[terminals.bool().squeeze()])
@@ -85,18 +86,18 @@ def test_drsac_robust_target_is_the_dual_at_the_fitted_g_and_masks_terminals():
     robust = dual_objective(v_next, beta, 0.5)
     assert torch.all(robust <= kl_robust_value_exact(v_next, 0.5) + 1e-5)
     assert torch.all(kl_robust_value_exact(v_next, 0.5) <= v_next.mean(-1) + 1e-6)
-    assert info["train/dual_value"] <= info["train/nominal_value"]
+    assert info["train/dual_value"].item() <= info["train/nominal_value"].item()
 
 
 def test_accurate_target_uses_the_exact_dual():
     algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5, accurate=True))
     batch = contextual_bandit(64)
-    state = algo.generator.get_state()
-    target, _ = algo.q_target(batch)
-    algo.generator.set_state(state)
-    v_next = algo.robust_next_values(batch)
+    state = algo.generators[0].get_state()
+    target, _ = algo.q_target(algo._seed_batch(batch))
+    algo.generators[0].set_state(state)
+    v_next = algo.robust_next_values(batch)[0]
     want = batch.rewards + 0.5 * kl_robust_value_exact(v_next, 0.5).unsqueeze(-1)
-    assert torch.allclose(target, want, atol=1e-6)
+    assert torch.allclose(target[0], want, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))
@@ -142,9 +143,9 @@ def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
         algo = DRSAC(2, 1, DRSACConfig(hidden=256, latent_dim=5, n_next_samples=200, delta=0.5,
                                        sample_precision=precision, sample_chunk=4096), seed=0)
         with torch.no_grad():  # V of the size of Pendulum's returns (up to ~100)
-            algo.value_target[-1].weight.mul_(300.0)
-            algo.value_target[-1].bias.fill_(-40.0)
-        v_next = algo.robust_next_values(batch)
+            algo.value_target.layers[-1].weight.mul_(300.0)
+            algo.value_target.layers[-1].bias.fill_(-40.0)
+        v_next = algo.robust_next_values(batch)[0]
         values[precision] = (v_next, kl_robust_value_exact(v_next, 0.5))
     (v32, r32), (v16, r16) = values["float32"], values["bfloat16"]
     scale = v32.abs().mean()
@@ -159,6 +160,41 @@ def test_chunking_does_not_change_the_sample_path_statistics():
     for chunk in (64 * 16, 16 * 3):
         algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=chunk), seed=0)
         outs.append(algo.robust_next_values(batch))
-    assert outs[0].shape == outs[1].shape == (64, 16)
+    assert outs[0].shape == outs[1].shape == (1, 64, 16)
     # the same networks; only the order of the random draws differs
     assert torch.allclose(outs[0].mean(), outs[1].mean(), atol=0.02)
+
+
+@pytest.mark.parametrize(
+    "cls, config",
+    [
+        (SAC, SACConfig(**TINY)),
+        (SAC, SACConfig(**dict(TINY, n_critics=5), use_v_network=False)),
+        (DRSAC, DRSACConfig(**TINY_DR, vae_pretrain_steps=2)),
+        (DRSAC, DRSACConfig(**TINY_DR, accurate=True, sample_precision="bfloat16", sample_chunk=100)),
+        (DRSAC, DRSACConfig(**TINY_DR, generative_model="flow")),
+    ],
+    ids=["sac", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow"],
+)
+def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
+    """Seeds 0, 3, 7 as one vectorized model: per seed, bit-identical metrics, actions and continuation."""
+    data = contextual_bandit(1000)
+    seeds, steps = (0, 3, 7), 8
+    order = {s: [torch.randint(1000, (config.batch_size,), generator=torch.Generator().manual_seed(50 + s))
+                 for _ in range(steps)] for s in seeds}
+    together = cls(2, 1, config, seed=seeds)
+    metrics = [together.update(Batch(*(torch.stack([x[order[s][t]] for s in seeds]) for x in data)))
+               for t in range(steps)]
+    assert len(metrics[0]) == 3
+    obs = np.random.default_rng(0).uniform(-1, 1, (16, 2)).astype(np.float32)
+    assert together.act(obs).shape == (3, 16, 1)
+    for k, s in enumerate(seeds):
+        alone = cls(2, 1, config, seed=s)
+        assert [alone.update(Batch(*(x[order[s][t]] for x in data))) for t in range(steps)] == [m[k] for m in metrics]
+        taken = together.member(k)
+        np.testing.assert_array_equal(taken.act(obs), alone.act(obs))
+        np.testing.assert_array_equal(together.act(obs)[k], alone.act(obs))
+        batch = Batch(*(x[order[s][0]] for x in data))
+        assert taken.update(batch) == alone.update(batch)  # optimizer state and RNG came along
+    with pytest.raises(ValueError, match="distinct"):
+        cls(2, 1, config, seed=(1, 1))

@@ -238,3 +238,23 @@ def test_every_figure_param_of_every_env_has_default_levels():
                 assert len(levels) >= 5, (key, param)
                 for level in levels:
                     spec.validate(envs.Perturbation.single(param, level))
+
+
+def test_seeds_trained_as_one_model_match_each_seed_trained_alone(workdir, tmp_path):
+    """`train drsac --seeds 1,2` (one vectorized model) writes, for seed 2, what `--seed 2` alone writes."""
+    common = ["--steps", 30, "--eval-episodes", 2, "--data-dir", workdir / "datasets", "--preset", "quick",
+              "--no-progress", "--option", "n_next_samples=8", "--option", "vae_pretrain_steps=5"]
+    r = invoke("train", "drsac", "--seeds", "1,2", "--results-dir", tmp_path / "together", *common)
+    assert r.exit_code == 0, r.output
+    r = invoke("train", "drsac", "--seed", 2, "--results-dir", tmp_path / "alone", *common)
+    assert r.exit_code == 0, r.output
+    name = "drsac_delta0.5_n_next_samples=8,vae_pretrain_steps=5_seed2"
+    together, alone = (tmp_path / k / "runs" / "pendulum" / name for k in ("together", "alone"))
+    m_together, m_alone = (pd.read_csv(p / "metrics.csv").drop(columns="wall_time") for p in (together, alone))
+    pd.testing.assert_frame_equal(m_together, m_alone)
+    for f in ("evaluation.json",):
+        assert json.loads((together / f).read_text()) == json.loads((alone / f).read_text())
+    assert json.loads((together / "training_time.json").read_text())["seeds_in_model"] == 2
+    # a rerun skips both complete seeds
+    r = invoke("train", "drsac", "--seeds", "1,2", "--results-dir", tmp_path / "together", *common)
+    assert r.exit_code == 0 and r.output.count("skip (complete)") == 2, r.output
