@@ -21,12 +21,24 @@ from dataclasses import dataclass
 
 import torch
 
-from algorithms.common import Batch, EnsembleMLP
+from algorithms.common import Batch, EnsembleMLP, TransitionVAE
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import SAC, SACConfig, adam, seed_mean, step
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
 SAMPLE_PRECISIONS = ("float32", "bfloat16")
+
+
+def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:
+    """``x @ weight.T + bias``, then ReLU; in bf16 through oneDNN's fused linear + ReLU (bias and
+    activation applied in the matmul's epilogue, no extra pass over the output)."""
+    if x.dtype == torch.bfloat16 and _MKLDNN_LINEAR:
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu" if relu else "none", [], "")
+    y = torch.addmm(bias, x, weight.T)
+    return y.relu_() if relu else y
+
+
+_MKLDNN_LINEAR = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
 
 
 def dual_objective(v_next: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
@@ -192,7 +204,9 @@ class DRSAC(SAC):
 
         Rows are processed in chunks of about ``sample_chunk`` samples so that the activations stay
         in cache. With ``sample_precision="bfloat16"`` the hidden layers run in bf16 (AMX on these
-        CPUs) and V's output layer in fp32; a test bounds the effect on the robust target.
+        CPUs) and V's output layer in fp32; a test bounds the effect on the robust target. The
+        paper's configuration (VAE and V network) takes a direct path: weights cast once per step,
+        bias and ReLU applied in place on each chunk.
         """
         batch = self._seed_batch(batch)
         c = self.config
@@ -202,14 +216,48 @@ class DRSAC(SAC):
         per_seed = []
         with torch.no_grad():
             for i, (vae, g) in enumerate(zip(self.vae, self.generators)):
+                obs, act = batch.observations[i], batch.actions[i]
+                if isinstance(vae, TransitionVAE) and self.value_target is not None:
+                    per_seed.append(self._vae_value_path(i, obs, act, m, rows, torch.bfloat16 if bf16 else torch.float32))
+                    continue
                 out = []
-                for s, a in zip(batch.observations[i].split(rows), batch.actions[i].split(rows)):
+                for s, a in zip(obs.split(rows), act.split(rows)):
                     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                         samples = vae.sample_next(s, a, m, g)  # [r, m, D]
                     flat = samples.float().reshape(1, -1, samples.shape[-1])
                     out.append(self.next_state_value(flat, seed=i, low_precision=bf16).reshape(-1, m))
                 per_seed.append(torch.cat(out))
         return torch.stack(per_seed)
+
+    def _vae_value_path(
+        self, i: int, obs: torch.Tensor, act: torch.Tensor, m: int, rows: int, dtype: torch.dtype
+    ) -> torch.Tensor:
+        """Seed i's decoder then Vbar on its m samples per row, chunk by chunk: ``[B, m]``.
+
+        The same math as ``vae.sample_next`` followed by ``value_target`` (a test checks it), every
+        layer one fused linear (+ ReLU) over the chunk's rows [s, a, z]. Hidden layers and the
+        decoder output run in ``dtype``; V's output layer in fp32.
+        """
+        vae = self.vae[i]
+        dec = [layer for layer in vae.decoder if isinstance(layer, torch.nn.Linear)]
+        sa = torch.cat([obs, act], -1)
+        # (weight [out, in], bias, relu after) of every layer, decoder then V's hidden layers
+        layers = [(layer.weight.to(dtype).contiguous(), layer.bias.to(dtype), k < len(dec) - 1)
+                  for k, layer in enumerate(dec)]
+        v_layers = self.value_target.layers
+        layers += [(layer.weight[i].T.to(dtype).contiguous(), layer.bias[i, 0].to(dtype), True)
+                   for layer in v_layers[:-1]]
+        v_out = (v_layers[-1].bias[i, 0], v_layers[-1].weight[i])  # fp32
+        out = []
+        for start in range(0, obs.shape[0], rows):
+            r = min(rows, obs.shape[0] - start)
+            z = torch.randn((r, m, vae.latent_dim), generator=self.generators[i])
+            x = torch.cat([sa[start : start + r].unsqueeze(1).expand(-1, m, -1), z], -1)
+            h = x.reshape(r * m, -1).to(dtype)
+            for w, b, relu in layers:
+                h = linear(h, w, b, relu)
+            out.append(torch.addmm(v_out[0], h.float(), v_out[1]).reshape(r, m))
+        return torch.cat(out)
 
     def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20), ``[S, B, 1]``."""

@@ -198,3 +198,18 @@ def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
         assert taken.update(batch) == alone.update(batch)  # optimizer state and RNG came along
     with pytest.raises(ValueError, match="distinct"):
         cls(2, 1, config, seed=(1, 1))
+
+
+def test_fused_sample_path_equals_decoder_samples_then_v_target():
+    """The direct VAE -> Vbar path computes what vae.sample_next followed by value_target computes."""
+    batch = contextual_bandit(100)
+    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=16 * 7), seed=0)
+    state = algo.generators[0].get_state()
+    fast = algo.robust_next_values(batch)[0]
+    algo.generators[0].set_state(state)
+    rows, m, out = 7, 16, []
+    with torch.no_grad():
+        for s, a in zip(batch.observations.split(rows), batch.actions.split(rows)):
+            samples = algo.vae[0].sample_next(s, a, m, algo.generators[0])  # [r, m, D]
+            out.append(algo.value_target(samples.reshape(1, -1, 2)).reshape(-1, m))
+    torch.testing.assert_close(fast, torch.cat(out), rtol=1e-5, atol=1e-5)
