@@ -1,10 +1,13 @@
 """CQL and DDPG from d3rlpy (section C.1), behind the project's algorithm interface.
 
-The suite trains them on the same dataset, run directory, sweep and report as its own algorithms:
-``update`` takes the project's :class:`~algorithms.common.Batch` (actions in [-1, 1], terminals
-without time-outs) as a d3rlpy ``TransitionMiniBatch``; ``state_dict`` holds d3rlpy's own
-checkpoint bytes. d3rlpy draws its noise from the global torch RNG, so the constructor seeds it
-(``d3rlpy.seed``): a d3rlpy-based run is deterministic per seed when trained alone in a process.
+The suite trains them on the same dataset, run directory, sweep and report as its own algorithms.
+Training draws its minibatches the d3rlpy way: the project's dataset converted to a d3rlpy
+``MDPDataset`` (:func:`robustbench_rl.datasets.to_mdp_dataset`: actions in [-1, 1], terminals and
+time-outs kept apart), sampled by d3rlpy's own transition picker (``minibatches``). ``update`` also
+takes the project's :class:`~algorithms.common.Batch`, converted to a ``TransitionMiniBatch``.
+``state_dict`` holds d3rlpy's own checkpoint bytes. d3rlpy draws its noise from the global torch
+RNG and its minibatches from numpy's, so the constructor seeds both (``d3rlpy.seed``) and the
+state carries both: a d3rlpy-based run is deterministic per seed when trained alone in a process.
 """
 
 from __future__ import annotations
@@ -95,16 +98,22 @@ class D3RLPyAlgorithm:
         self.algo.create_impl((obs_dim,), act_dim)
         self.step = 0
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def minibatches(self, mdp_dataset):
+        """A function drawing one minibatch from a d3rlpy MDPDataset with d3rlpy's transition picker."""
+        return lambda: mdp_dataset.sample_transition_batch(self.config.batch_size)
+
+    def update(self, batch) -> dict[str, float]:
+        """One gradient step on a d3rlpy ``TransitionMiniBatch`` or the project's ``Batch``."""
         d3rlpy = import_d3rlpy()
-        f = lambda x: np.ascontiguousarray(x.numpy(), dtype=np.float32)  # noqa: E731
-        n = batch.rewards.shape[0]
-        mini = d3rlpy.dataset.TransitionMiniBatch(
-            observations=f(batch.observations), actions=f(batch.actions), rewards=f(batch.rewards),
-            next_observations=f(batch.next_observations), next_actions=np.zeros_like(f(batch.actions)),
-            terminals=f(batch.terminals), intervals=np.ones((n, 1), np.float32), transitions=[],
-        )
-        metrics = self.algo.update(mini)
+        if isinstance(batch, Batch):
+            f = lambda x: np.ascontiguousarray(x.numpy(), dtype=np.float32)  # noqa: E731
+            n = batch.rewards.shape[0]
+            batch = d3rlpy.dataset.TransitionMiniBatch(
+                observations=f(batch.observations), actions=f(batch.actions), rewards=f(batch.rewards),
+                next_observations=f(batch.next_observations), next_actions=np.zeros_like(f(batch.actions)),
+                terminals=f(batch.terminals), intervals=np.ones((n, 1), np.float32), transitions=[],
+            )
+        metrics = self.algo.update(batch)
         self.step += 1
         return {f"train/{k}": float(v) for k, v in metrics.items()}
 
@@ -119,7 +128,7 @@ class D3RLPyAlgorithm:
 
         # d3rlpy samples from the global torch RNG: its state is part of the algorithm's state
         return {"d3rlpy_model": buf.getvalue(), "step": self.step, "d3rlpy_grad_step": self.algo.grad_step,
-                "torch_rng": torch.get_rng_state()}
+                "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.algo.impl.load_model(io.BytesIO(state["d3rlpy_model"]))
@@ -129,6 +138,8 @@ class D3RLPyAlgorithm:
             import torch
 
             torch.set_rng_state(state["torch_rng"])
+        if "numpy_rng" in state:
+            np.random.set_state(state["numpy_rng"])
 
 
 class CQL(D3RLPyAlgorithm):

@@ -26,7 +26,14 @@ from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import SAC, SACConfig, adam, seed_mean, step
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
-SAMPLE_PRECISIONS = ("float32", "bfloat16")
+SAMPLE_PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def bf16_is_fast() -> bool:
+    """Whether this CPU has native bf16 matmul (AMX tiles or avx512-bf16): then "auto" means bf16."""
+    cpu = getattr(torch, "cpu", None)
+    checks = [getattr(cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(check() for check in checks if check is not None)
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:
@@ -147,7 +154,10 @@ class DRSACConfig(SACConfig):
     accurate: bool = False  # DR-SAC-Accurate: solve the dual per (s, a) instead of fitting g_eta
     generative_model: str = "vae"  # vae | diffusion | flow (the ablations of Figures 9 and 10)
     # the B x m sample path (generative model + V target on the samples), the cost of DR-SAC:
-    sample_precision: str = "float32"  # or "bfloat16": hidden layers in bf16 (AMX), output layers in fp32
+    # "bfloat16": hidden layers in bf16 (AMX), V's output layer in fp32, within a tested tolerance of
+    # "float32"; "auto" (the default) is bfloat16 where the CPU has native bf16, else float32, and
+    # is recorded resolved in the run's config
+    sample_precision: str = "auto"
     sample_chunk: int = 8192  # rows of B x m per pass, so activations stay in cache
 
     def __post_init__(self) -> None:
@@ -158,6 +168,8 @@ class DRSACConfig(SACConfig):
             raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
         if self.sample_precision not in SAMPLE_PRECISIONS:
             raise ValueError(f"unknown sample_precision '{self.sample_precision}'; valid: {', '.join(SAMPLE_PRECISIONS)}")
+        if self.sample_precision == "auto":
+            object.__setattr__(self, "sample_precision", "bfloat16" if bf16_is_fast() else "float32")
         if self.sample_chunk < 1:
             raise ValueError(f"sample_chunk must be >= 1, got {self.sample_chunk}")
         if self.generative_model not in GENERATIVE_MODELS:

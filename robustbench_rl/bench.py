@@ -7,8 +7,9 @@ network sizes, batch 256, on synthetic data (the cost of a step does not depend 
 
 Entries (``name``):
 
-- ``sac``, ``drsac`` (m = 200, fp32), ``drsac-bf16`` (its sample path in bf16), ``sac-5seeds`` (one step
-  that advances 5 seeds), all of this project;
+- ``sac``, ``drsac`` (m = 200, the default config: its sample path in bf16 where the CPU has native
+  bf16), ``drsac-fp32`` (the sample path in fp32), ``sac-5seeds`` (one step that advances 5 seeds),
+  all of this project;
 - ``d3rlpy-sac``: d3rlpy's SACConfig with the same sizes, on the same batches;
 - ``eval-env-steps``: env steps/s of a sweep's evaluation (one vector of envs, one batched policy call
   per step, policy inference included); ``raw-env-steps``: the same envs stepped with random actions.
@@ -86,7 +87,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
               delta=p.delta, dual_lr=p.dual_lr, vae_lr=p.vae_lr)
     sac = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=0)
     drsac = DRSAC(obs_dim, act_dim, DRSACConfig(**dr), seed=0)
-    drsac_bf16 = DRSAC(obs_dim, act_dim, DRSACConfig(**dr, sample_precision="bfloat16"), seed=0)
+    drsac_fp32 = DRSAC(obs_dim, act_dim, DRSACConfig(**dr, sample_precision="float32"), seed=0)
     sac5 = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=range(5))
 
     d3rlpy = import_d3rlpy()
@@ -110,7 +111,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
         "sac": (stepper(sac.update, batches), size.steps),
         "sac-5seeds": (stepper(sac5.update, five), size.steps),
         "drsac": (stepper(drsac.update, batches), dr_steps),
-        "drsac-bf16": (stepper(drsac_bf16.update, batches), dr_steps),
+        "drsac-fp32": (stepper(drsac_fp32.update, batches), dr_steps),
         "d3rlpy-sac": (stepper(d3_sac.update, minis), size.steps),
     }
 

@@ -218,6 +218,7 @@ def train(
     option: list[str] = typer.Option([], "--option", help="Algorithm config override key=value (repeatable)."),
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
     eval_episodes: Optional[int] = typer.Option(None, help="Nominal-env episodes after training (default: the preset's; 0: none)."),
+    eval_every: Optional[int] = typer.Option(None, help="Evaluate on the nominal env every N gradient steps: the learning curve in metrics.csv."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -232,6 +233,7 @@ def train(
     p = _preset(preset, env)
     spec = ALGORITHMS[algo]
     _positive(steps, "--steps")
+    _positive(eval_every, "--eval-every")
     if eval_episodes is not None and eval_episodes < 0:
         fail(f"--eval-episodes must be >= 0, got {eval_episodes}")
     if seeds is not None and seed is not None:
@@ -264,17 +266,20 @@ def train(
         todo = []
         for s in seed_list:
             run_path = store.run_dir(results_dir, env, algo, d, s, overrides)
-            if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides)):
+            if store.is_complete(run_path) and not force:
+                store.read_run_config(run_path)  # a foreign or old-format run is refused, not overwritten
+            if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides), eval_every):
                 typer.echo(f"skip (complete): {run_path}")
                 continue
             todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
-                                    "options": overrides}))
+                                    "options": overrides, "eval_every": eval_every}))
         if todo:  # the seeds of one (algo, delta) train as one model where the algorithm has a seed axis
-            for run_path in train_seeds(todo, ds, p, n_steps, overrides, progress=progress, eval_episodes=eval_episodes):
+            for run_path in train_seeds(todo, ds, p, n_steps, overrides, progress=progress, eval_episodes=eval_episodes,
+                                        eval_every=eval_every):
                 typer.echo(f"run: {run_path}")
 
 
-def _same_run(run_path: Path, steps: int, ds, config) -> bool:
+def _same_run(run_path: Path, steps: int, ds, config, eval_every: int | None = None) -> bool:
     import dataclasses
 
     try:
@@ -285,7 +290,7 @@ def _same_run(run_path: Path, steps: int, ds, config) -> bool:
 
     as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
     return (cfg.get("steps") == steps and cfg.get("dataset", {}).get("sha256") == ds.manifest["sha256"]
-            and cfg.get("algo_config") == as_json)
+            and cfg.get("algo_config") == as_json and cfg.get("eval_every") == eval_every)
 
 
 def run_labels(configs: list[dict]) -> list[str]:
@@ -366,7 +371,7 @@ def sweep(
         for a in wanted:
             _choice(a, ALGORITHMS, "algorithm")
     run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
-    configs = [(r, store.read_json(r / "config.json")) for r in run_paths]
+    configs = [(r, store.read_run_config(r)) for r in run_paths]
     if wanted is not None:
         configs = [(r, c) for r, c in configs if c["algo"] in wanted]
     if not configs:
@@ -398,8 +403,10 @@ def report(
         fail(f"nothing to report under {results_dir}: no runs or sweeps; run: robustbench train sac, then robustbench sweep")
     for path in write_report(results_dir):
         typer.echo(str(path))
-    table = Path(results_dir) / "tables" / "training_time.md"
-    typer.echo(table.read_text(encoding="utf-8"))
+    for name in ("training_time.md", "best_delta.md"):
+        table = Path(results_dir) / "tables" / name
+        if table.is_file():
+            typer.echo(table.read_text(encoding="utf-8"))
 
 
 @command()
@@ -430,7 +437,7 @@ def reproduce(
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False, eval_episodes=None,
-              preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
+              eval_every=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
     runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     for param in p.figure_params:
         summary, _ = store.sweep_paths(results_dir, env, param)

@@ -168,7 +168,7 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
             behavior_model(tmp / "behavior_policy.d3")
             hashes["behavior_policy.d3"] = store.sha256_file(tmp / "behavior_policy.d3")
         manifest = {
-            "format_version": store.FORMAT_VERSION,
+            "format_version": store.DATASET_FORMAT_VERSION,
             "kind": "robustbench-dataset",
             "env": env_key,
             "gym_id": spec.gym_id,
@@ -198,9 +198,9 @@ def load_dataset(path: Path) -> Dataset:
     path = Path(path)
     manifest_path = path / "manifest.json"
     manifest = store.read_json(manifest_path)
-    if manifest.get("kind") != "robustbench-dataset" or manifest.get("format_version") != store.FORMAT_VERSION:
+    if manifest.get("kind") != "robustbench-dataset" or manifest.get("format_version") != store.DATASET_FORMAT_VERSION:
         raise store.StoreError(
-            f"{manifest_path}: not a robustbench dataset of format version {store.FORMAT_VERSION} "
+            f"{manifest_path}: not a robustbench dataset of format version {store.DATASET_FORMAT_VERSION} "
             f"(found kind={manifest.get('kind')!r}, format_version={manifest.get('format_version')!r})"
         )
     arrays = {}

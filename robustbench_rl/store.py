@@ -23,7 +23,8 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
-FORMAT_VERSION = 1
+DATASET_FORMAT_VERSION = 1  # dataset directories (manifest.json)
+RUN_FORMAT_VERSION = 2  # run directories; 2: checkpoints with a seed axis
 COMPLETE = "COMPLETE"
 
 
@@ -156,3 +157,18 @@ def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:
 
 def is_complete(run: Path) -> bool:
     return (Path(run) / COMPLETE).is_file()
+
+
+def read_run_config(run: Path) -> dict:
+    """A complete run's config.json, refused (StoreError naming the file) when it was written by
+    another format version or belongs to another env than the ``runs/<env>/`` directory it is in."""
+    path = Path(run) / "config.json"
+    cfg = read_json(path)
+    if cfg.get("format_version") != RUN_FORMAT_VERSION:
+        raise StoreError(f"{path}: run of format version {cfg.get('format_version')}, this suite reads "
+                         f"{RUN_FORMAT_VERSION}; retrain it (robustbench train ... --force)")
+    env_dir = Path(run).parent.name
+    if cfg.get("env") != env_dir:
+        raise StoreError(f"{path}: run of env '{cfg.get('env')}' under runs/{env_dir}/; a results directory "
+                         f"from another env? keep each env's runs under runs/<env>/")
+    return cfg

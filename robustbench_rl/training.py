@@ -104,6 +104,7 @@ def train_seeds(
     log_every: int = 100,
     progress: bool = True,
     eval_episodes: int | None = None,
+    eval_every: int | None = None,
 ) -> list[Path]:
     """Train runs that differ only in their seed; one run directory each, as :func:`train` writes.
 
@@ -111,11 +112,16 @@ def train_seeds(
     seed with its own minibatch order, initialization, optimizer state and noise: the same numbers
     as training each seed alone, for a fraction of the time. Other algorithms train one seed after
     another.
+
+    ``eval_every`` N: every N gradient steps (and at the end) each seed's policy is evaluated on the
+    nominal env (``eval_episodes`` or the preset's episodes, batched) into ``eval/return_mean`` and
+    ``eval/return_std`` of metrics.csv: the learning curve. ``wall_time`` counts training only, the
+    time spent evaluating excluded, so that curves against wall-clock time show training cost.
     """
     spec = ALGORITHMS[runs[0][1]["algo"]]
     if len(runs) > 1 and not spec.seed_vectorized:
-        return [train_seeds([run], dataset, preset, steps, overrides, log_every, progress, eval_episodes)[0]
-                for run in runs]
+        return [train_seeds([run], dataset, preset, steps, overrides, log_every, progress, eval_episodes,
+                            eval_every)[0] for run in runs]
     seeds = [int(rc["seed"]) for _, rc in runs]
     config = build_config(spec, preset, runs[0][1].get("delta"), overrides)
     data = tensors_from_dataset(dataset, preset.reward_transform)
@@ -131,21 +137,50 @@ def train_seeds(
     keys: list[str] = []
     bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
                    enabled=progress)
+    low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
+    high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
+    curve_episodes = eval_episodes or preset.episodes
+
+    def curve_point() -> list[dict]:
+        from robustbench_rl.evaluation import evaluate
+
+        points = []
+        for k in range(len(seeds)):
+            pick = (lambda a, k=k: a[k]) if vectorized else (lambda a: a)
+            returns = evaluate(lambda obs: to_env_action(pick(algo.act(obs)), low, high), runs[0][1]["env"], None,
+                               curve_episodes)
+            points.append({"eval/return_mean": float(returns.mean()), "eval/return_std": float(returns.std())})
+        return points
+
+    draw = None
+    if hasattr(algo, "minibatches"):  # d3rlpy's algorithms: its MDPDataset and transition picker
+        from robustbench_rl.datasets import to_mdp_dataset
+
+        draw = algo.minibatches(to_mdp_dataset(dataset, preset.reward_transform))
     t0 = time.perf_counter()
+    eval_seconds = 0.0
     for i in range(1, total + 1):
         if vectorized:
             idx = torch.stack([s.indices() for s in samplers])  # [S, B]: each seed its own minibatch
             per_seed = algo.update(Batch(*(x[idx] for x in data)))
+        elif draw is not None:
+            per_seed = [algo.update(draw())]
         else:
             per_seed = [algo.update(samplers[0].sample())]
-        if i % log_every == 0 or i == total:
-            wall = round(time.perf_counter() - t0, 4)
+        at_eval = bool(eval_every) and (i % eval_every == 0 or i == total)
+        if i % log_every == 0 or i == total or at_eval:
+            wall = round(time.perf_counter() - t0 - eval_seconds, 4)
+            if at_eval:
+                te = time.perf_counter()
+                per_seed = [{**m, **pt} for m, pt in zip(per_seed, curve_point())]
+                eval_seconds += time.perf_counter() - te
             for k, metrics in enumerate(per_seed):
                 row = {"step": i, "wall_time": wall, **metrics}
                 keys.extend(key for key in row if key not in keys)
                 rows[k].append(row)
-            bar.update(i, {k: v for k, v in per_seed[0].items() if k in ("train/q_loss", "train/vae_loss")})
-    seconds = time.perf_counter() - t0
+            bar.update(i, {k: v for k, v in per_seed[0].items()
+                           if k in ("train/q_loss", "train/vae_loss", "eval/return_mean")})
+    seconds = time.perf_counter() - t0 - eval_seconds
     bar.close()
     models = [algo.member(k) for k in range(len(seeds))] if vectorized else [algo]
     for (run_path, run_config), model, seed_rows in zip(runs, models, rows):
@@ -179,7 +214,7 @@ def _write_run(run_path, run_config, algo, config, rows, keys, seconds, total, s
         "action_low": dataset.manifest["action_low"],
         "action_high": dataset.manifest["action_high"],
         "versions": library_versions(),
-        "format_version": store.FORMAT_VERSION,
+        "format_version": store.RUN_FORMAT_VERSION,
     }
     with store.staging_dir(run_path) as tmp:
         store.atomic_write_json(tmp / "config.json", full_config)
@@ -216,7 +251,7 @@ class Policy:
         run_path = Path(run_path)
         if not store.is_complete(run_path):
             raise store.StoreError(f"{run_path}: incomplete run (no {store.COMPLETE} marker); rerun train")
-        self.config = store.read_json(run_path / "config.json")
+        self.config = store.read_run_config(run_path)
         marker = store.read_json(run_path / store.COMPLETE)
         ckpt = run_path / "checkpoint.pt"
         if store.sha256_file(ckpt) != marker.get("checkpoint_sha256"):

@@ -154,6 +154,15 @@ def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
     assert (v16 - v32).abs().mean() < 0.01 * scale
 
 
+def test_auto_precision_resolves_to_a_concrete_one():
+    from algorithms.dr_sac import bf16_is_fast
+
+    assert DRSACConfig().sample_precision == ("bfloat16" if bf16_is_fast() else "float32")
+    assert DRSACConfig(sample_precision="float32").sample_precision == "float32"
+    with pytest.raises(ValueError, match="valid: auto, float32, bfloat16"):
+        DRSACConfig(sample_precision="fp8")
+
+
 def test_chunking_does_not_change_the_sample_path_statistics():
     batch = contextual_bandit(64)
     outs = []
@@ -203,7 +212,7 @@ def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
 def test_fused_sample_path_equals_decoder_samples_then_v_target():
     """The direct VAE -> Vbar path computes what vae.sample_next followed by value_target computes."""
     batch = contextual_bandit(100)
-    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=16 * 7), seed=0)
+    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=16 * 7, sample_precision="float32"), seed=0)
     state = algo.generators[0].get_state()
     fast = algo.robust_next_values(batch)[0]
     algo.generators[0].set_state(state)

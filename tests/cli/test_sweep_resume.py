@@ -95,9 +95,8 @@ def test_process_pool_gives_the_same_rows_as_one_process(trained, tmp_path):
     pd.testing.assert_frame_equal(sweep(fresh_results(trained, tmp_path / "b"), "--workers", "2"), reference)
 
 
-@pytest.mark.skipif(os.environ.get("ROBUSTBENCH_RAY_TESTS") != "1",
-                    reason="Ray's worker start-up takes minutes on this sandbox; set ROBUSTBENCH_RAY_TESTS=1")
 def test_ray_gives_the_same_rows_as_the_local_executor(trained, tmp_path):
+    """On a local Ray instance (the README's test command installs the ray extra)."""
     pytest.importorskip("ray")
     reference = sweep(fresh_results(trained, tmp_path / "a"), "--workers", "1")
     pd.testing.assert_frame_equal(

@@ -1,0 +1,31 @@
+"""`robustbench bench` in its tiny mode: every entry runs and the JSON has the documented shape."""
+
+import json
+
+from typer.testing import CliRunner
+
+from robustbench_rl.bench import TARGETS
+from robustbench_rl.cli import app
+
+NAMES = {"sac", "sac-5seeds", "drsac", "drsac-fp32", "d3rlpy-sac", "eval-env-steps", "raw-env-steps"}
+
+
+def test_bench_tiny_writes_every_entry(tmp_path):
+    out = tmp_path / "sub" / "bench.json"
+    r = CliRunner().invoke(app, ["bench", "--tiny", "--repeats", "2", "--json", str(out), "--no-progress"],
+                           catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    report = json.loads(out.read_text())
+    assert {e["name"] for e in report["results"]} == NAMES
+    for e in report["results"]:
+        assert e["steps_per_s"] > 0 and len(e["repeats"]) == 2
+        assert e["steps_per_s"] == sorted(e["repeats"])[0] + (sorted(e["repeats"])[1] - sorted(e["repeats"])[0]) / 2
+    assert [(t["name"], t["reference"]) for t in report["targets"]] == [(n, ref) for n, ref, _ in TARGETS]
+    assert "| sac / d3rlpy-sac |" in r.output and "| drsac |" in r.output
+
+
+def test_bench_refuses_bad_input_in_one_line(tmp_path):
+    r = CliRunner().invoke(app, ["bench", "--env", "pendulm", "--tiny"])
+    assert r.exit_code == 2 and r.output.count("\n") == 1 and "pendulum" in r.output
+    r = CliRunner().invoke(app, ["bench", "--repeats", "0", "--tiny"])
+    assert r.exit_code == 2 and "--repeats" in r.output
