@@ -374,6 +374,8 @@ def sweep(
     configs = [(r, store.read_run_config(r)) for r in run_paths]
     if wanted is not None:
         configs = [(r, c) for r, c in configs if c["algo"] in wanted]
+    for r, _ in configs:  # before any job starts: a corrupt checkpoint stops the sweep in one line
+        store.verify_checkpoint(r)
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
              f"{' for ' + algos if algos else ''}; run: robustbench train sac --env {env}")

@@ -172,3 +172,15 @@ def read_run_config(run: Path) -> dict:
         raise StoreError(f"{path}: run of env '{cfg.get('env')}' under runs/{env_dir}/; a results directory "
                          f"from another env? keep each env's runs under runs/<env>/")
     return cfg
+
+
+def verify_checkpoint(run: Path) -> Path:
+    """The run's checkpoint.pt, refused (StoreError naming it) unless its SHA-256 is the one its
+    COMPLETE marker recorded: a flipped byte, a truncated copy or a swapped file never loads."""
+    ckpt = Path(run) / "checkpoint.pt"
+    marker = read_json(Path(run) / COMPLETE)
+    if not ckpt.is_file():
+        raise StoreError(f"{ckpt}: missing")
+    if sha256_file(ckpt) != marker.get("checkpoint_sha256"):
+        raise StoreError(f"{ckpt}: checksum mismatch with the run's {COMPLETE} marker; retrain it (--force)")
+    return ckpt

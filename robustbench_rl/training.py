@@ -252,10 +252,7 @@ class Policy:
         if not store.is_complete(run_path):
             raise store.StoreError(f"{run_path}: incomplete run (no {store.COMPLETE} marker); rerun train")
         self.config = store.read_run_config(run_path)
-        marker = store.read_json(run_path / store.COMPLETE)
-        ckpt = run_path / "checkpoint.pt"
-        if store.sha256_file(ckpt) != marker.get("checkpoint_sha256"):
-            raise store.StoreError(f"{ckpt}: checksum mismatch with the run's {store.COMPLETE} marker")
+        ckpt = store.verify_checkpoint(run_path)
         spec = ALGORITHMS[self.config["algo"]]
         config = config_from_dict(spec.config_cls, self.config["algo_config"])
         self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])

@@ -258,3 +258,18 @@ def test_seeds_trained_as_one_model_match_each_seed_trained_alone(workdir, tmp_p
     # a rerun skips both complete seeds
     r = invoke("train", "drsac", "--seeds", "1,2", "--results-dir", tmp_path / "together", *common)
     assert r.exit_code == 0 and r.output.count("skip (complete)") == 2, r.output
+
+
+def test_corrupt_checkpoint_stops_a_sweep_with_checksum_and_writes_nothing(workdir, tmp_path):
+    import shutil
+
+    results = tmp_path / "results"
+    shutil.copytree(workdir / "results" / "runs", results / "runs")
+    ckpt = results / "runs" / "pendulum" / "sac_seed0" / "checkpoint.pt"
+    raw = bytearray(ckpt.read_bytes())
+    raw[len(raw) // 2] ^= 0x01
+    ckpt.write_bytes(bytes(raw))
+    r = runner.invoke(app, ["sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", "2",
+                            "--results-dir", str(results), "--preset", "quick"])
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "checksum" in r.stderr and str(ckpt) in r.stderr
+    assert not (results / "sweeps").exists()

@@ -1,0 +1,72 @@
+"""Crash safety of the store: atomic writes, staged directories, verified checkpoints."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from robustbench_rl import store
+
+
+def test_atomic_write_never_shows_a_partial_file(tmp_path):
+    target = tmp_path / "out.json"
+    seen = []
+
+    def write(p):
+        p.write_text('{"half": ')
+        seen.append(target.exists())  # mid-write the target is not there yet
+        p.write_text('{"half": 1}')
+
+    store.atomic_write(target, write)
+    assert seen == [False] and json.loads(target.read_text()) == {"half": 1}
+
+    def crash(p):
+        p.write_text('{"broken')
+        raise RuntimeError("killed mid-write")
+
+    with pytest.raises(RuntimeError):
+        store.atomic_write(target, crash)
+    assert json.loads(target.read_text()) == {"half": 1}  # the old file is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]  # and no temp file is left
+
+
+def test_a_writer_killed_with_sigkill_leaves_the_old_file_and_only_a_temp_file(tmp_path):
+    target = tmp_path / "out.txt"
+    store.atomic_write_text(target, "old")
+    code = (f"import os, signal; from robustbench_rl import store\n"
+            f"def w(p):\n    p.write_text('new but partial')\n    os.kill(os.getpid(), signal.SIGKILL)\n"
+            f"store.atomic_write({str(target)!r}, w)\n")
+    proc = subprocess.run([sys.executable, "-c", code])
+    assert proc.returncode == -signal.SIGKILL
+    assert target.read_text() == "old"
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "out.txt"]
+    assert all(n.startswith(".out.txt.") and n.endswith(".tmp") for n in leftovers)  # never read as data
+
+
+def test_staging_dir_is_renamed_into_place_only_when_complete(tmp_path):
+    final = tmp_path / "runs" / "env" / "sac_seed0"
+    with pytest.raises(RuntimeError):
+        with store.staging_dir(final) as tmp:
+            (tmp / "checkpoint.pt").write_bytes(b"x")
+            raise RuntimeError("killed")
+    assert not final.exists() and not store.is_complete(final)
+    with store.staging_dir(final) as tmp:
+        (tmp / "checkpoint.pt").write_bytes(b"abc")
+        store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": store.sha256_file(tmp / "checkpoint.pt")})
+    assert store.is_complete(final) and store.verify_checkpoint(final) == final / "checkpoint.pt"
+    assert os.listdir(final.parent) == ["sac_seed0"]
+
+
+def test_a_corrupt_checkpoint_is_refused_by_checksum(tmp_path):
+    run = tmp_path / "runs" / "pendulum" / "sac_seed0"
+    run.mkdir(parents=True)
+    (run / "checkpoint.pt").write_bytes(b"weights")
+    store.atomic_write_json(run / store.COMPLETE, {"checkpoint_sha256": store.sha256_file(run / "checkpoint.pt")})
+    raw = bytearray((run / "checkpoint.pt").read_bytes())
+    raw[0] ^= 0x01
+    (run / "checkpoint.pt").write_bytes(bytes(raw))
+    with pytest.raises(store.StoreError, match="checkpoint.pt: checksum mismatch"):
+        store.verify_checkpoint(run)
