@@ -7,6 +7,9 @@ joints change.
 
 from __future__ import annotations
 
+import contextlib
+import warnings
+
 import mujoco
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
@@ -14,6 +17,24 @@ from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 REACHER_JOINTS = ("joint0", "joint1")
 BACK_JOINTS = ("bthigh", "bshin", "bfoot")
 FRONT_JOINTS = ("fthigh", "fshin", "ffoot")
+
+
+@contextlib.contextmanager
+def _gymnasium_xml_warnings_silenced():
+    """Gymnasium 1.0's HalfCheetah XML uses ``settotalmass``, which MuJoCo 4 reports as deprecated
+    on every model compile (so thousands of lines in a sweep); that one message is dropped while a
+    model compiles, and any other MuJoCo warning goes to Python's warnings."""
+    previous = mujoco.get_mju_user_warning()
+
+    def handler(message: str) -> None:
+        if "settotalmass" not in message:
+            warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+    mujoco.set_mju_user_warning(handler)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def joint_id(model: mujoco.MjModel, name: str) -> int:
@@ -32,7 +53,8 @@ def dof_address(model: mujoco.MjModel, name: str) -> int:
 
 def reacher_env(*, joint_damping: float, render_mode: str | None = None) -> ReacherEnv:
     """Gymnasium's Reacher-v5 with ``dof_damping`` of joint0 and joint1 set to ``joint_damping``."""
-    env = ReacherEnv(render_mode=render_mode)
+    with _gymnasium_xml_warnings_silenced():
+        env = ReacherEnv(render_mode=render_mode)
     for name in REACHER_JOINTS:
         env.model.dof_damping[dof_address(env.model, name)] = joint_damping
     return env
@@ -47,7 +69,8 @@ def halfcheetah_env(
     render_mode: str | None = None,
 ) -> HalfCheetahEnv:
     """Gymnasium's HalfCheetah-v5 with each leg's joint stiffness and damping multiplied by a factor."""
-    env = HalfCheetahEnv(render_mode=render_mode)
+    with _gymnasium_xml_warnings_silenced():
+        env = HalfCheetahEnv(render_mode=render_mode)
     model = env.model
     for joints, stiff, damping in ((BACK_JOINTS, back_stiff, back_damping), (FRONT_JOINTS, front_stiff, front_damping)):
         for name in joints:

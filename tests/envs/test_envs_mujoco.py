@@ -72,3 +72,12 @@ def test_nominal_equals_gymnasium_and_perturbation_is_isolated(key, gym_id, para
     nominal = make(key)
     np.testing.assert_array_equal(run(nominal), run(gym.make(gym_id)))
     assert not np.allclose(run(perturbed), run(nominal))
+
+
+def test_gymnasium_xml_deprecation_is_not_printed_per_env(capfd):
+    import envs as registry
+
+    for _ in range(3):
+        registry.make("halfcheetah").close()
+    out, err = capfd.readouterr()
+    assert "settotalmass" not in out + err
