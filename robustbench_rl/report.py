@@ -105,8 +105,14 @@ def plot_sweep(env_key: str, param: str, summary: pd.DataFrame, episodes: pd.Dat
     if any_ci:
         spread += f"; bars {BOOTSTRAP_LEVEL:.0%} bootstrap CI of the mean over seeds"
     ax.set_title(f"{env_key}: {param} ({n_ep} episodes/seed)\n{spread}", fontsize=8)
+    return _save(fig, ax, path)
+
+
+def _save(fig, ax, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     store.atomic_write(path, lambda p: fig.savefig(p, format="png"))
     plt.close(fig)
@@ -216,12 +222,7 @@ def plot_learning_curves(env_key: str, curves: pd.DataFrame, x: str, path: Path)
     ax.set_xlabel("gradient steps" if x == "step" else "training wall-clock time (minutes)")
     ax.set_ylabel("average return (nominal env)")
     ax.set_title(f"{env_key}: learning curves (band ±0.5 std over seeds)", fontsize=8)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    store.atomic_write(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path)
 
 
 def best_delta_table(times: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:

@@ -1,7 +1,8 @@
-"""Offline training of one run (env, algo, delta, seed) into its run directory.
+"""Offline training of runs (env, algo, delta, seed) into their run directories.
 
-The run directory is assembled in a staging directory and renamed into place when complete, so a
-killed run leaves no half-written run behind. It holds ``config.json`` (the full resolved config),
+The seeds of one (env, algo, delta) train together, as one vectorized model where the algorithm
+has a seed axis. Each run directory is assembled in a staging directory and renamed into place
+when complete, so a killed run leaves no half-written run behind. It holds ``config.json`` (the full resolved config),
 ``metrics.csv`` (step, wall time, losses), ``checkpoint.pt``, ``training_time.json`` and the
 ``COMPLETE`` marker, written last.
 """
@@ -74,27 +75,6 @@ class BatchSampler:
         return Batch(*(x[idx] for x in self.data))
 
 
-def train(
-    run_path: Path,
-    run_config: dict,
-    dataset: Dataset,
-    preset: EnvPreset,
-    steps: int,
-    overrides: dict | None = None,
-    log_every: int = 100,
-    progress: bool = True,
-    eval_episodes: int | None = None,
-) -> Path:
-    """Train ``run_config['algo']`` on the dataset for ``steps`` gradient steps into ``run_path``.
-
-    Returns ``run_path``. ``run_config`` holds env, algo, delta, seed, preset (recorded as is). The
-    trained policy is then evaluated on the nominal env (``eval_episodes``, default the preset's;
-    0 skips it) into ``evaluation.json``: the unperturbed return of Tables 5 and 6.
-    """
-    train_seeds([(run_path, run_config)], dataset, preset, steps, overrides, log_every, progress, eval_episodes)
-    return run_path
-
-
 def train_seeds(
     runs: list[tuple[Path, dict]],
     dataset: Dataset,
@@ -106,7 +86,11 @@ def train_seeds(
     eval_episodes: int | None = None,
     eval_every: int | None = None,
 ) -> list[Path]:
-    """Train runs that differ only in their seed; one run directory each, as :func:`train` writes.
+    """Train runs that differ only in their seed for ``steps`` gradient steps, one run directory each.
+
+    ``runs`` pairs each run directory with its run config (env, algo, delta, seed, preset, options,
+    recorded as is). Each trained policy is then evaluated on the nominal env (``eval_episodes``,
+    default the preset's; 0 skips it) into ``evaluation.json``: the unperturbed return of Tables 5, 6.
 
     Algorithms with a seed axis (``AlgoSpec.seed_vectorized``) train all the seeds as one model, each
     seed with its own minibatch order, initialization, optimizer state and noise: the same numbers
