@@ -11,6 +11,8 @@ Entries (``name``):
   bf16), ``drsac-fp32`` (the sample path in fp32), ``sac-5seeds`` (one step that advances 5 seeds),
   all of this project;
 - ``d3rlpy-sac``: d3rlpy's SACConfig with the same sizes, on the same batches;
+- ``rfqi``: updates/s of RFQI at batch 1000 with 1000 dual steps, the setting of the public code's
+  0.17 updates/s on these machines (SPEC section 7);
 - ``eval-env-steps``: env steps/s of a sweep's evaluation (one vector of envs, one batched policy call
   per step, policy inference included); ``raw-env-steps``: the same envs stepped with random actions.
 """
@@ -43,9 +45,12 @@ class BenchSize:
     warmup: int = 5
     repeats: int = 5
     episodes: int | None = None  # episodes of the evaluation vector env (default: the paper preset's)
+    rfqi_batch: int = 1000  # RFQI as the public code runs it (SPEC section 7: 0.17 updates/s here)
+    rfqi_dual_steps: int = 1000
 
 
-TINY = BenchSize(hidden=16, batch_size=16, n_next_samples=4, steps=2, warmup=1, repeats=1, episodes=2)
+TINY = BenchSize(hidden=16, batch_size=16, n_next_samples=4, steps=2, warmup=1, repeats=1, episodes=2,
+                 rfqi_batch=16, rfqi_dual_steps=3)
 
 
 def _synthetic_batches(obs_dim: int, act_dim: int, batch_size: int, n: int = 4) -> list[Batch]:
@@ -62,6 +67,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     """name -> (run k steps, steps per repeat)."""
     from algorithms.d3rlpy_algos import import_d3rlpy
     from algorithms.dr_sac import DRSAC, DRSACConfig
+    from algorithms.rfqi import RFQI, RFQIConfig
     from algorithms.sac import SAC, SACConfig
 
     p = get_preset("paper", env_key)
@@ -106,6 +112,9 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
             intervals=np.ones((size.batch_size, 1), np.float32), transitions=[])
         for b in batches
     ]
+    rfqi = RFQI(obs_dim, act_dim, RFQIConfig(batch_size=size.rfqi_batch, dual_steps=size.rfqi_dual_steps,
+                                             rho=p.delta), seed=0)
+    rfqi_batches = _synthetic_batches(obs_dim, act_dim, size.rfqi_batch, n=2)
     dr_steps = max(1, size.steps // 5)
     return {
         "sac": (stepper(sac.update, batches), size.steps),
@@ -113,6 +122,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
         "drsac": (stepper(drsac.update, batches), dr_steps),
         "drsac-fp32": (stepper(drsac_fp32.update, batches), dr_steps),
         "d3rlpy-sac": (stepper(d3_sac.update, minis), size.steps),
+        "rfqi": (stepper(rfqi.update, rfqi_batches), 1),
     }
 
 
