@@ -8,6 +8,7 @@ import torch
 
 from algorithms import ALGORITHMS
 from algorithms.common import Batch
+from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
 from algorithms.dr_sac import DRSAC, DRSACConfig, dual_objective, kl_robust_value_exact
 from algorithms.sac import SAC, SACConfig
 
@@ -49,8 +50,12 @@ def train(algo, data, steps, seed=0):
         lambda: SAC(2, 1, SACConfig(**TINY)),
         lambda: SAC(2, 1, SACConfig(**TINY, use_v_network=False)),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1)),
+        lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1, accurate=True)),
+        lambda: CQL(2, 1, CQLConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, temp_lr=3e-3, batch_size=128,
+                                    gamma=0.5, conservative_weight=1.0)),
+        lambda: DDPG(2, 1, DDPGConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, batch_size=128, gamma=0.5)),
     ],
-    ids=["sac", "sac-no-v", "drsac"],
+    ids=["sac", "sac-no-v", "drsac", "drsac-accurate", "cql", "ddpg"],
 )
 def test_learns_the_best_action_of_a_contextual_bandit(make):
     algo = make()
