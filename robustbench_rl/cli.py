@@ -219,6 +219,9 @@ def train(
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
     eval_episodes: Optional[int] = typer.Option(None, help="Nominal-env episodes after training (default: the preset's; 0: none)."),
     eval_every: Optional[int] = typer.Option(None, help="Evaluate on the nominal env every N gradient steps: the learning curve in metrics.csv."),
+    executor: str = typer.Option("local", help="local (in this process, or a process pool with --workers) | ray."),
+    workers: Optional[int] = typer.Option(None, help="Training jobs at once (default 1 locally: one job uses every core)."),
+    address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -226,7 +229,9 @@ def train(
 ):
     """Train an algorithm offline on the env's dataset; one run directory per (env, algo, delta, seed)."""
     from robustbench_rl.datasets import load_dataset
-    from robustbench_rl.training import build_config, train_seeds
+    from robustbench_rl.executors import EXECUTORS, execute
+    from robustbench_rl import training
+    from robustbench_rl.training import TrainJob, build_config, run_train_job
 
     algo = _choice(algo, ALGORITHMS, "algorithm")
     env = _env(env)
@@ -234,6 +239,9 @@ def train(
     spec = ALGORITHMS[algo]
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
+    _positive(workers, "--workers")
+    executor = _choice(executor, EXECUTORS, "executor")
+    _need_ray(executor)
     if eval_episodes is not None and eval_episodes < 0:
         fail(f"--eval-episodes must be >= 0, got {eval_episodes}")
     if seeds is not None and seed is not None:
@@ -261,22 +269,40 @@ def train(
     ds = load_dataset(ds_path)
     if ds.manifest["env"] != env:
         fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
+    training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
+    jobs = []
     for d in deltas:
         todo = []
         for s in seed_list:
             run_path = store.run_dir(results_dir, env, algo, d, s, overrides)
             if store.is_complete(run_path) and not force:
-                store.read_run_config(run_path)  # a foreign or old-format run is refused, not overwritten
+                # a foreign, old-format or corrupt run is refused, not overwritten
+                store.read_run_config(run_path)
+                store.verify_checkpoint(run_path)
             if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides), eval_every):
                 typer.echo(f"skip (complete): {run_path}")
                 continue
             todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
                                     "options": overrides, "eval_every": eval_every}))
-        if todo:  # the seeds of one (algo, delta) train as one model where the algorithm has a seed axis
-            for run_path in train_seeds(todo, ds, p, n_steps, overrides, progress=progress, eval_episodes=eval_episodes,
-                                        eval_every=eval_every):
-                typer.echo(f"run: {run_path}")
+        # the seeds of one (algo, delta) are one job (one vectorized model) where the algorithm has a
+        # seed axis; otherwise each seed is a job of its own
+        groups = [todo] if spec.seed_vectorized else [[run] for run in todo]
+        jobs += [[(str(path), cfg) for path, cfg in group] for group in groups if group]
+    parallel = executor == "ray" or (workers or 1) > 1
+    jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
+                     progress and not parallel) for runs in jobs]
+    for _, paths in execute(run_train_job, jobs, executor, workers or 1, address):
+        for run_path in paths:
+            typer.echo(f"run: {run_path}")
+
+
+def _need_ray(executor: str) -> None:
+    if executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
 
 
 def _same_run(run_path: Path, steps: int, ds, config, eval_every: int | None = None) -> bool:
@@ -360,11 +386,7 @@ def sweep(
     _positive(episodes, "--episodes")
     _positive(workers, "--workers")
     executor = _choice(executor, EXECUTORS, "executor")
-    if executor == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
+    _need_ray(executor)
     wanted = None
     if algos is not None:
         wanted = [a.strip() for a in algos.split(",") if a.strip()]
@@ -439,7 +461,7 @@ def reproduce(
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False, eval_episodes=None,
-              eval_every=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
+              eval_every=None, executor="local", workers=None, address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
     runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     for param in p.figure_params:
         summary, _ = store.sweep_paths(results_dir, env, param)

@@ -14,6 +14,7 @@ import dataclasses
 import io
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -251,3 +252,40 @@ class Policy:
 def to_env_action(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """[-1, 1] -> the env's action box."""
     return low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One unit of a training grid: the runs of one (env, algo, delta) that train together (all its
+    seeds for an algorithm with a seed axis, else one seed). Plain data, so that any executor can
+    ship it to a worker, which loads (and verifies) the dataset itself."""
+
+    runs: tuple[tuple[str, dict], ...]  # (run directory, run config)
+    dataset: str
+    preset: str
+    steps: int
+    overrides: dict
+    eval_episodes: int | None
+    eval_every: int | None
+    progress: bool
+
+    @property
+    def key(self) -> str:
+        return ",".join(Path(path).name for path, _ in self.runs)
+
+
+_LOADED: dict[str, Dataset] = {}  # datasets this process has loaded and verified, by path
+
+
+def run_train_job(job: TrainJob) -> list[str]:
+    from robustbench_rl.datasets import load_dataset
+    from robustbench_rl.presets import get_preset
+
+    if job.dataset not in _LOADED:
+        _LOADED[job.dataset] = load_dataset(Path(job.dataset))
+    dataset = _LOADED[job.dataset]
+    preset = get_preset(job.preset, job.runs[0][1]["env"])
+    runs = [(Path(path), cfg) for path, cfg in job.runs]
+    paths = train_seeds(runs, dataset, preset, job.steps, job.overrides, progress=job.progress,
+                        eval_episodes=job.eval_episodes, eval_every=job.eval_every)
+    return [str(p) for p in paths]

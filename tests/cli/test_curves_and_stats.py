@@ -158,3 +158,44 @@ def test_d3rlpy_runs_train_from_the_mdp_dataset_deterministically_per_seed(grid,
     pd.testing.assert_frame_equal(m_a, m_b)
     assert e_a == e_b
     assert not m_a.equals(m_c)  # the seed matters
+
+
+def test_training_grid_gives_the_same_runs_in_process_in_a_pool_and_on_ray(grid, tmp_path):
+    """DDPG seeds 0,1 are two jobs, SAC seeds 0,1 one (one vectorized model): the same files either way."""
+    root, _ = grid
+    outputs = {}
+    executors = {"serial": [], "pool": ["--workers", 2]}
+    try:
+        import ray  # noqa: F401
+
+        executors["ray"] = ["--executor", "ray", "--workers", 2]
+    except ImportError:
+        pass
+    for name, extra in executors.items():
+        results = tmp_path / name
+        for algo in ("ddpg", "sac"):
+            out = invoke("train", algo, "--seeds", "0,1", "--steps", 12, "--eval-episodes", 2, "--data-dir", root / "d",
+                         "--results-dir", results, "--preset", "quick", "--no-progress", *extra)
+            assert out.exit_code == 0, out.output
+            assert out.output.count("run: ") == 2
+        runs = sorted((results / "runs" / "pendulum").iterdir())
+        outputs[name] = {r.name: (pd.read_csv(r / "metrics.csv").drop(columns="wall_time").to_dict("list"),
+                                  json.loads((r / "evaluation.json").read_text())) for r in runs}
+    assert sorted(outputs["serial"]) == ["ddpg_seed0", "ddpg_seed1", "sac_seed0", "sac_seed1"]
+    for name, got in outputs.items():
+        assert got == outputs["serial"], name
+
+
+def test_train_refuses_to_overwrite_a_corrupt_checkpoint(grid, tmp_path):
+    root, _ = grid
+    results = tmp_path / "r"
+    shutil.copytree(root / "r" / "runs", results / "runs")
+    ckpt = results / "runs" / "pendulum" / "sac_seed0" / "checkpoint.pt"
+    raw = bytearray(ckpt.read_bytes())
+    raw[100] ^= 0x01
+    ckpt.write_bytes(bytes(raw))
+    before = snapshot(results)
+    out = invoke("train", "sac", "--steps", 30, "--seeds", "0,1", "--eval-every", 10, "--eval-episodes", 2,
+                 "--data-dir", root / "d", "--results-dir", results, "--preset", "quick", "--no-progress")
+    assert out.exit_code == 2 and "checksum" in out.output and str(ckpt) in out.output
+    assert snapshot(results) == before
