@@ -92,7 +92,7 @@ def plot_sweep(env_key: str, param: str, summary: pd.DataFrame, episodes: pd.Dat
         g = g.sort_values("level")
         x = (g["level"] - 1.0) * 100.0 if is_factor else g["level"]
         mean, half = g["return_mean"].to_numpy(), 0.5 * g["return_std"].to_numpy()
-        line, = ax.plot(x, mean, marker="o", ms=3, label=f"{algo} ({int(g['seeds'].max())} seeds)")
+        line, = ax.plot(x, mean, marker="o", ms=3, label=f"{algo} ({_seeds(int(g['seeds'].max()))})")
         ax.fill_between(x, mean - half, mean + half, alpha=0.2, color=line.get_color())
         if g["seeds"].max() > 1:
             any_ci = True
@@ -106,6 +106,10 @@ def plot_sweep(env_key: str, param: str, summary: pd.DataFrame, episodes: pd.Dat
         spread += f"; bars {BOOTSTRAP_LEVEL:.0%} bootstrap CI of the mean over seeds"
     ax.set_title(f"{env_key}: {param} ({n_ep} episodes/seed)\n{spread}", fontsize=8)
     return _save(fig, ax, path)
+
+
+def _seeds(n: int) -> str:
+    return f"{n} seed{'s' if n != 1 else ''}"
 
 
 def _save(fig, ax, path: Path) -> Path:
@@ -159,7 +163,7 @@ def functional_vs_accurate_table(times: pd.DataFrame) -> pd.DataFrame:
 
 def rfqi_dual_steps_table(times: pd.DataFrame) -> pd.DataFrame:
     """Table 6's layout: RFQI's dual (GD) steps vs training time and unperturbed return."""
-    sub = times[times["algo"] == "rfqi"]
+    sub = times[times["algo"] == "rfqi"].astype({"dual_steps": int})
     return sub.groupby(["env", "dual_steps"]).agg(steps=("gradient_steps", "mean"), minutes=("minutes", "mean"),
                                                   return_mean=("return_mean", "mean")).round(2)
 
@@ -216,7 +220,7 @@ def plot_learning_curves(env_key: str, curves: pd.DataFrame, x: str, path: Path)
         agg = g.groupby("step").agg(ret=("return_mean", "mean"), sd=("return_mean", "std"),
                                     wall=("wall_time", "mean"), seeds=("seed", "nunique")).reset_index()
         xs = agg["step"] if x == "step" else agg["wall"] / 60.0
-        line, = ax.plot(xs, agg["ret"], label=f"{label} ({int(agg['seeds'].max())} seeds)")
+        line, = ax.plot(xs, agg["ret"], label=f"{label} ({_seeds(int(agg['seeds'].max()))})")
         sd = agg["sd"].fillna(0.0).to_numpy()
         ax.fill_between(xs, agg["ret"] - 0.5 * sd, agg["ret"] + 0.5 * sd, alpha=0.2, color=line.get_color())
     ax.set_xlabel("gradient steps" if x == "step" else "training wall-clock time (minutes)")
