@@ -292,7 +292,8 @@ def train(
     parallel = executor == "ray" or (workers or 1) > 1
     jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
                      progress and not parallel) for runs in jobs]
-    for _, paths in execute(run_train_job, jobs, executor, workers or 1, address):
+    # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
+    for _, paths in execute(run_train_job, jobs, executor, (workers or 1) if executor == "local" else workers, address):
         for run_path in paths:
             typer.echo(f"run: {run_path}")
 
