@@ -23,7 +23,7 @@ import torch
 
 from algorithms.common import Batch, EnsembleMLP, TransitionVAE
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
-from algorithms.sac import SAC, SACConfig, adam, seed_mean, step
+from algorithms.sac import SAC, SACConfig, adam, gradient_step, seed_mean
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
 SAMPLE_PRECISIONS = ("auto", "float32", "bfloat16")
@@ -130,7 +130,7 @@ def fit_dual(
     v_next = v_next.detach()
     for _ in range(steps):
         beta = dual_value(dual_net, sa)
-        step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
+        gradient_step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
     with torch.no_grad():
         return dual_value(dual_net, sa)
 
@@ -207,7 +207,7 @@ class DRSAC(SAC):
         losses = torch.stack(
             [vae.loss(Batch(*(x[i] for x in batch)), g) for i, (vae, g) in enumerate(zip(self.vae, self.generators))]
         )
-        step(self.vae_opt, losses.sum())
+        gradient_step(self.vae_opt, losses.sum())
         self.vae_steps += 1
         return losses
 

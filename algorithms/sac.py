@@ -95,7 +95,7 @@ def adam(params, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
-def step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
@@ -232,7 +232,7 @@ class SAC:
             metrics["train/v_loss"] = loss_v
         # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
         # are all taken at the same parameters: one backward and one fused Adam step update them all
-        step(self.optimizer, total)
+        gradient_step(self.optimizer, total)
 
         polyak_update(self.critic_target, self.critic, c.tau)
         if self.value is not None:

@@ -71,9 +71,8 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     from algorithms.sac import SAC, SACConfig
 
     p = get_preset("paper", env_key)
-    probe = envs.make(env_key)
-    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
-    probe.close()
+    spec = envs.get_spec(env_key)
+    obs_dim, act_dim = spec.obs_dim, spec.act_dim
     sizes = dict(hidden=size.hidden, hidden_layers=p.hidden_layers, n_critics=p.n_critics, lr=p.lr,
                  batch_size=size.batch_size)
     batches = _synthetic_batches(obs_dim, act_dim, size.batch_size)
