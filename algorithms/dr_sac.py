@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+from torch.nn import functional as F
 
 from algorithms.common import Batch, EnsembleMLP, TransitionVAE
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
@@ -46,6 +47,23 @@ def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool
 
 
 _MKLDNN_LINEAR = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+
+
+def fp32_linear(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor, block: int = 512) -> torch.Tensor:
+    """``bias + x @ weight`` in fp32 (weight ``[in, out]``) for x in any precision.
+
+    A bf16 x is converted ``block`` rows at a time into one reused buffer that stays in cache: converting
+    a whole 8000-row chunk at once writes 8 MB that the matmul then reads back from memory (measured:
+    0.57 ms instead of 0.90 ms per chunk, 1 thread).
+    """
+    if x.dtype == torch.float32:
+        return torch.addmm(bias, x, weight)
+    out = torch.empty((x.shape[0], weight.shape[1]))
+    buf = torch.empty((min(block, x.shape[0]), x.shape[1]))
+    for start in range(0, x.shape[0], block):
+        part = x[start : start + block]
+        torch.addmm(bias, buf[: part.shape[0]].copy_(part), weight, out=out[start : start + part.shape[0]])
+    return out
 
 
 def dual_objective(v_next: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
@@ -125,14 +143,66 @@ def fit_dual(
     """Eq. 20: a few gradient steps of g_eta on the batch mean of the dual objective; returns g*(s,a).
 
     sa ``[S, B, .]``, v_next ``[S, B, m]`` (computed once by the caller, reused across the steps)
-    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds.
+    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds. An
+    :class:`EnsembleMLP` (DR-SAC's g) takes its gradients from :func:`dual_gradients`, by hand;
+    any other module through autograd.
     """
     v_next = v_next.detach()
     for _ in range(steps):
-        beta = dual_value(dual_net, sa)
-        gradient_step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
+        if isinstance(dual_net, EnsembleMLP):
+            with torch.no_grad():
+                for p, grad in zip(dual_net.parameters(), dual_gradients(dual_net, sa, v_next, delta)):
+                    p.grad = grad.contiguous()  # the fused Adam kernel reads gradients as flat memory
+                optimizer.step()
+        else:
+            beta = dual_value(dual_net, sa)
+            gradient_step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
     with torch.no_grad():
         return dual_value(dual_net, sa)
+
+
+@torch.no_grad()
+def dual_gradients(net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float) -> list[torch.Tensor]:
+    r"""Gradients of :math:`-\sum_{seeds} \mathrm{mean}_b \tilde f(v_b, g(s_b, a_b))` for every parameter of g.
+
+    The same loss as autograd differentiates in :func:`fit_dual`, by hand: a 256-row MLP is bound by
+    per-op overhead, and the chain rule here takes about a third of autograd's ops. With
+    :math:`z_j = -v_j/\beta` and :math:`p = \mathrm{softmax}(z)`,
+
+    .. math::
+        \partial \tilde f / \partial \beta = -(\mathrm{logsumexp}(z) - \log m + \delta) - E_p[v] / \beta,
+
+    then :math:`\beta = \exp(u)`, u the clamped output (no gradient outside the clamp's range), and
+    the two ReLU layers. sa ``[S, B, in]``, v_next ``[S, B, m]``; the list follows ``net.parameters()``.
+    """
+    layers = net.layers
+    if sa.dim() == 2:
+        sa = sa.unsqueeze(0).expand(net.ensemble, -1, -1)
+    xs, x = [], sa
+    for layer in layers[:-1]:
+        xs.append(x)
+        x = F.relu(torch.baddbmm(layer.bias, x, layer.weight))
+    xs.append(x)
+    out_w, out_b = layers[-1].weight, layers[-1].bias  # [S, H, 1], [S, 1, 1]
+    u = torch.baddbmm(out_b.expand(-1, -1, 2), x, out_w.expand(-1, -1, 2))[..., :1]  # as EnsembleMLP
+    beta = u.clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()  # [S, B, 1]
+    z = v_next / beta.neg()
+    lse = torch.logsumexp(z, -1, keepdim=True)
+    expected_v = (torch.exp(z - lse) * v_next).sum(-1, keepdim=True)
+    df_dbeta = -(lse - math.log(v_next.shape[-1]) + delta) - expected_v / beta
+    inside = (u >= LOG_BETA_MIN) & (u <= LOG_BETA_MAX)
+    g = torch.where(inside, df_dbeta * beta, 0.0) / -v_next.shape[1]  # d loss / d u, [S, B, 1]
+    # two columns (the second's gradient 0), as the forward pass: the same gemm kernel and the same
+    # row-wise sum for every ensemble size (a [1, B, 1] sum would reduce as one flat vector)
+    g2 = F.pad(g, (0, 1))
+    grads = [torch.bmm(xs[-1].transpose(1, 2), g2)[..., :1], g2.sum(1, keepdim=True)[..., :1]]
+    g = g * out_w.transpose(1, 2)  # [S, B, H]
+    for k in range(len(layers) - 2, -1, -1):
+        g = torch.ops.aten.threshold_backward(g, xs[k + 1], 0)  # g where the ReLU's output > 0, else 0
+        grads = [torch.bmm(xs[k].transpose(1, 2), g), g.sum(1, keepdim=True)] + grads
+        if k:
+            g = torch.bmm(g, layers[k].weight.transpose(1, 2))
+    return grads
 
 
 def dual_value(dual_net: torch.nn.Module, sa: torch.Tensor) -> torch.Tensor:
@@ -268,7 +338,7 @@ class DRSAC(SAC):
             h = x.reshape(r * m, -1).to(dtype)
             for w, b, relu in layers:
                 h = linear(h, w, b, relu)
-            out.append(torch.addmm(v_out[0], h.float(), v_out[1]).reshape(r, m))
+            out.append(fp32_linear(h, *v_out).reshape(r, m))
         return torch.cat(out)
 
     def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:

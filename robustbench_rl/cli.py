@@ -71,6 +71,9 @@ def command(name: str | None = None):
     def wrap(fn):
         @functools.wraps(fn)
         def run(*args, **kwargs):
+            from robustbench_rl.runtime import tune_process
+
+            tune_process()
             try:
                 return fn(*args, **kwargs)
             except (BadInput, store.StoreError) as e:

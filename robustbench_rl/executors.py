@@ -15,7 +15,10 @@ EXECUTORS = ("local", "ray")
 def _init_worker() -> None:
     import torch
 
+    from robustbench_rl.runtime import tune_process
+
     torch.set_num_threads(1)  # one job per core: no oversubscription
+    tune_process()
 
 
 def _call(fn, job):

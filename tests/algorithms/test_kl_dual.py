@@ -7,7 +7,9 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from algorithms.dr_sac import dual_objective, fit_dual, kl_robust_value_exact
+from algorithms.common import EnsembleMLP
+from algorithms.dr_sac import LOG_BETA_MAX, dual_gradients, dual_objective, dual_value, fit_dual, kl_robust_value_exact
+from algorithms.sac import seed_mean
 
 
 def primal_kl_worst_case(v: np.ndarray, p0: np.ndarray, delta: float) -> float:
@@ -109,3 +111,46 @@ def test_fit_dual_approaches_the_exact_value():
     assert beta.shape == (64, 1) and torch.all(beta > 0)
     assert after > before
     assert exact - after < 0.02 * abs(exact) + 0.01
+
+
+@pytest.mark.parametrize("seeds", [1, 3])
+def test_dual_gradients_by_hand_equal_autograd(seeds):
+    """The hand-written chain rule of g's fit against autograd, with rows on both sides of the clamp."""
+    torch.manual_seed(seeds)
+    net = EnsembleMLP(4, 1, 32, 2, seeds)
+    with torch.no_grad():
+        net.layers[-1].bias[0] += 12.0  # seed 0's log beta around the upper clamp: rows on both sides
+    sa = 2 * torch.randn(seeds, 64, 4)
+    v = -20 + 5 * torch.randn(seeds, 64, 30)
+    u = net(sa)
+    assert (u > LOG_BETA_MAX).any() and (u < LOG_BETA_MAX).any()
+    loss = -seed_mean(dual_objective(v, dual_value(net, sa), 0.5)).sum()
+    want = torch.autograd.grad(loss, list(net.parameters()))
+    got = dual_gradients(net, sa, v, 0.5)
+    for w, g in zip(want, got):
+        assert g.shape == w.shape
+        torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)
+
+
+def test_fit_dual_by_hand_follows_the_autograd_fit():
+    """Ten Adam steps from the hand gradients land where autograd's land (the same Adam, same loss)."""
+    torch.manual_seed(0)
+    sa, v = torch.randn(2, 128, 4), -5 + torch.randn(2, 128, 50)
+    nets = [EnsembleMLP(4, 1, 32, 2, 2) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    opts = [torch.optim.Adam(n.parameters(), lr=1e-2, fused=True) for n in nets]
+    by_hand = fit_dual(nets[0], opts[0], sa, v, 0.5, steps=10)
+
+    class Plain(torch.nn.Module):  # the same function, not an EnsembleMLP: fit_dual takes autograd's path
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, x):
+            return self.inner(x)
+
+    by_autograd = fit_dual(Plain(nets[1]), opts[1], sa, v, 0.5, steps=10)
+    # Adam's step is about lr * sign(grad) where the second moment is tiny: rounding shows as 1e-5
+    torch.testing.assert_close(by_hand, by_autograd, rtol=1e-3, atol=1e-5)
+    for p, q in zip(nets[0].parameters(), nets[1].parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
