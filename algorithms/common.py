@@ -74,7 +74,7 @@ class EnsembleMLP(nn.Module):
             x = x.unsqueeze(0).expand(e, -1, -1)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low_precision):
             for bias, weight in params[:-1]:
-                x = F.relu(torch.baddbmm(bias, x, weight))
+                x = torch.baddbmm(bias, x, weight).relu_()
         if low_precision:
             x = x.float()
         bias, weight = params[-1]
