@@ -152,7 +152,9 @@ def fit_dual(
         if isinstance(dual_net, EnsembleMLP):
             with torch.no_grad():
                 for p, grad in zip(dual_net.parameters(), dual_gradients(dual_net, sa, v_next, delta)):
-                    p.grad = grad.contiguous()  # the fused Adam kernel reads gradients as flat memory
+                    # torch's fused CPU Adam reads a gradient as flat memory, ignoring its strides: a sliced
+                    # view would feed it another element's gradient (a test catches it)
+                    p.grad = grad.contiguous()
                 optimizer.step()
         else:
             beta = dual_value(dual_net, sa)
@@ -165,15 +167,15 @@ def fit_dual(
 def dual_gradients(net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float) -> list[torch.Tensor]:
     r"""Gradients of :math:`-\sum_{seeds} \mathrm{mean}_b \tilde f(v_b, g(s_b, a_b))` for every parameter of g.
 
-    The same loss as autograd differentiates in :func:`fit_dual`, by hand: a 256-row MLP is bound by
-    per-op overhead, and the chain rule here takes about a third of autograd's ops. With
+    The same loss as autograd differentiates in :func:`fit_dual`, by hand (a 256-row MLP is bound by
+    per-op overhead: no graph, no temporaries of the loss's own backward). With
     :math:`z_j = -v_j/\beta` and :math:`p = \mathrm{softmax}(z)`,
 
     .. math::
         \partial \tilde f / \partial \beta = -(\mathrm{logsumexp}(z) - \log m + \delta) - E_p[v] / \beta,
 
     then :math:`\beta = \exp(u)`, u the clamped output (no gradient outside the clamp's range), and
-    the two ReLU layers. sa ``[S, B, in]``, v_next ``[S, B, m]``; the list follows ``net.parameters()``.
+    the ReLU layers. sa ``[S, B, in]``, v_next ``[S, B, m]``; the list follows ``net.parameters()``.
     """
     layers = net.layers
     if sa.dim() == 2:
