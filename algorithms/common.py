@@ -77,12 +77,55 @@ class EnsembleMLP(nn.Module):
                 x = torch.baddbmm(bias, x, weight).relu_()
         if low_precision:
             x = x.float()
-        bias, weight = params[-1]
-        if weight.shape[-1] == 1:
-            # a single output column would go to a gemv kernel when E = 1 and to gemm otherwise, with
-            # different rounding: two columns keep every ensemble size on the same kernel
-            return torch.baddbmm(bias.expand(-1, -1, 2), x, weight.expand(-1, -1, 2))[..., :1]
-        return torch.baddbmm(bias, x, weight)  # [E, B, out]
+        return _output_layer(x, *params[-1])
+
+    def forward_saved(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """``forward(x)`` of every member, the same numbers, with each layer's input kept for
+        :meth:`backward_saved`: ``[E, B, out]`` and the inputs ``[E, B, in]`` of every layer."""
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
+        inputs = []
+        for layer in self.layers[:-1]:
+            inputs.append(x)
+            x = torch.baddbmm(layer.bias, x, layer.weight).relu_()
+        inputs.append(x)
+        return _output_layer(x, self.layers[-1].bias, self.layers[-1].weight), inputs
+
+    def backward_saved(
+        self, inputs: list[torch.Tensor], grad: torch.Tensor, weight_grads: bool = True, input_grad: bool = False
+    ) -> tuple[list[torch.Tensor], torch.Tensor | None]:
+        """The chain rule through the network by hand, from ``grad`` = d loss / d output ``[E, B, out]``.
+
+        Returns the gradients of every parameter (following ``parameters()``; empty without
+        ``weight_grads``) and d loss / d input (``None`` without ``input_grad``). The same products
+        autograd forms for ``baddbmm`` and ReLU, without a graph: the step of a 256-unit MLP at batch
+        256 is bound by per-op overhead as much as by its matmuls.
+        """
+        layers = self.layers
+        grads: list[torch.Tensor] = []
+        out_w = layers[-1].weight
+        if weight_grads:
+            if out_w.shape[-1] == 1:  # two columns, as the forward pass: the same kernel for every E
+                g2 = F.pad(grad, (0, 1))
+                grads = [torch.bmm(inputs[-1].transpose(1, 2), g2)[..., :1], g2.sum(1, keepdim=True)[..., :1]]
+            else:
+                grads = [torch.bmm(inputs[-1].transpose(1, 2), grad), grad.sum(1, keepdim=True)]
+        g = grad * out_w.transpose(1, 2) if out_w.shape[-1] == 1 else torch.bmm(grad, out_w.transpose(1, 2))
+        for k in range(len(layers) - 2, -1, -1):
+            g = torch.ops.aten.threshold_backward(g, inputs[k + 1], 0)  # where the ReLU's output > 0
+            if weight_grads:
+                grads = [torch.bmm(inputs[k].transpose(1, 2), g), g.sum(1, keepdim=True)] + grads
+            if k or input_grad:
+                g = torch.bmm(g, layers[k].weight.transpose(1, 2))
+        return grads, g if input_grad else None
+
+
+def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    if weight.shape[-1] == 1:
+        # a single output column would go to a gemv kernel when E = 1 and to gemm otherwise, with
+        # different rounding: two columns keep every ensemble size on the same kernel
+        return torch.baddbmm(bias.expand(-1, -1, 2), x, weight.expand(-1, -1, 2))[..., :1]
+    return torch.baddbmm(bias, x, weight)  # [E, B, out]
 
 
 class EnsembleCritic(nn.Module):

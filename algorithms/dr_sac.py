@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 import torch
-from torch.nn import functional as F
 
 from algorithms.common import Batch, EnsembleMLP, TransitionVAE
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
@@ -177,34 +176,15 @@ def dual_gradients(net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, del
     then :math:`\beta = \exp(u)`, u the clamped output (no gradient outside the clamp's range), and
     the ReLU layers. sa ``[S, B, in]``, v_next ``[S, B, m]``; the list follows ``net.parameters()``.
     """
-    layers = net.layers
-    if sa.dim() == 2:
-        sa = sa.unsqueeze(0).expand(net.ensemble, -1, -1)
-    xs, x = [], sa
-    for layer in layers[:-1]:
-        xs.append(x)
-        x = F.relu(torch.baddbmm(layer.bias, x, layer.weight))
-    xs.append(x)
-    out_w, out_b = layers[-1].weight, layers[-1].bias  # [S, H, 1], [S, 1, 1]
-    u = torch.baddbmm(out_b.expand(-1, -1, 2), x, out_w.expand(-1, -1, 2))[..., :1]  # as EnsembleMLP
-    beta = u.clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()  # [S, B, 1]
+    u, inputs = net.forward_saved(sa)  # [S, B, 1]
+    beta = u.clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()
     z = v_next / beta.neg()
     lse = torch.logsumexp(z, -1, keepdim=True)
     expected_v = (torch.exp(z - lse) * v_next).sum(-1, keepdim=True)
     df_dbeta = -(lse - math.log(v_next.shape[-1]) + delta) - expected_v / beta
     inside = (u >= LOG_BETA_MIN) & (u <= LOG_BETA_MAX)
     g = torch.where(inside, df_dbeta * beta, 0.0) / -v_next.shape[1]  # d loss / d u, [S, B, 1]
-    # two columns (the second's gradient 0), as the forward pass: the same gemm kernel and the same
-    # row-wise sum for every ensemble size (a [1, B, 1] sum would reduce as one flat vector)
-    g2 = F.pad(g, (0, 1))
-    grads = [torch.bmm(xs[-1].transpose(1, 2), g2)[..., :1], g2.sum(1, keepdim=True)[..., :1]]
-    g = g * out_w.transpose(1, 2)  # [S, B, H]
-    for k in range(len(layers) - 2, -1, -1):
-        g = torch.ops.aten.threshold_backward(g, xs[k + 1], 0)  # g where the ReLU's output > 0, else 0
-        grads = [torch.bmm(xs[k].transpose(1, 2), g), g.sum(1, keepdim=True)] + grads
-        if k:
-            g = torch.bmm(g, layers[k].weight.transpose(1, 2))
-    return grads
+    return net.backward_saved(inputs, g)[0]
 
 
 def dual_value(dual_net: torch.nn.Module, sa: torch.Tensor) -> torch.Tensor:

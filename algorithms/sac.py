@@ -28,8 +28,18 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
-from algorithms.common import Batch, EnsembleCritic, EnsembleMLP, TanhGaussianActor, frozen_copy, polyak_update
+from algorithms.common import (
+    LOG_STD_MAX,
+    LOG_STD_MIN,
+    Batch,
+    EnsembleCritic,
+    EnsembleMLP,
+    TanhGaussianActor,
+    frozen_copy,
+    polyak_update,
+)
 
 
 @dataclass(frozen=True)
@@ -110,6 +120,7 @@ class SAC:
     """
 
     name = "sac"
+    by_hand = True  # gradients by the chain rule (tested against autograd, which the flag switches to)
 
     def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, seed: int | Sequence[int] = 0) -> None:
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
@@ -213,12 +224,25 @@ class SAC:
 
     def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         c = self.config
-        metrics: dict[str, torch.Tensor] = {}
-        target, extra = self.q_target(batch)
-        metrics.update(extra)
+        target, metrics = self.q_target(batch)
+        if self.by_hand:
+            metrics.update(self._gradients_by_hand(batch, target))
+        else:
+            metrics.update(self._gradients_by_autograd(batch, target))
+        # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
+        # are all taken at the same parameters: one fused Adam step updates them all
+        self.optimizer.step()
+        polyak_update(self.critic_target, self.critic, c.tau)
+        if self.value is not None:
+            polyak_update(self.value_target, self.value, c.tau)
+        self.step += 1
+        metrics["train/q_target_mean"] = seed_mean(target)
+        return metrics
+
+    def _gradients_by_autograd(self, batch: Batch, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Every loss of the step, its gradients in ``.grad`` by one backward pass."""
         alpha = self.log_alpha.exp().view(-1, 1, 1)
         obs = batch.observations
-
         action, log_prob = self.actor(obs, self.noise((obs.shape[1], self.act_dim)))
         q_pi_min = self.critic_target(obs, action).min(1).values  # [S, B, 1]
 
@@ -226,27 +250,72 @@ class SAC:
         loss_pi = actor_loss(alpha, log_prob, q_pi_min)
         loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
         total = loss_q.sum() + loss_pi.sum() + loss_alpha.sum()
+        metrics = {"train/q_loss": loss_q, "train/actor_loss": loss_pi, "train/alpha_loss": loss_alpha,
+                   "train/alpha": alpha.detach().reshape(-1)}
         if self.value is not None:
             loss_v = v_loss(self.value(obs), q_pi_min, alpha, log_prob)
             total = total + loss_v.sum()
             metrics["train/v_loss"] = loss_v
-        # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
-        # are all taken at the same parameters: one backward and one fused Adam step update them all
-        gradient_step(self.optimizer, total)
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        return metrics
 
-        polyak_update(self.critic_target, self.critic, c.tau)
+    @torch.no_grad()
+    def _gradients_by_hand(self, batch: Batch, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        r"""The same losses and gradients as :meth:`_gradients_by_autograd`, by the chain rule.
+
+        With :math:`u = \mu + \sigma\epsilon` and :math:`a = \tanh u`, :math:`\partial \log\pi / \partial u =
+        2a` (from :math:`-\log(1 - \tanh^2 u)`) and :math:`\partial \log\pi / \partial \log\sigma = -1`
+        directly; the actor's :math:`-\min_i \bar Q_i` reaches the action through the critic that
+        attains the min. Each network's backward is :meth:`EnsembleMLP.backward_saved`.
+        """
+        n, obs = self.config.n_critics, batch.observations
+        s, b, obs_dim = obs.shape
+        alpha = self.log_alpha.exp().view(-1, 1, 1)
+
+        def critic_input(net: EnsembleCritic, act: torch.Tensor) -> torch.Tensor:
+            x = torch.cat([obs, act], -1)  # [S, B, in] -> [S * n, B, in], seed-major as EnsembleCritic
+            return x.unsqueeze(1).expand(-1, n, -1, -1).reshape(s * n, b, -1)
+
+        eps = self.noise((b, self.act_dim))
+        out, actor_in = self.actor.trunk.forward_saved(obs)
+        mu, log_std_raw = out.chunk(2, dim=-1)
+        log_std = log_std_raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        std = log_std.exp()
+        pre_tanh = mu + std * eps
+        action = torch.tanh(pre_tanh)
+        log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
+        log_prob = log_prob - (2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))).sum(-1, keepdim=True)
+
+        q_pi, qbar_in = self.critic_target.net.forward_saved(critic_input(self.critic_target, action))
+        q_pi_min, argmin = q_pi.reshape(s, n, b, 1).min(1)  # [S, B, 1]
+        q, q_in = self.critic.net.forward_saved(critic_input(self.critic, batch.actions))
+        q = q.reshape(s, n, b, 1)
+
+        metrics = {"train/q_loss": q_loss(q, target), "train/actor_loss": actor_loss(alpha, log_prob, q_pi_min),
+                   "train/alpha_loss": alpha_loss(self.log_alpha, log_prob, self.target_entropy),
+                   "train/alpha": alpha.reshape(-1)}
+        grads: dict[nn.Module, list[torch.Tensor]] = {}
+        # Q: d/dQ_i of 1/2 mean_b sum_i (Q_i - y)^2
+        grads[self.critic] = self.critic.net.backward_saved(q_in, ((q - target.unsqueeze(1)) / b).reshape(s * n, b, 1))[0]
         if self.value is not None:
-            polyak_update(self.value_target, self.value, c.tau)
-        self.step += 1
-        metrics.update(
-            {
-                "train/q_loss": loss_q,
-                "train/actor_loss": loss_pi,
-                "train/alpha_loss": loss_alpha,
-                "train/alpha": alpha.reshape(-1),
-                "train/q_target_mean": seed_mean(target),
-            }
-        )
+            v, v_in = self.value.forward_saved(obs)
+            metrics["train/v_loss"] = v_loss(v, q_pi_min, alpha, log_prob)
+            grads[self.value] = self.value.backward_saved(v_in, (v - (q_pi_min - alpha * log_prob)) / b)[0]
+        # actor: mean_b alpha log pi - min_i Qbar_i(s, a); Qbar frozen, only d/d action
+        g_q_pi = torch.zeros_like(q_pi).reshape(s, n, b, 1).scatter_(1, argmin.unsqueeze(1), -1.0 / b)
+        _, g_x = self.critic_target.net.backward_saved(qbar_in, g_q_pi.reshape(s * n, b, 1), weight_grads=False,
+                                                       input_grad=True)
+        g_action = g_x.reshape(s, n, b, -1)[..., obs_dim:].sum(1)  # [S, B, A]
+        g_log_prob = alpha / b
+        g_pre = g_action * (1 - action.pow(2)) + g_log_prob * 2 * action
+        g_log_std = (g_pre * std * eps - g_log_prob) * ((log_std_raw >= LOG_STD_MIN) & (log_std_raw <= LOG_STD_MAX))
+        grads[self.actor] = self.actor.trunk.backward_saved(actor_in, torch.cat([g_pre, g_log_std], -1))[0]
+        for net, net_grads in grads.items():
+            for p, g in zip(net.parameters(), net_grads):
+                p.grad = g.contiguous()  # fused CPU Adam reads .grad as flat memory
+        # alpha (27): d/dlog_alpha of -mean_b log_alpha (log pi + H_bar)
+        self.log_alpha.grad = torch.stack([-(row + self.target_entropy).mean() for row in log_prob.reshape(s, -1)])
         return metrics
 
     @torch.inference_mode()

@@ -227,3 +227,48 @@ def test_fused_sample_path_equals_decoder_samples_then_v_target():
             samples = algo.vae[0].sample_next(s, a, m, algo.generators[0])  # [r, m, D]
             out.append(algo.value_target(samples.reshape(1, -1, 2)).reshape(-1, m))
     torch.testing.assert_close(fast, torch.cat(out), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("seeds", [0, (0, 3, 7)], ids=["one-seed", "three-seeds"])
+@pytest.mark.parametrize(
+    "cls, config",
+    [
+        (SAC, SACConfig(**TINY)),
+        (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False)),
+        (DRSAC, DRSACConfig(**TINY_DR)),
+    ],
+    ids=["sac", "sac-no-v-3-critics", "drsac"],
+)
+def test_gradients_by_hand_equal_autograd(cls, config, seeds):
+    """The chain rule of the SAC step against autograd: every gradient of one step, then 20 steps."""
+    data = contextual_bandit(1000)
+    n = 1 if seeds == 0 else len(seeds)
+    g = torch.Generator().manual_seed(5)
+
+    def batch():
+        idx = torch.randint(1000, (n, config.batch_size), generator=g)
+        b = Batch(*(x[idx] for x in data))
+        return Batch(*(x[0] for x in b)) if seeds == 0 else b
+
+    by_hand, by_autograd = cls(2, 1, config, seed=seeds), cls(2, 1, config, seed=seeds)
+    by_autograd.by_hand = False
+    first, grads = batch(), []
+    for algo, method in ((by_hand, "_gradients_by_hand"), (by_autograd, "_gradients_by_autograd")):
+        b = algo._seed_batch(first)
+        target, _ = algo.q_target(b)  # the same in both: the same state and generators
+        getattr(algo, method)(b, target)
+        nets = [algo.actor, algo.critic] + ([algo.value] if algo.value is not None else [])
+        grads.append([p.grad.clone() for net in nets for p in net.parameters()] + [algo.log_alpha.grad.clone()])
+    assert len(grads[0]) == len(grads[1])
+    for got, want in zip(*grads):
+        assert got.is_contiguous()
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+    assert any(g.abs().max() > 0 for g in grads[0])
+    for _ in range(20):
+        b = batch()
+        m_hand, m_auto = by_hand.update(b), by_autograd.update(b)
+    for got, want in zip([m_hand] if seeds == 0 else m_hand, [m_auto] if seeds == 0 else m_auto):
+        assert got.keys() == want.keys()
+        assert got == pytest.approx(want, rel=1e-4, abs=1e-6)
+    for p, q in zip(by_hand.actor.parameters(), by_autograd.actor.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-5)
