@@ -24,6 +24,25 @@ class Batch(NamedTuple):
     terminals: torch.Tensor  # [B, 1], 1.0 where the episode terminated (not truncated)
 
 
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def bf16_is_fast() -> bool:
+    """Whether this CPU has native bf16 matmul (AMX tiles or avx512-bf16): then "auto" means bf16."""
+    cpu = getattr(torch, "cpu", None)
+    checks = [getattr(cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(check() for check in checks if check is not None)
+
+
+def resolve_precision(field: str, value: str) -> str:
+    """A config's precision field: "float32" or "bfloat16" as given, "auto" resolved for this CPU."""
+    if value not in PRECISIONS:
+        raise ValueError(f"unknown {field} '{value}'; valid: {', '.join(PRECISIONS)}")
+    if value == "auto":
+        return "bfloat16" if bf16_is_fast() else "float32"
+    return value
+
+
 def mlp(in_dim: int, out_dim: int, hidden: int, hidden_layers: int) -> nn.Sequential:
     """``[in] + [hidden] * hidden_layers + [out]`` with ReLU between layers."""
     dims = [in_dim] + [hidden] * hidden_layers
@@ -79,45 +98,63 @@ class EnsembleMLP(nn.Module):
             x = x.float()
         return _output_layer(x, *params[-1])
 
-    def forward_saved(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """``forward(x)`` of every member, the same numbers, with each layer's input kept for
-        :meth:`backward_saved`: ``[E, B, out]`` and the inputs ``[E, B, in]`` of every layer."""
+    def forward_saved(
+        self, x: torch.Tensor, low_precision: bool = False
+    ) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
+        """``forward(x)`` of every member with, per layer, its input and the weight it was multiplied
+        by, kept for :meth:`backward_saved`: ``[E, B, out]`` and ``[([E, B, in], [E, in, out])]``.
+
+        ``low_precision`` runs the layers between hidden layers in bf16 (inputs, weights and outputs;
+        AMX on these CPUs). The first layer (a few input features, too few for AMX to pay) and the
+        output layer stay in fp32, the latter on the last activations converted to fp32.
+        """
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
-        inputs = []
-        for layer in self.layers[:-1]:
-            inputs.append(x)
-            x = torch.baddbmm(layer.bias, x, layer.weight).relu_()
-        inputs.append(x)
-        return _output_layer(x, self.layers[-1].bias, self.layers[-1].weight), inputs
+        saved = []
+        for k, layer in enumerate(self.layers[:-1]):
+            weight, bias = layer.weight, layer.bias
+            if low_precision and k > 0:
+                x, weight, bias = x.to(torch.bfloat16), weight.to(torch.bfloat16), bias.to(torch.bfloat16)
+            saved.append((x, weight))
+            x = torch.baddbmm(bias, x, weight).relu_()
+        x = x.float()
+        saved.append((x, self.layers[-1].weight))
+        return _output_layer(x, self.layers[-1].bias, self.layers[-1].weight), saved
 
     def backward_saved(
-        self, inputs: list[torch.Tensor], grad: torch.Tensor, weight_grads: bool = True, input_grad: bool = False
+        self,
+        saved: list[tuple[torch.Tensor, torch.Tensor]],
+        grad: torch.Tensor,
+        weight_grads: bool = True,
+        input_grad: bool = False,
     ) -> tuple[list[torch.Tensor], torch.Tensor | None]:
         """The chain rule through the network by hand, from ``grad`` = d loss / d output ``[E, B, out]``.
 
-        Returns the gradients of every parameter (following ``parameters()``; empty without
-        ``weight_grads``) and d loss / d input (``None`` without ``input_grad``). The same products
-        autograd forms for ``baddbmm`` and ReLU, without a graph: the step of a 256-unit MLP at batch
-        256 is bound by per-op overhead as much as by its matmuls.
+        Returns the gradients of every parameter in fp32 (following ``parameters()``; empty without
+        ``weight_grads``) and d loss / d input in fp32 (``None`` without ``input_grad``). The same
+        products autograd forms for ``baddbmm`` and ReLU, without a graph (the step of a 256-unit MLP
+        at batch 256 is bound by per-op overhead and memory traffic as much as by its matmuls). After
+        a low-precision forward pass, the products below the output layer run in bf16.
         """
-        layers = self.layers
         grads: list[torch.Tensor] = []
-        out_w = layers[-1].weight
+        x, out_w = saved[-1]
         if weight_grads:
             if out_w.shape[-1] == 1:  # two columns, as the forward pass: the same kernel for every E
                 g2 = F.pad(grad, (0, 1))
-                grads = [torch.bmm(inputs[-1].transpose(1, 2), g2)[..., :1], g2.sum(1, keepdim=True)[..., :1]]
+                grads = [torch.bmm(x.transpose(1, 2), g2)[..., :1], g2.sum(1, keepdim=True)[..., :1]]
             else:
-                grads = [torch.bmm(inputs[-1].transpose(1, 2), grad), grad.sum(1, keepdim=True)]
+                grads = [torch.bmm(x.transpose(1, 2), grad), grad.sum(1, keepdim=True)]
         g = grad * out_w.transpose(1, 2) if out_w.shape[-1] == 1 else torch.bmm(grad, out_w.transpose(1, 2))
-        for k in range(len(layers) - 2, -1, -1):
-            g = torch.ops.aten.threshold_backward(g, inputs[k + 1], 0)  # where the ReLU's output > 0
+        for k in range(len(saved) - 2, -1, -1):
+            g = torch.ops.aten.threshold_backward(g, saved[k + 1][0], 0)  # where the ReLU's output > 0
+            x, weight = saved[k]
+            dtype = torch.bfloat16 if torch.bfloat16 in (g.dtype, weight.dtype) else torch.float32
+            g, x, weight = g.to(dtype), x.to(dtype), weight.to(dtype)
             if weight_grads:
-                grads = [torch.bmm(inputs[k].transpose(1, 2), g), g.sum(1, keepdim=True)] + grads
+                grads = [torch.bmm(x.transpose(1, 2), g).float(), g.sum(1, keepdim=True).float()] + grads
             if k or input_grad:
-                g = torch.bmm(g, layers[k].weight.transpose(1, 2))
-        return grads, g if input_grad else None
+                g = torch.bmm(g, weight.transpose(1, 2))
+        return grads, g.float() if input_grad else None
 
 
 def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

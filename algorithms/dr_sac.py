@@ -21,21 +21,11 @@ from dataclasses import dataclass
 
 import torch
 
-from algorithms.common import Batch, EnsembleMLP, TransitionVAE
+from algorithms.common import Batch, EnsembleMLP, TransitionVAE, resolve_precision
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import SAC, SACConfig, adam, gradient_step, seed_mean
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
-SAMPLE_PRECISIONS = ("auto", "float32", "bfloat16")
-
-
-def bf16_is_fast() -> bool:
-    """Whether this CPU has native bf16 matmul (AMX tiles or avx512-bf16): then "auto" means bf16."""
-    cpu = getattr(torch, "cpu", None)
-    checks = [getattr(cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
-    return any(check() for check in checks if check is not None)
-
-
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:
     """``x @ weight.T + bias``, then ReLU; in bf16 through oneDNN's fused linear + ReLU (bias and
     activation applied in the matmul's epilogue, no extra pass over the output)."""
@@ -218,10 +208,7 @@ class DRSACConfig(SACConfig):
             raise ValueError(f"delta must be > 0, got {self.delta}")
         if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
             raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
-        if self.sample_precision not in SAMPLE_PRECISIONS:
-            raise ValueError(f"unknown sample_precision '{self.sample_precision}'; valid: {', '.join(SAMPLE_PRECISIONS)}")
-        if self.sample_precision == "auto":
-            object.__setattr__(self, "sample_precision", "bfloat16" if bf16_is_fast() else "float32")
+        object.__setattr__(self, "sample_precision", resolve_precision("sample_precision", self.sample_precision))
         if self.sample_chunk < 1:
             raise ValueError(f"sample_chunk must be >= 1, got {self.sample_chunk}")
         if self.generative_model not in GENERATIVE_MODELS:

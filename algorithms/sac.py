@@ -39,6 +39,7 @@ from algorithms.common import (
     TanhGaussianActor,
     frozen_copy,
     polyak_update,
+    resolve_precision,
 )
 
 
@@ -54,8 +55,14 @@ class SACConfig:
     target_entropy: float | None = None  # None: -dim(A)
     use_v_network: bool = True
     batch_size: int = 256
+    # the gradient step's matmuls between hidden layers: "bfloat16" runs them in bf16 (AMX; inputs,
+    # weights and activations rounded to bf16, products accumulated in fp32, master weights and Adam
+    # in fp32), within a tested tolerance of "float32"; "auto" (the default) is bfloat16 where the
+    # CPU has native bf16, else float32, and is recorded resolved in the run's config
+    train_precision: str = "auto"
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "train_precision", resolve_precision("train_precision", self.train_precision))
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
@@ -272,13 +279,14 @@ class SAC:
         n, obs = self.config.n_critics, batch.observations
         s, b, obs_dim = obs.shape
         alpha = self.log_alpha.exp().view(-1, 1, 1)
+        lp = self.config.train_precision == "bfloat16"
 
         def critic_input(net: EnsembleCritic, act: torch.Tensor) -> torch.Tensor:
             x = torch.cat([obs, act], -1)  # [S, B, in] -> [S * n, B, in], seed-major as EnsembleCritic
             return x.unsqueeze(1).expand(-1, n, -1, -1).reshape(s * n, b, -1)
 
         eps = self.noise((b, self.act_dim))
-        out, actor_in = self.actor.trunk.forward_saved(obs)
+        out, actor_in = self.actor.trunk.forward_saved(obs, lp)
         mu, log_std_raw = out.chunk(2, dim=-1)
         log_std = log_std_raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
         std = log_std.exp()
@@ -287,9 +295,9 @@ class SAC:
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
         log_prob = log_prob - (2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))).sum(-1, keepdim=True)
 
-        q_pi, qbar_in = self.critic_target.net.forward_saved(critic_input(self.critic_target, action))
+        q_pi, qbar_in = self.critic_target.net.forward_saved(critic_input(self.critic_target, action), lp)
         q_pi_min, argmin = q_pi.reshape(s, n, b, 1).min(1)  # [S, B, 1]
-        q, q_in = self.critic.net.forward_saved(critic_input(self.critic, batch.actions))
+        q, q_in = self.critic.net.forward_saved(critic_input(self.critic, batch.actions), lp)
         q = q.reshape(s, n, b, 1)
 
         metrics = {"train/q_loss": q_loss(q, target), "train/actor_loss": actor_loss(alpha, log_prob, q_pi_min),
@@ -299,7 +307,7 @@ class SAC:
         # Q: d/dQ_i of 1/2 mean_b sum_i (Q_i - y)^2
         grads[self.critic] = self.critic.net.backward_saved(q_in, ((q - target.unsqueeze(1)) / b).reshape(s * n, b, 1))[0]
         if self.value is not None:
-            v, v_in = self.value.forward_saved(obs)
+            v, v_in = self.value.forward_saved(obs, lp)
             metrics["train/v_loss"] = v_loss(v, q_pi_min, alpha, log_prob)
             grads[self.value] = self.value.backward_saved(v_in, (v - (q_pi_min - alpha * log_prob)) / b)[0]
         # actor: mean_b alpha log pi - min_i Qbar_i(s, a); Qbar frozen, only d/d action

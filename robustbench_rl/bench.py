@@ -7,9 +7,9 @@ network sizes, batch 256, on synthetic data (the cost of a step does not depend 
 
 Entries (``name``):
 
-- ``sac``, ``drsac`` (m = 200, the default config: its sample path in bf16 where the CPU has native
-  bf16), ``drsac-fp32`` (the sample path in fp32), ``sac-5seeds`` (one step that advances 5 seeds),
-  all of this project;
+- ``sac``, ``sac-5seeds`` (one step that advances 5 seeds) and ``drsac`` (m = 200), all of this
+  project in its default config: the step's hidden-layer matmuls, and DR-SAC's sample path, in bf16
+  where the CPU has native bf16; ``sac-fp32``, ``sac-5seeds-fp32`` and ``drsac-fp32``: everything in fp32;
 - ``d3rlpy-sac``: d3rlpy's SACConfig with the same sizes, on the same batches;
 - ``rfqi``: updates/s of RFQI at batch 1000 with 1000 dual steps, the setting of the public code's
   0.17 updates/s on these machines (SPEC section 7);
@@ -90,10 +90,13 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
 
     dr = dict(sizes, latent_dim=p.latent_dim, vae_hidden=size.hidden, n_next_samples=size.n_next_samples,
               delta=p.delta, dual_lr=p.dual_lr, vae_lr=p.vae_lr)
+    fp32 = dict(train_precision="float32")
     sac = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=0)
+    sac_fp32 = SAC(obs_dim, act_dim, SACConfig(**sizes, **fp32), seed=0)
     drsac = DRSAC(obs_dim, act_dim, DRSACConfig(**dr), seed=0)
-    drsac_fp32 = DRSAC(obs_dim, act_dim, DRSACConfig(**dr, sample_precision="float32"), seed=0)
+    drsac_fp32 = DRSAC(obs_dim, act_dim, DRSACConfig(**dr, **fp32, sample_precision="float32"), seed=0)
     sac5 = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=range(5))
+    sac5_fp32 = SAC(obs_dim, act_dim, SACConfig(**sizes, **fp32), seed=range(5))
 
     d3rlpy = import_d3rlpy()
     d3rlpy.seed(0)
@@ -117,7 +120,9 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     dr_steps = max(1, size.steps // 5)
     return {
         "sac": (stepper(sac.update, batches), size.steps),
+        "sac-fp32": (stepper(sac_fp32.update, batches), size.steps),
         "sac-5seeds": (stepper(sac5.update, five), size.steps),
+        "sac-5seeds-fp32": (stepper(sac5_fp32.update, five), size.steps),
         "drsac": (stepper(drsac.update, batches), dr_steps),
         "drsac-fp32": (stepper(drsac_fp32.update, batches), dr_steps),
         "d3rlpy-sac": (stepper(d3_sac.update, minis), size.steps),

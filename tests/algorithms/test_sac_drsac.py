@@ -47,7 +47,8 @@ def train(algo, data, steps, seed=0):
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: SAC(2, 1, SACConfig(**TINY)),
+        lambda: SAC(2, 1, SACConfig(**TINY, train_precision="float32")),
+        lambda: SAC(2, 1, SACConfig(**TINY, train_precision="bfloat16")),
         lambda: SAC(2, 1, SACConfig(**TINY, use_v_network=False)),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1)),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1, accurate=True)),
@@ -55,7 +56,7 @@ def train(algo, data, steps, seed=0):
                                     gamma=0.5, conservative_weight=1.0)),
         lambda: DDPG(2, 1, DDPGConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, batch_size=128, gamma=0.5)),
     ],
-    ids=["sac", "sac-no-v", "drsac", "drsac-accurate", "cql", "ddpg"],
+    ids=["sac-fp32", "sac-bf16", "sac-no-v", "drsac", "drsac-accurate", "cql", "ddpg"],
 )
 def test_learns_the_best_action_of_a_contextual_bandit(make):
     algo = make()
@@ -160,12 +161,39 @@ def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
 
 
 def test_auto_precision_resolves_to_a_concrete_one():
-    from algorithms.dr_sac import bf16_is_fast
+    from algorithms.common import bf16_is_fast
 
-    assert DRSACConfig().sample_precision == ("bfloat16" if bf16_is_fast() else "float32")
+    native = "bfloat16" if bf16_is_fast() else "float32"
+    assert DRSACConfig().sample_precision == native
+    assert DRSACConfig().train_precision == SACConfig().train_precision == native
     assert DRSACConfig(sample_precision="float32").sample_precision == "float32"
+    assert SACConfig(train_precision="float32").train_precision == "float32"
     with pytest.raises(ValueError, match="valid: auto, float32, bfloat16"):
         DRSACConfig(sample_precision="fp8")
+    with pytest.raises(ValueError, match="unknown train_precision 'half'; valid: auto, float32, bfloat16"):
+        SACConfig(train_precision="half")
+
+
+def test_bf16_gradient_step_stays_within_tolerance_of_fp32():
+    """Stated tolerance: one step's gradients in bf16 within 10% (relative norm) of fp32 for every
+    parameter, 2% for the median one; the losses within 0.1%. At the paper's sizes on a Pendulum-like batch."""
+    g = torch.Generator().manual_seed(3)
+    obs = torch.randn(256, 3, generator=g)
+    batch = Batch(obs, torch.rand(256, 1, generator=g) * 2 - 1, -(obs.pow(2).sum(-1, keepdim=True)),
+                  obs + 0.05 * torch.randn(256, 3, generator=g), torch.zeros(256, 1))
+    grads, metrics = {}, {}
+    for precision in ("float32", "bfloat16"):
+        algo = SAC(3, 1, SACConfig(train_precision=precision), seed=0)
+        b = algo._seed_batch(batch)
+        target, _ = algo.q_target(b)
+        metrics[precision] = {k: v.item() for k, v in algo._gradients_by_hand(b, target).items()}
+        nets = [algo.actor, algo.critic, algo.value]
+        grads[precision] = [p.grad for net in nets for p in net.parameters()] + [algo.log_alpha.grad]
+    rel = torch.stack([(lo - hi).norm() / hi.norm() for lo, hi in zip(grads["bfloat16"], grads["float32"])])
+    assert rel.max() < 0.10, rel
+    assert rel.median() < 0.02, rel
+    assert rel.max() > 0  # bf16 did run
+    assert metrics["bfloat16"] == pytest.approx(metrics["float32"], rel=1e-3, abs=1e-4)
 
 
 def test_chunking_does_not_change_the_sample_path_statistics():
@@ -182,13 +210,14 @@ def test_chunking_does_not_change_the_sample_path_statistics():
 @pytest.mark.parametrize(
     "cls, config",
     [
-        (SAC, SACConfig(**TINY)),
+        (SAC, SACConfig(**TINY, train_precision="float32")),
+        (SAC, SACConfig(**TINY, train_precision="bfloat16")),
         (SAC, SACConfig(**dict(TINY, n_critics=5), use_v_network=False)),
         (DRSAC, DRSACConfig(**TINY_DR, vae_pretrain_steps=2)),
         (DRSAC, DRSACConfig(**TINY_DR, accurate=True, sample_precision="bfloat16", sample_chunk=100)),
         (DRSAC, DRSACConfig(**TINY_DR, generative_model="flow")),
     ],
-    ids=["sac", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow"],
+    ids=["sac-fp32", "sac-bf16", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow"],
 )
 def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
     """Seeds 0, 3, 7 as one vectorized model: per seed, bit-identical metrics, actions and continuation."""
@@ -233,9 +262,9 @@ def test_fused_sample_path_equals_decoder_samples_then_v_target():
 @pytest.mark.parametrize(
     "cls, config",
     [
-        (SAC, SACConfig(**TINY)),
-        (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False)),
-        (DRSAC, DRSACConfig(**TINY_DR)),
+        (SAC, SACConfig(**TINY, train_precision="float32")),
+        (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, train_precision="float32")),
+        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32")),
     ],
     ids=["sac", "sac-no-v-3-critics", "drsac"],
 )

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 from robustbench_rl.bench import TARGETS
 from robustbench_rl.cli import app
 
-NAMES = {"sac", "sac-5seeds", "drsac", "drsac-fp32", "d3rlpy-sac", "rfqi", "eval-env-steps", "raw-env-steps"}
+NAMES = {"sac", "sac-fp32", "sac-5seeds", "sac-5seeds-fp32", "drsac", "drsac-fp32", "d3rlpy-sac", "rfqi", "eval-env-steps", "raw-env-steps"}
 
 
 def test_bench_tiny_writes_every_entry(tmp_path):
