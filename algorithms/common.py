@@ -105,8 +105,8 @@ class EnsembleMLP(nn.Module):
         by, kept for :meth:`backward_saved`: ``[E, B, out]`` and ``[([E, B, in], [E, in, out])]``.
 
         ``low_precision`` runs the layers between hidden layers in bf16 (inputs, weights and outputs;
-        AMX on these CPUs). The first layer (a few input features, too few for AMX to pay) and the
-        output layer stay in fp32, the latter on the last activations converted to fp32.
+        AMX on these CPUs). The first layer (a few input features, too few for AMX to pay) stays in
+        fp32, and so does the output (the output layer runs on the last activations converted to fp32).
         """
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
@@ -117,9 +117,9 @@ class EnsembleMLP(nn.Module):
                 x, weight, bias = x.to(torch.bfloat16), weight.to(torch.bfloat16), bias.to(torch.bfloat16)
             saved.append((x, weight))
             x = torch.baddbmm(bias, x, weight).relu_()
-        x = x.float()
-        saved.append((x, self.layers[-1].weight))
-        return _output_layer(x, self.layers[-1].bias, self.layers[-1].weight), saved
+        out_w = self.layers[-1].weight
+        saved.append((x, out_w.to(x.dtype)))
+        return _output_layer(x.float(), self.layers[-1].bias, out_w), saved
 
     def backward_saved(
         self,
@@ -134,27 +134,28 @@ class EnsembleMLP(nn.Module):
         ``weight_grads``) and d loss / d input in fp32 (``None`` without ``input_grad``). The same
         products autograd forms for ``baddbmm`` and ReLU, without a graph (the step of a 256-unit MLP
         at batch 256 is bound by per-op overhead and memory traffic as much as by its matmuls). After
-        a low-precision forward pass, the products below the output layer run in bf16.
+        a low-precision forward pass, every product but the first layer's forward runs in bf16 (the
+        first layer's gradients too: its bf16 input and weight are small).
         """
         grads: list[torch.Tensor] = []
         x, out_w = saved[-1]
+        g = grad.to(x.dtype)
+        if out_w.shape[-1] == 1:  # two columns (the second's gradient 0), as the forward pass
+            g, out_w = F.pad(g, (0, 1)), F.pad(out_w, (0, 1))
         if weight_grads:
-            if out_w.shape[-1] == 1:  # two columns, as the forward pass: the same kernel for every E
-                g2 = F.pad(grad, (0, 1))
-                grads = [torch.bmm(x.transpose(1, 2), g2)[..., :1], g2.sum(1, keepdim=True)[..., :1]]
-            else:
-                grads = [torch.bmm(x.transpose(1, 2), grad), grad.sum(1, keepdim=True)]
-        g = grad * out_w.transpose(1, 2) if out_w.shape[-1] == 1 else torch.bmm(grad, out_w.transpose(1, 2))
+            grads = [torch.bmm(x.transpose(1, 2), g), g.sum(1, keepdim=True)]
+            grads = [gr[..., : grad.shape[-1]] for gr in grads]
+        g = torch.bmm(g, out_w.transpose(1, 2))
         for k in range(len(saved) - 2, -1, -1):
             g = torch.ops.aten.threshold_backward(g, saved[k + 1][0], 0)  # where the ReLU's output > 0
             x, weight = saved[k]
             dtype = torch.bfloat16 if torch.bfloat16 in (g.dtype, weight.dtype) else torch.float32
             g, x, weight = g.to(dtype), x.to(dtype), weight.to(dtype)
             if weight_grads:
-                grads = [torch.bmm(x.transpose(1, 2), g).float(), g.sum(1, keepdim=True).float()] + grads
+                grads = [torch.bmm(x.transpose(1, 2), g), g.sum(1, keepdim=True)] + grads
             if k or input_grad:
                 g = torch.bmm(g, weight.transpose(1, 2))
-        return grads, g.float() if input_grad else None
+        return [gr.float() for gr in grads], g.float() if input_grad else None
 
 
 def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
