@@ -94,8 +94,6 @@ class EnsembleMLP(nn.Module):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low_precision):
             for bias, weight in params[:-1]:
                 x = torch.baddbmm(bias, x, weight).relu_()
-        if low_precision:
-            x = x.float()
         return _output_layer(x, *params[-1])
 
     def forward_saved(
@@ -106,7 +104,7 @@ class EnsembleMLP(nn.Module):
 
         ``low_precision`` runs the layers between hidden layers in bf16 (inputs, weights and outputs;
         AMX on these CPUs). The first layer (a few input features, too few for AMX to pay) stays in
-        fp32, and so does the output (the output layer runs on the last activations converted to fp32).
+        fp32, and so does the output: the output layer's products and sums are fp32.
         """
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
@@ -119,7 +117,7 @@ class EnsembleMLP(nn.Module):
             x = torch.baddbmm(bias, x, weight).relu_()
         out_w = self.layers[-1].weight
         saved.append((x, out_w.to(x.dtype)))
-        return _output_layer(x.float(), self.layers[-1].bias, out_w), saved
+        return _output_layer(x, self.layers[-1].bias, out_w), saved
 
     def backward_saved(
         self,
@@ -159,11 +157,13 @@ class EnsembleMLP(nn.Module):
 
 
 def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``bias + x @ weight`` in fp32 for x in fp32 or bf16: ``[E, B, out]``."""
     if weight.shape[-1] == 1:
-        # a single output column would go to a gemv kernel when E = 1 and to gemm otherwise, with
-        # different rounding: two columns keep every ensemble size on the same kernel
-        return torch.baddbmm(bias.expand(-1, -1, 2), x, weight.expand(-1, -1, 2))[..., :1]
-    return torch.baddbmm(bias, x, weight)  # [E, B, out]
+        # a product and a row sum (bf16 x is promoted inside the product, no converted copy of x):
+        # the same reduction for every ensemble size, where a one-column matmul would go to gemv at
+        # E = 1 and to gemm otherwise, with different rounding; and 2-3x faster than either here
+        return (x * weight.transpose(1, 2)).sum(-1, keepdim=True) + bias
+    return torch.baddbmm(bias, x.float(), weight)
 
 
 class EnsembleCritic(nn.Module):
