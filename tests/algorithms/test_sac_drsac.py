@@ -265,8 +265,9 @@ def test_fused_sample_path_equals_decoder_samples_then_v_target():
         (SAC, SACConfig(**TINY, train_precision="float32")),
         (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, train_precision="float32")),
         (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32")),
+        (SAC, SACConfig(**dict(TINY, hidden_layers=4, n_critics=5), train_precision="float32")),
     ],
-    ids=["sac", "sac-no-v-3-critics", "drsac"],
+    ids=["sac", "sac-no-v-3-critics", "drsac", "sac-4-layers-5-critics"],
 )
 def test_gradients_by_hand_equal_autograd(cls, config, seeds):
     """The chain rule of the SAC step against autograd: every gradient of one step, then 20 steps."""
@@ -301,3 +302,38 @@ def test_gradients_by_hand_equal_autograd(cls, config, seeds):
         assert got == pytest.approx(want, rel=1e-4, abs=1e-6)
     for p, q in zip(by_hand.actor.parameters(), by_autograd.actor.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.parametrize("ensemble, out_dim, hidden_layers, shared_input",
+                         [(1, 1, 2, False), (3, 1, 1, True), (5, 4, 4, False), (2, 3, 3, True)])
+def test_ensemble_mlp_backward_by_hand_equals_autograd(ensemble, out_dim, hidden_layers, shared_input):
+    """forward_saved gives forward's numbers; backward_saved gives autograd's gradients (weights and
+    input) in fp32, and in bf16 stays near them."""
+    from algorithms.common import EnsembleMLP
+
+    torch.manual_seed(0)
+    net = EnsembleMLP(6, out_dim, 64, hidden_layers, ensemble)
+    x = torch.randn(32, 6) if shared_input else torch.randn(ensemble, 32, 6)
+    upstream = torch.randn(ensemble, 32, out_dim)
+    xg = x.clone().requires_grad_(True)
+    (net(xg) * upstream).sum().backward()
+    want = [p.grad for p in net.parameters()]
+    with torch.no_grad():
+        out, saved = net.forward_saved(x)
+        assert torch.equal(out, net(x))
+        grads, g_in = net.backward_saved(saved, upstream, input_grad=True)
+        no_weights, _ = net.backward_saved(saved, upstream, weight_grads=False)
+        low, low_saved = net.forward_saved(x, low_precision=True)
+        low_grads, _ = net.backward_saved(low_saved, upstream)
+    assert no_weights == []
+    assert len(grads) == len(want) == len(low_grads)
+    for got, ref, lo in zip(grads, want, low_grads):
+        assert got.shape == ref.shape and got.dtype == lo.dtype == torch.float32
+        torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
+        # bf16 moves a few near-zero pre-activations across the ReLU's kink, and at batch 32 one
+        # sample carries a few % of a gradient: a loose bound here (measured up to 14%), a tight one
+        # at the paper's sizes in test_bf16_gradient_step_stays_within_tolerance_of_fp32
+        assert (lo - ref).norm() <= 0.25 * ref.norm() + 1e-6
+    input_grad = g_in.sum(0) if shared_input else g_in  # a shared input gets every member's gradient
+    torch.testing.assert_close(input_grad, xg.grad, rtol=1e-5, atol=1e-6)
+    assert (low - out).abs().max() < 0.05 * out.abs().max()
