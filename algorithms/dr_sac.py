@@ -26,6 +26,8 @@ from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import SAC, SACConfig, adam, gradient_step, seed_mean
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
+
+
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:
     """``x @ weight.T + bias``, then ReLU; in bf16 through oneDNN's fused linear + ReLU (bias and
     activation applied in the matmul's epilogue, no extra pass over the output)."""

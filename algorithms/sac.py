@@ -127,7 +127,9 @@ class SAC:
     """
 
     name = "sac"
-    by_hand = True  # gradients by the chain rule (tested against autograd, which the flag switches to)
+    # gradients by the chain rule; False switches to autograd, their test oracle, which runs in fp32
+    # whatever train_precision says
+    by_hand = True
 
     def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, seed: int | Sequence[int] = 0) -> None:
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
@@ -281,7 +283,7 @@ class SAC:
         alpha = self.log_alpha.exp().view(-1, 1, 1)
         lp = self.config.train_precision == "bfloat16"
 
-        def critic_input(net: EnsembleCritic, act: torch.Tensor) -> torch.Tensor:
+        def critic_input(act: torch.Tensor) -> torch.Tensor:
             x = torch.cat([obs, act], -1)  # [S, B, in] -> [S * n, B, in], seed-major as EnsembleCritic
             return x.unsqueeze(1).expand(-1, n, -1, -1).reshape(s * n, b, -1)
 
@@ -295,9 +297,9 @@ class SAC:
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
         log_prob = log_prob - (2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))).sum(-1, keepdim=True)
 
-        q_pi, qbar_in = self.critic_target.net.forward_saved(critic_input(self.critic_target, action), lp)
+        q_pi, qbar_in = self.critic_target.net.forward_saved(critic_input(action), lp)
         q_pi_min, argmin = q_pi.reshape(s, n, b, 1).min(1)  # [S, B, 1]
-        q, q_in = self.critic.net.forward_saved(critic_input(self.critic, batch.actions), lp)
+        q, q_in = self.critic.net.forward_saved(critic_input(batch.actions), lp)
         q = q.reshape(s, n, b, 1)
 
         metrics = {"train/q_loss": q_loss(q, target), "train/actor_loss": actor_loss(alpha, log_prob, q_pi_min),
