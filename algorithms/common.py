@@ -75,7 +75,7 @@ class EnsembleMLP(nn.Module):
 
     The ensemble axis holds critics, seeds, or both (seed-major: member ``k * n + j`` is seed k's
     j-th critic). ``members`` (a slice) evaluates a contiguous subset; ``low_precision`` runs the
-    hidden layers in bf16 (AMX on these CPUs) and the output layer in fp32.
+    layers between hidden layers in bf16 (AMX on these CPUs), the first and the output layer in fp32.
     """
 
     def __init__(self, in_dim: int, out_dim: int, hidden: int, hidden_layers: int, ensemble: int) -> None:
@@ -88,36 +88,17 @@ class EnsembleMLP(nn.Module):
         params = [(layer.bias, layer.weight) for layer in self.layers]
         if members is not None:
             params = [(b[members], w[members]) for b, w in params]
-        e = params[0][1].shape[0]
-        if x.dim() == 2:  # [B, in] shared by every member
-            x = x.unsqueeze(0).expand(e, -1, -1)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low_precision):
-            for bias, weight in params[:-1]:
-                x = torch.baddbmm(bias, x, weight).relu_()
-        return _output_layer(x, *params[-1])
+        return _layers_forward(x, params, low_precision)
 
     def forward_saved(
         self, x: torch.Tensor, low_precision: bool = False
     ) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
-        """``forward(x)`` of every member with, per layer, its input and the weight it was multiplied
-        by, kept for :meth:`backward_saved`: ``[E, B, out]`` and ``[([E, B, in], [E, in, out])]``.
-
-        ``low_precision`` runs the layers between hidden layers in bf16 (inputs, weights and outputs;
-        AMX on these CPUs). The first layer (a few input features, too few for AMX to pay) stays in
-        fp32, and so does the output: the output layer's products and sums are fp32.
-        """
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
-        saved = []
-        for k, layer in enumerate(self.layers[:-1]):
-            weight, bias = layer.weight, layer.bias
-            if low_precision and k > 0:
-                x, weight, bias = x.to(torch.bfloat16), weight.to(torch.bfloat16), bias.to(torch.bfloat16)
-            saved.append((x, weight))
-            x = torch.baddbmm(bias, x, weight).relu_()
-        out_w = self.layers[-1].weight
-        saved.append((x, out_w.to(x.dtype)))
-        return _output_layer(x, self.layers[-1].bias, out_w), saved
+        """``forward(x)`` of every member, the same numbers, with per layer its input and the weight
+        it was multiplied by, kept for :meth:`backward_saved`: ``[E, B, out]`` and
+        ``[([E, B, in], [E, in, out])]``."""
+        saved: list[tuple[torch.Tensor, torch.Tensor]] = []
+        out = _layers_forward(x, [(layer.bias, layer.weight) for layer in self.layers], low_precision, saved)
+        return out, saved
 
     def backward_saved(
         self,
@@ -154,6 +135,33 @@ class EnsembleMLP(nn.Module):
             if k or input_grad:
                 g = torch.bmm(g, weight.transpose(1, 2))
         return [gr.float() for gr in grads], g.float() if input_grad else None
+
+
+def _layers_forward(
+    x: torch.Tensor,
+    params: list[tuple[torch.Tensor, torch.Tensor]],
+    low_precision: bool,
+    saved: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+) -> torch.Tensor:
+    """x through (bias, weight) layers with ReLU between them, ``[E, B, in]`` (or ``[B, in]`` shared by
+    every member) -> ``[E, B, out]``; each layer's input and weight appended to ``saved``.
+
+    ``low_precision`` runs the layers between hidden layers in bf16 (inputs, weights and outputs;
+    AMX on these CPUs). The first layer (a few input features, too few for AMX to pay) stays in
+    fp32, and so does the output: the output layer's products and sums are fp32.
+    """
+    if x.dim() == 2:
+        x = x.unsqueeze(0).expand(params[0][1].shape[0], -1, -1)
+    for k, (bias, weight) in enumerate(params[:-1]):
+        if low_precision and k > 0:
+            x, weight, bias = x.to(torch.bfloat16), weight.to(torch.bfloat16), bias.to(torch.bfloat16)
+        if saved is not None:
+            saved.append((x, weight))
+        x = torch.baddbmm(bias, x, weight).relu_()
+    bias, weight = params[-1]
+    if saved is not None:
+        saved.append((x, weight.to(x.dtype)))
+    return _output_layer(x, bias, weight)
 
 
 def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

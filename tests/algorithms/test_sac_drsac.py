@@ -324,6 +324,7 @@ def test_ensemble_mlp_backward_by_hand_equals_autograd(ensemble, out_dim, hidden
         grads, g_in = net.backward_saved(saved, upstream, input_grad=True)
         no_weights, _ = net.backward_saved(saved, upstream, weight_grads=False)
         low, low_saved = net.forward_saved(x, low_precision=True)
+        assert torch.equal(low, net(x, low_precision=True))  # one bf16 rule for both passes
         low_grads, _ = net.backward_saved(low_saved, upstream)
     assert no_weights == []
     assert len(grads) == len(want) == len(low_grads)
