@@ -60,6 +60,12 @@ class SACConfig:
     # in fp32), within a tested tolerance of "float32"; "auto" (the default) is bfloat16 where the
     # CPU has native bf16, else float32, and is recorded resolved in the run's config
     train_precision: str = "auto"
+    # run the whole gradient step (the gradients by hand, Adam and the target networks' Polyak step)
+    # as one torch.compile graph: inductor's C++ kernels fuse the elementwise passes and drop the
+    # per-op overhead that bounds this step on a CPU. It costs a compilation of 10-30 s, once per
+    # network shape and process (inductor caches it on disk), so it pays on long runs: the paper
+    # preset turns it on, the library default and the quick preset leave it off
+    compile_step: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "train_precision", resolve_precision("train_precision", self.train_precision))
@@ -72,6 +78,12 @@ class SACConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0 or self.init_alpha <= 0:
             raise ValueError("lr and init_alpha must be > 0")
+
+
+def _compile(fn):
+    """``torch.compile`` for one step on a CPU: shapes static, the generated kernels called from C++
+    (inductor's ``cpp_wrapper``, which drops Python's per-kernel dispatch)."""
+    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
 
 
 # Each loss takes tensors with a leading seed axis and returns one loss per seed, ``[S]``.
@@ -110,6 +122,30 @@ def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: 
 def adam(params, lr: float) -> torch.optim.Adam:
     """Adam with the fused CPU kernel: one pass over each parameter."""
     return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def init_adam_state(optimizer: torch.optim.Adam) -> None:
+    """Adam's state of every parameter, created now as ``Adam.step`` would on its first call (zero
+    moments, a float32 step counter): so that a fresh model's state can be sliced by seed and the
+    compiled step can update it in place from the first step."""
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            optimizer.state[p] = {"step": torch.zeros((), dtype=torch.float32), "exp_avg": torch.zeros_like(p),
+                                  "exp_avg_sq": torch.zeros_like(p)}
+
+
+def adam_update(
+    params: list[torch.Tensor], grads: list[torch.Tensor], exp_avgs: list[torch.Tensor],
+    exp_avg_sqs: list[torch.Tensor], steps: list[torch.Tensor], lr: float, betas: tuple[float, float], eps: float,
+) -> None:
+    """``torch.optim.Adam.step`` written out (no weight decay, no amsgrad), in place on its state."""
+    beta1, beta2 = betas
+    for p, g, m, v, step in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+        step.add_(1)
+        m.lerp_(g, 1 - beta1)
+        v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+        denom = (v.sqrt() / (1 - beta2**step).sqrt()).add_(eps)
+        p.sub_(m / denom * (lr / (1 - beta1**step)))
 
 
 def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -161,6 +197,9 @@ class SAC:
         self.log_alpha = nn.Parameter(torch.full((n_seeds,), math.log(config.init_alpha)))
         self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
         self._make_optimizers()
+        init_adam_state(self.optimizer)
+        self._trained = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
+        self._compiled_step = None
         self.step = 0
 
     # -- construction hooks -------------------------------------------------------------------------
@@ -180,6 +219,7 @@ class SAC:
     def _make_optimizers(self) -> None:
         """One Adam (lambda_psi) over the actor, the critics, V and alpha."""
         nets = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
+        # the order of the gradients _gradients_by_hand returns
         self.optimizer = adam([p for net in nets for p in net.parameters()] + [self.log_alpha], self.config.lr)
 
     # -- helpers over the seed axis -----------------------------------------------------------------
@@ -234,25 +274,57 @@ class SAC:
     def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         c = self.config
         target, metrics = self.q_target(batch)
-        if self.by_hand:
-            metrics.update(self._gradients_by_hand(batch, target))
+        eps = self.noise((batch.observations.shape[1], self.act_dim))
+        if not self.by_hand:
+            metrics.update(self._gradients_by_autograd(batch, target, eps))
+            self._optimizer_step()
+        elif c.compile_step:
+            if self._compiled_step is None:
+                self._compiled_step = _compile(type(self)._whole_step)
+            group = self.optimizer.param_groups[0]  # read here: dynamo would guard on the optimizer's id
+            states = [self.optimizer.state[p] for p in group["params"]]
+            adam_state = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq", "step")]
+            hyper = (group["lr"], group["betas"], group["eps"])
+            metrics.update(self._compiled_step(self, batch, target, eps, *adam_state, hyper))
         else:
-            metrics.update(self._gradients_by_autograd(batch, target))
-        # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
-        # are all taken at the same parameters: one fused Adam step updates them all
-        self.optimizer.step()
-        polyak_update(self.critic_target, self.critic, c.tau)
-        if self.value is not None:
-            polyak_update(self.value_target, self.value, c.tau)
+            step_metrics, grads = self._gradients_by_hand(batch, target, eps)
+            metrics.update(step_metrics)
+            for p, g in zip(self.optimizer.param_groups[0]["params"], grads):
+                p.grad = g.contiguous()  # fused CPU Adam reads .grad as flat memory
+            self._optimizer_step()
         self.step += 1
         metrics["train/q_target_mean"] = seed_mean(target)
         return metrics
 
-    def _gradients_by_autograd(self, batch: Batch, target: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _optimizer_step(self) -> None:
+        # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
+        # are all taken at the same parameters: one fused Adam step updates them all
+        self.optimizer.step()
+        polyak_update(self.critic_target, self.critic, self.config.tau)
+        if self.value is not None:
+            polyak_update(self.value_target, self.value, self.config.tau)
+
+    @torch.no_grad()
+    def _whole_step(
+        self, batch: Batch, target: torch.Tensor, eps: torch.Tensor, exp_avgs: list[torch.Tensor],
+        exp_avg_sqs: list[torch.Tensor], steps: list[torch.Tensor], hyper: tuple[float, tuple[float, float], float],
+    ) -> dict[str, torch.Tensor]:
+        """The step of ``compile_step``: the gradients by hand, Adam on them (the optimizer's state
+        and ``(lr, betas, eps)`` passed in, the state updated in place) and the Polyak steps, as one
+        function for torch.compile."""
+        metrics, grads = self._gradients_by_hand(batch, target, eps)
+        params = [p for net in self._trained for p in net.parameters()] + [self.log_alpha]  # the optimizer's order
+        adam_update(params, grads, exp_avgs, exp_avg_sqs, steps, *hyper)
+        targets = [(self.critic_target, self.critic), (self.value_target, self.value)]
+        for target_net, net in targets[: 2 if self.value is not None else 1]:
+            torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), self.config.tau)
+        return metrics
+
+    def _gradients_by_autograd(self, batch: Batch, target: torch.Tensor, eps: torch.Tensor) -> dict[str, torch.Tensor]:
         """Every loss of the step, its gradients in ``.grad`` by one backward pass."""
         alpha = self.log_alpha.exp().view(-1, 1, 1)
         obs = batch.observations
-        action, log_prob = self.actor(obs, self.noise((obs.shape[1], self.act_dim)))
+        action, log_prob = self.actor(obs, eps)
         q_pi_min = self.critic_target(obs, action).min(1).values  # [S, B, 1]
 
         loss_q = q_loss(self.critic(obs, batch.actions), target)
@@ -270,8 +342,11 @@ class SAC:
         return metrics
 
     @torch.no_grad()
-    def _gradients_by_hand(self, batch: Batch, target: torch.Tensor) -> dict[str, torch.Tensor]:
-        r"""The same losses and gradients as :meth:`_gradients_by_autograd`, by the chain rule.
+    def _gradients_by_hand(
+        self, batch: Batch, target: torch.Tensor, eps: torch.Tensor
+    ) -> tuple[dict[str, torch.Tensor], list[torch.Tensor]]:
+        r"""The same losses and gradients as :meth:`_gradients_by_autograd`, by the chain rule: the
+        metrics, and the gradients of the optimizer's parameters in its order (fp32).
 
         With :math:`u = \mu + \sigma\epsilon` and :math:`a = \tanh u`, :math:`\partial \log\pi / \partial u =
         2a` (from :math:`-\log(1 - \tanh^2 u)`) and :math:`\partial \log\pi / \partial \log\sigma = -1`
@@ -287,7 +362,6 @@ class SAC:
             x = torch.cat([obs, act], -1)  # [S, B, in] -> [S * n, B, in], seed-major as EnsembleCritic
             return x.unsqueeze(1).expand(-1, n, -1, -1).reshape(s * n, b, -1)
 
-        eps = self.noise((b, self.act_dim))
         out, actor_in = self.actor.trunk.forward_saved(obs, lp)
         mu, log_std_raw = out.chunk(2, dim=-1)
         log_std = log_std_raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -321,12 +395,9 @@ class SAC:
         g_pre = g_action * (1 - action.pow(2)) + g_log_prob * 2 * action
         g_log_std = (g_pre * std * eps - g_log_prob) * ((log_std_raw >= LOG_STD_MIN) & (log_std_raw <= LOG_STD_MAX))
         grads[self.actor] = self.actor.trunk.backward_saved(actor_in, torch.cat([g_pre, g_log_std], -1))[0]
-        for net, net_grads in grads.items():
-            for p, g in zip(net.parameters(), net_grads):
-                p.grad = g.contiguous()  # fused CPU Adam reads .grad as flat memory
         # alpha (27): d/dlog_alpha of -mean_b log_alpha (log pi + H_bar)
-        self.log_alpha.grad = torch.stack([-(row + self.target_entropy).mean() for row in log_prob.reshape(s, -1)])
-        return metrics
+        g_log_alpha = torch.stack([-(row + self.target_entropy).mean() for row in log_prob.reshape(s, -1)])
+        return metrics, [g for net in self._trained for g in grads[net]] + [g_log_alpha]
 
     @torch.inference_mode()
     def act(self, observations: np.ndarray, deterministic: bool = True) -> np.ndarray:

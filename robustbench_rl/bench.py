@@ -2,14 +2,17 @@
 
 Every entry is timed in each repeat, one after another (round robin), so that the machine's load
 at a given moment weighs on all of them alike; the figure reported is the median over repeats,
-after warm-up steps that are not timed. Gradient steps use the env's shapes with the paper preset's
+after warm-up steps that are not timed (the first of them compiles a compiled step: its seconds
+are reported apart, as ``first_call_s``). Gradient steps use the env's shapes with the paper preset's
 network sizes, batch 256, on synthetic data (the cost of a step does not depend on the data).
 
 Entries (``name``):
 
 - ``sac``, ``sac-5seeds`` (one step that advances 5 seeds) and ``drsac`` (m = 200), all of this
-  project in its default config: the step's hidden-layer matmuls, and DR-SAC's sample path, in bf16
-  where the CPU has native bf16; ``sac-fp32``, ``sac-5seeds-fp32`` and ``drsac-fp32``: everything in fp32;
+  project as the paper preset trains them: the step compiled (``compile_step``), its hidden-layer
+  matmuls, and DR-SAC's sample path, in bf16 where the CPU has native bf16; ``sac-eager`` and
+  ``sac-5seeds-eager``: the same step not compiled; ``sac-fp32``, ``sac-5seeds-fp32`` and
+  ``drsac-fp32``: compiled, everything in fp32;
 - ``d3rlpy-sac``: d3rlpy's SACConfig with the same sizes, on the same batches;
 - ``rfqi``: updates/s of RFQI at batch 1000 with 1000 dual steps, the setting of the public code's
   0.17 updates/s on these machines (SPEC section 7);
@@ -74,7 +77,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     spec = envs.get_spec(env_key)
     obs_dim, act_dim = spec.obs_dim, spec.act_dim
     sizes = dict(hidden=size.hidden, hidden_layers=p.hidden_layers, n_critics=p.n_critics, lr=p.lr,
-                 batch_size=size.batch_size)
+                 batch_size=size.batch_size, compile_step=p.compile_step)
     batches = _synthetic_batches(obs_dim, act_dim, size.batch_size)
     five = [Batch(*(x.unsqueeze(0).expand(5, *x.shape).contiguous() for x in b)) for b in batches]
 
@@ -90,12 +93,14 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
 
     dr = dict(sizes, latent_dim=p.latent_dim, vae_hidden=size.hidden, n_next_samples=size.n_next_samples,
               delta=p.delta, dual_lr=p.dual_lr, vae_lr=p.vae_lr)
-    fp32 = dict(train_precision="float32")
+    fp32, eager = dict(train_precision="float32"), dict(compile_step=False)
     sac = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=0)
+    sac_eager = SAC(obs_dim, act_dim, SACConfig(**{**sizes, **eager}), seed=0)
     sac_fp32 = SAC(obs_dim, act_dim, SACConfig(**sizes, **fp32), seed=0)
     drsac = DRSAC(obs_dim, act_dim, DRSACConfig(**dr), seed=0)
     drsac_fp32 = DRSAC(obs_dim, act_dim, DRSACConfig(**dr, **fp32, sample_precision="float32"), seed=0)
     sac5 = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=range(5))
+    sac5_eager = SAC(obs_dim, act_dim, SACConfig(**{**sizes, **eager}), seed=range(5))
     sac5_fp32 = SAC(obs_dim, act_dim, SACConfig(**sizes, **fp32), seed=range(5))
 
     d3rlpy = import_d3rlpy()
@@ -120,8 +125,10 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     dr_steps = max(1, size.steps // 5)
     return {
         "sac": (stepper(sac.update, batches), size.steps),
+        "sac-eager": (stepper(sac_eager.update, batches), size.steps),
         "sac-fp32": (stepper(sac_fp32.update, batches), size.steps),
         "sac-5seeds": (stepper(sac5.update, five), size.steps),
+        "sac-5seeds-eager": (stepper(sac5_eager.update, five), size.steps),
         "sac-5seeds-fp32": (stepper(sac5_fp32.update, five), size.steps),
         "drsac": (stepper(drsac.update, batches), dr_steps),
         "drsac-fp32": (stepper(drsac_fp32.update, batches), dr_steps),
@@ -185,8 +192,12 @@ def run_bench(env_key: str, size: BenchSize = BenchSize(), log: Callable[[str], 
     """Time every entry ``size.repeats`` times, round robin; the medians and each repeat's figure."""
     grads = _gradient_entries(env_key, size)
     env_runs = _env_entries(env_key, size)
-    for run, k in grads.values():  # warm-up, untimed
-        run(min(k, size.warmup))
+    first_call: dict[str, float] = {}
+    for name, (run, k) in grads.items():  # warm-up, untimed (its first step compiles a compiled step)
+        t0 = time.perf_counter()
+        run(1)
+        first_call[name] = time.perf_counter() - t0
+        run(max(0, min(k, size.warmup) - 1))
     for run in env_runs.values():
         run()
     figures: dict[str, list[float]] = {name: [] for name in (*grads, *env_runs)}
@@ -201,6 +212,9 @@ def run_bench(env_key: str, size: BenchSize = BenchSize(), log: Callable[[str], 
         if log:
             log(f"repeat {r + 1}/{size.repeats}: " + ", ".join(f"{n} {v[-1]:.1f}" for n, v in figures.items()))
     results = [{"name": name, "steps_per_s": statistics.median(v), "repeats": v} for name, v in figures.items()]
+    for e in results:
+        if e["name"] in first_call:
+            e["first_call_s"] = first_call[e["name"]]
     by_name = {e["name"]: e["steps_per_s"] for e in results}
     targets = [{"name": n, "reference": ref, "ratio": by_name[n] / by_name[ref], "target": t,
                 "met": by_name[n] / by_name[ref] >= t} for n, ref, t in TARGETS]
@@ -212,8 +226,9 @@ def run_bench(env_key: str, size: BenchSize = BenchSize(), log: Callable[[str], 
 def format_table(report: dict) -> str:
     lines = [f"bench {report['env']}: median of {report['repeats']} repeats, torch {report['torch']}, "
              f"{report['torch_threads']} threads, batch {report['batch_size']}, m = {report['n_next_samples']}",
-             "", "| name | steps/s |", "|---|---|"]
-    lines += [f"| {e['name']} | {e['steps_per_s']:.1f} |" for e in report["results"]]
+             "", "| name | steps/s | first step (s) |", "|---|---|---|"]
+    lines += [f"| {e['name']} | {e['steps_per_s']:.1f} | "
+              + (f"{e['first_call_s']:.1f}" if "first_call_s" in e else "") + " |" for e in report["results"]]
     lines += ["", "| ratio | measured | target |", "|---|---|---|"]
     lines += [f"| {t['name']} / {t['reference']} | {t['ratio']:.2f} | >= {t['target']} "
               f"({'met' if t['met'] else 'not met'}) |" for t in report["targets"]]

@@ -41,6 +41,10 @@ class EnvPreset:
     episodes: int
     sweep_levels: MappingProxyType  # param -> levels
     batch_size: int = 256
+    # SAC's and DR-SAC's gradient step as one torch.compile graph (algorithms.sac.SACConfig): a
+    # compilation of 10-30 s per process that pays over the paper's 10k+ steps, not over the quick
+    # preset's 1-2k
+    compile_step: bool = True
     # algorithms of the paper's comparison for this env, the perturbations of its figures, and
     # config options per algorithm (e.g. fewer RFQI dual steps in the quick preset)
     algorithms: tuple[str, ...] = ("sac", "drsac", "fqi", "rfqi", "cql", "ddpg")
@@ -123,6 +127,7 @@ def _quick(p: EnvPreset) -> EnvPreset:
         samples=min(p.samples, 20_000),
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
+        compile_step=False,
         train_steps=_m(default=2_000, drsac=1_000, fqi=500, rfqi=300, cql=500, **{"drsac-accurate": 500}),
         episodes=10,
         algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),

@@ -50,13 +50,14 @@ def train(algo, data, steps, seed=0):
         lambda: SAC(2, 1, SACConfig(**TINY, train_precision="float32")),
         lambda: SAC(2, 1, SACConfig(**TINY, train_precision="bfloat16")),
         lambda: SAC(2, 1, SACConfig(**TINY, use_v_network=False)),
+        lambda: SAC(2, 1, SACConfig(**TINY, train_precision="bfloat16", compile_step=True)),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1)),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1, accurate=True)),
         lambda: CQL(2, 1, CQLConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, temp_lr=3e-3, batch_size=128,
                                     gamma=0.5, conservative_weight=1.0)),
         lambda: DDPG(2, 1, DDPGConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, batch_size=128, gamma=0.5)),
     ],
-    ids=["sac-fp32", "sac-bf16", "sac-no-v", "drsac", "drsac-accurate", "cql", "ddpg"],
+    ids=["sac-fp32", "sac-bf16", "sac-no-v", "sac-bf16-compiled", "drsac", "drsac-accurate", "cql", "ddpg"],
 )
 def test_learns_the_best_action_of_a_contextual_bandit(make):
     algo = make()
@@ -141,6 +142,44 @@ def test_contract_determinism_and_save_load(name, tmp_path):
     assert train(other, data, 12, seed=5) != m1  # the seed matters
 
 
+@pytest.mark.parametrize(
+    "cls, config",
+    [
+        (SAC, SACConfig(**TINY, train_precision="float32")),
+        (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, train_precision="float32")),
+        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32")),
+    ],
+    ids=["sac", "sac-no-v-3-critics", "drsac"],
+)
+def test_compiled_step_follows_the_eager_step(cls, config, tmp_path):
+    """compile_step (gradients, Adam written out, Polyak in one torch.compile graph) against the eager
+    step (fused torch Adam): parameters after one step within float rounding, 20 steps later the
+    same metrics to 1% (Adam's rounding differs: at lr 3e-3 it grows over the steps); then a
+    checkpoint resumes the compiled run exactly."""
+    data = contextual_bandit(1000)
+    eager, compiled = cls(2, 1, config, seed=1), cls(2, 1, dataclasses.replace(config, compile_step=True), seed=1)
+    steps = [data_batch(data, config.batch_size, seed=t) for t in range(21)]
+    eager.update(steps[0]), compiled.update(steps[0])
+    for net in ("actor", "critic", "critic_target"):
+        for p, q in zip(getattr(eager, net).parameters(), getattr(compiled, net).parameters()):
+            torch.testing.assert_close(q, p, rtol=1e-5, atol=1e-6)
+    for p, q in zip(eager.optimizer.state.values(), compiled.optimizer.state.values()):
+        torch.testing.assert_close(q["exp_avg_sq"], p["exp_avg_sq"], rtol=1e-4, atol=1e-12)
+        assert float(q["step"]) == float(p["step"]) == 1.0
+    m_eager, m_compiled = [eager.update(b) for b in steps[1:]], [compiled.update(b) for b in steps[1:]]
+    assert m_compiled[-1] == pytest.approx(m_eager[-1], rel=1e-2, abs=1e-4)
+    torch.save(compiled.state_dict(), tmp_path / "ckpt.pt")
+    resumed = cls(2, 1, compiled.config, seed=1)
+    resumed.load_state_dict(torch.load(tmp_path / "ckpt.pt", weights_only=False))
+    more = [data_batch(data, config.batch_size, seed=100 + t) for t in range(3)]
+    assert [resumed.update(b) for b in more] == [compiled.update(b) for b in more]
+
+
+def data_batch(data, batch_size, seed):
+    idx = torch.randint(data.rewards.shape[0], (batch_size,), generator=torch.Generator().manual_seed(seed))
+    return Batch(*(x[idx] for x in data))
+
+
 def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
     """Stated tolerance: the bf16 sample path moves the robust value by under 1% of the mean |V|."""
     batch = contextual_bandit(256)
@@ -186,9 +225,8 @@ def test_bf16_gradient_step_stays_within_tolerance_of_fp32():
         algo = SAC(3, 1, SACConfig(train_precision=precision), seed=0)
         b = algo._seed_batch(batch)
         target, _ = algo.q_target(b)
-        metrics[precision] = {k: v.item() for k, v in algo._gradients_by_hand(b, target).items()}
-        nets = [algo.actor, algo.critic, algo.value]
-        grads[precision] = [p.grad for net in nets for p in net.parameters()] + [algo.log_alpha.grad]
+        step_metrics, grads[precision] = algo._gradients_by_hand(b, target, algo.noise((256, 1)))
+        metrics[precision] = {k: v.item() for k, v in step_metrics.items()}
     rel = torch.stack([(lo - hi).norm() / hi.norm() for lo, hi in zip(grads["bfloat16"], grads["float32"])])
     assert rel.max() < 0.10, rel
     assert rel.median() < 0.02, rel
@@ -216,8 +254,11 @@ def test_chunking_does_not_change_the_sample_path_statistics():
         (DRSAC, DRSACConfig(**TINY_DR, vae_pretrain_steps=2)),
         (DRSAC, DRSACConfig(**TINY_DR, accurate=True, sample_precision="bfloat16", sample_chunk=100)),
         (DRSAC, DRSACConfig(**TINY_DR, generative_model="flow")),
+        (SAC, SACConfig(**TINY, train_precision="bfloat16", compile_step=True)),
+        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32", compile_step=True)),
     ],
-    ids=["sac-fp32", "sac-bf16", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow"],
+    ids=["sac-fp32", "sac-bf16", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow",
+         "sac-bf16-compiled", "drsac-fp32-compiled"],
 )
 def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
     """Seeds 0, 3, 7 as one vectorized model: per seed, bit-identical metrics, actions and continuation."""
@@ -283,15 +324,17 @@ def test_gradients_by_hand_equal_autograd(cls, config, seeds):
     by_hand, by_autograd = cls(2, 1, config, seed=seeds), cls(2, 1, config, seed=seeds)
     by_autograd.by_hand = False
     first, grads = batch(), []
-    for algo, method in ((by_hand, "_gradients_by_hand"), (by_autograd, "_gradients_by_autograd")):
+    for algo in (by_hand, by_autograd):
         b = algo._seed_batch(first)
         target, _ = algo.q_target(b)  # the same in both: the same state and generators
-        getattr(algo, method)(b, target)
-        nets = [algo.actor, algo.critic] + ([algo.value] if algo.value is not None else [])
-        grads.append([p.grad.clone() for net in nets for p in net.parameters()] + [algo.log_alpha.grad.clone()])
+        eps = algo.noise((config.batch_size, 1))
+        if algo is by_hand:
+            grads.append(algo._gradients_by_hand(b, target, eps)[1])
+        else:
+            algo._gradients_by_autograd(b, target, eps)
+            grads.append([p.grad.clone() for p in algo.optimizer.param_groups[0]["params"]])
     assert len(grads[0]) == len(grads[1])
     for got, want in zip(*grads):
-        assert got.is_contiguous()
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
     assert any(g.abs().max() > 0 for g in grads[0])
     for _ in range(20):

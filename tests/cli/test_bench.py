@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 from robustbench_rl.bench import TARGETS
 from robustbench_rl.cli import app
 
-NAMES = {"sac", "sac-fp32", "sac-5seeds", "sac-5seeds-fp32", "drsac", "drsac-fp32", "d3rlpy-sac", "rfqi", "eval-env-steps", "raw-env-steps"}
+NAMES = {"sac", "sac-eager", "sac-fp32", "sac-5seeds", "sac-5seeds-eager", "sac-5seeds-fp32", "drsac", "drsac-fp32", "d3rlpy-sac", "rfqi", "eval-env-steps", "raw-env-steps"}
 
 
 def test_bench_tiny_writes_every_entry(tmp_path):
@@ -20,6 +20,7 @@ def test_bench_tiny_writes_every_entry(tmp_path):
     for e in report["results"]:
         assert e["steps_per_s"] > 0 and len(e["repeats"]) == 2
         assert e["steps_per_s"] == sorted(e["repeats"])[0] + (sorted(e["repeats"])[1] - sorted(e["repeats"])[0]) / 2
+        assert ("first_call_s" in e) == e["name"].endswith(("sac", "seeds", "eager", "fp32", "rfqi"))
     assert [(t["name"], t["reference"]) for t in report["targets"]] == [(n, ref) for n, ref, _ in TARGETS]
     assert "| sac / d3rlpy-sac |" in r.output and "| drsac |" in r.output
 
