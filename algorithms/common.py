@@ -118,6 +118,8 @@ class EnsembleMLP(nn.Module):
         """
         grads: list[torch.Tensor] = []
         x, out_w = saved[-1]
+        # (the output layer's backward stays two matmuls when traced too: written elementwise, inductor
+        # fused its sums with the forward pass's, and a seed's numbers came to depend on the ensemble size)
         g = grad.to(x.dtype)
         if out_w.shape[-1] == 1:  # two columns (the second's gradient 0), as the forward pass
             g, out_w = F.pad(g, (0, 1)), F.pad(out_w, (0, 1))
@@ -125,13 +127,18 @@ class EnsembleMLP(nn.Module):
             grads = [torch.bmm(x.transpose(1, 2), g), g.sum(1, keepdim=True)]
             grads = [gr[..., : grad.shape[-1]] for gr in grads]
         g = torch.bmm(g, out_w.transpose(1, 2))
+        fused = torch.compiler.is_compiling()
         for k in range(len(saved) - 2, -1, -1):
             g = torch.ops.aten.threshold_backward(g, saved[k + 1][0], 0)  # where the ReLU's output > 0
             x, weight = saved[k]
             dtype = torch.bfloat16 if torch.bfloat16 in (g.dtype, weight.dtype) else torch.float32
             g, x, weight = g.to(dtype), x.to(dtype), weight.to(dtype)
             if weight_grads:
-                grads = [torch.bmm(x.transpose(1, 2), g), g.sum(1, keepdim=True)] + grads
+                if fused and x.shape[-1] <= SMALL_K:
+                    w_grad = (x.unsqueeze(-1) * g.unsqueeze(-2)).sum(1)
+                else:
+                    w_grad = torch.bmm(x.transpose(1, 2), g)
+                grads = [w_grad, g.sum(1, keepdim=True)] + grads
             if k or input_grad:
                 g = torch.bmm(g, weight.transpose(1, 2))
         return [gr.float() for gr in grads], g.float() if input_grad else None
@@ -157,11 +164,34 @@ def _layers_forward(
             x, weight, bias = x.to(torch.bfloat16), weight.to(torch.bfloat16), bias.to(torch.bfloat16)
         if saved is not None:
             saved.append((x, weight))
-        x = torch.baddbmm(bias, x, weight).relu_()
+        x = _linear_relu(x, bias, weight)
     bias, weight = params[-1]
     if saved is not None:
         saved.append((x, weight.to(x.dtype)))
     return _output_layer(x, bias, weight)
+
+
+# below this many input features a traced layer is written as a sum of outer products (elementwise,
+# fused by inductor with the bias and the ReLU) rather than a matmul, which would be mostly overhead
+SMALL_K = 8
+
+
+def _linear_relu(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """relu(bias + x @ weight), ``[E, B, in]`` -> ``[E, B, out]``.
+
+    Eager: ``baddbmm`` then an in-place ReLU, the fewest ops. Traced by torch.compile: the product
+    alone (for a few input features, outer products) and the bias and ReLU as elementwise ops that
+    inductor fuses into one pass (with the next layer's bf16 conversion); the lowering of
+    ``baddbmm`` would first copy the broadcast bias into its output.
+    """
+    if not torch.compiler.is_compiling():
+        return torch.baddbmm(bias, x, weight).relu_()
+    if x.shape[-1] <= SMALL_K:
+        y = bias
+        for k in range(x.shape[-1]):
+            y = y + x[..., k : k + 1] * weight[:, k : k + 1, :]
+        return y.relu()
+    return (torch.bmm(x, weight) + bias).relu()
 
 
 def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

@@ -60,9 +60,9 @@ class SACConfig:
     # in fp32), within a tested tolerance of "float32"; "auto" (the default) is bfloat16 where the
     # CPU has native bf16, else float32, and is recorded resolved in the run's config
     train_precision: str = "auto"
-    # run the whole gradient step (the gradients by hand, Adam and the target networks' Polyak step)
-    # as one torch.compile graph: inductor's C++ kernels fuse the elementwise passes and drop the
-    # per-op overhead that bounds this step on a CPU. It costs a compilation of 10-30 s, once per
+    # run the whole gradient step (the gradients by hand, Adam and the target networks' Polyak step;
+    # in DR-SAC also g's dual fit) as one torch.compile graph: inductor's C++ kernels fuse the
+    # elementwise passes and drop the per-op overhead that bounds this step on a CPU. It costs a compilation of 10-30 s, once per
     # network shape and process (inductor caches it on disk), so it pays on long runs: the paper
     # preset turns it on, the library default and the quick preset leave it off
     compile_step: bool = False
@@ -94,8 +94,27 @@ def seed_mean(x: torch.Tensor) -> torch.Tensor:
 
     One full reduction per seed, so that a seed's number does not depend on how many seeds share
     the model (a row-wise reduction over ``[S, N]`` sums in another order than one over ``[N]``).
+    Traced by torch.compile it stays these eager reductions (an opaque op): inductor's own kernel
+    for them picks its summation order by shape, and a seed's loss then changed in the last bit
+    with the number of seeds.
     """
-    return torch.stack([row.mean() for row in x.reshape(x.shape[0], -1)])
+    if torch.compiler.is_compiling():
+        return _seed_mean_op(x.reshape(x.shape[0], -1))
+    return _row_means(x.reshape(x.shape[0], -1))
+
+
+def _row_means(x: torch.Tensor) -> torch.Tensor:
+    return torch.stack([row.mean() for row in x])
+
+
+@torch.library.custom_op("robustbench::seed_mean", mutates_args=())
+def _seed_mean_op(x: torch.Tensor) -> torch.Tensor:
+    return _row_means(x)
+
+
+@_seed_mean_op.register_fake
+def _(x: torch.Tensor) -> torch.Tensor:
+    return x.new_empty(x.shape[:1])
 
 
 def v_loss(v: torch.Tensor, q_pi_min: torch.Tensor, alpha: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
@@ -136,16 +155,25 @@ def init_adam_state(optimizer: torch.optim.Adam) -> None:
 
 def adam_update(
     params: list[torch.Tensor], grads: list[torch.Tensor], exp_avgs: list[torch.Tensor],
-    exp_avg_sqs: list[torch.Tensor], steps: list[torch.Tensor], lr: float, betas: tuple[float, float], eps: float,
+    exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, beta1: float, beta2: float, eps: float,
 ) -> None:
-    """``torch.optim.Adam.step`` written out (no weight decay, no amsgrad), in place on its state."""
-    beta1, beta2 = betas
-    for p, g, m, v, step in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
-        step.add_(1)
+    """``torch.optim.Adam.step`` written out (no weight decay, no amsgrad), in place on its state.
+
+    ``scales`` holds this step's ``lr / (1 - beta1^t)`` and ``1 / sqrt(1 - beta2^t)``, computed
+    once by :func:`adam_scales` (inside a compiled loop they would be recomputed every iteration).
+    """
+    for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs):
         m.lerp_(g, 1 - beta1)
         v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
-        denom = (v.sqrt() / (1 - beta2**step).sqrt()).add_(eps)
-        p.sub_(m / denom * (lr / (1 - beta1**step)))
+        p.sub_(m / (v.sqrt() * scales[1] + eps) * scales[0])
+
+
+def adam_scales(steps: list[torch.Tensor], lr: float, beta1: float, beta2: float) -> torch.Tensor:
+    """Count the step (every parameter's counter; they step together) and return Adam's step size and
+    second-moment bias correction for it, ``[2]``."""
+    torch._foreach_add_(steps, 1.0)
+    t = float(steps[0])
+    return torch.tensor([lr / (1 - beta1**t), 1 / math.sqrt(1 - beta2**t)])
 
 
 def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -273,19 +301,22 @@ class SAC:
 
     def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         c = self.config
-        target, metrics = self.q_target(batch)
+        compiled = c.compile_step and self.by_hand
+        # SAC's V target draws no noise: inside the compiled step it is part of the same graph
+        target, metrics = (None, {}) if compiled and self._target_compiles() else self.q_target(batch)
         eps = self.noise((batch.observations.shape[1], self.act_dim))
         if not self.by_hand:
             metrics.update(self._gradients_by_autograd(batch, target, eps))
             self._optimizer_step()
-        elif c.compile_step:
+        elif compiled:
             if self._compiled_step is None:
                 self._compiled_step = _compile(type(self)._whole_step)
             group = self.optimizer.param_groups[0]  # read here: dynamo would guard on the optimizer's id
             states = [self.optimizer.state[p] for p in group["params"]]
-            adam_state = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq", "step")]
-            hyper = (group["lr"], group["betas"], group["eps"])
-            metrics.update(self._compiled_step(self, batch, target, eps, *adam_state, hyper))
+            (beta1, beta2), adam_eps = group["betas"], group["eps"]
+            scales = adam_scales([st["step"] for st in states], group["lr"], beta1, beta2)
+            adam_state = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq")]
+            metrics.update(self._compiled_step(self, batch, target, eps, *adam_state, scales, (beta1, beta2, adam_eps)))
         else:
             step_metrics, grads = self._gradients_by_hand(batch, target, eps)
             metrics.update(step_metrics)
@@ -293,8 +324,14 @@ class SAC:
                 p.grad = g.contiguous()  # fused CPU Adam reads .grad as flat memory
             self._optimizer_step()
         self.step += 1
-        metrics["train/q_target_mean"] = seed_mean(target)
+        if "train/q_target_mean" not in metrics:
+            metrics["train/q_target_mean"] = seed_mean(target)
         return metrics
+
+    def _target_compiles(self) -> bool:
+        """Whether q_target can be traced into the compiled step: SAC's own, with a V network (the
+        target without V draws a' from the seeds' generators, which a graph cannot)."""
+        return type(self).q_target is SAC.q_target and self.value_target is not None
 
     def _optimizer_step(self) -> None:
         # the four losses touch disjoint parameters (the actor's reaches Qbar, which is frozen) and
@@ -306,15 +343,18 @@ class SAC:
 
     @torch.no_grad()
     def _whole_step(
-        self, batch: Batch, target: torch.Tensor, eps: torch.Tensor, exp_avgs: list[torch.Tensor],
-        exp_avg_sqs: list[torch.Tensor], steps: list[torch.Tensor], hyper: tuple[float, tuple[float, float], float],
+        self, batch: Batch, target: torch.Tensor | None, eps: torch.Tensor, exp_avgs: list[torch.Tensor],
+        exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float],
     ) -> dict[str, torch.Tensor]:
-        """The step of ``compile_step``: the gradients by hand, Adam on them (the optimizer's state
-        and ``(lr, betas, eps)`` passed in, the state updated in place) and the Polyak steps, as one
-        function for torch.compile."""
+        """The step of ``compile_step``: the Q target where ``target`` is None, the gradients by hand,
+        Adam on them (the optimizer's moments, :func:`adam_scales` and ``(beta1, beta2, eps)`` passed
+        in, the moments updated in place) and the Polyak steps, as one function for torch.compile."""
+        if target is None:
+            target, _ = self.q_target(batch)
         metrics, grads = self._gradients_by_hand(batch, target, eps)
+        metrics["train/q_target_mean"] = seed_mean(target)
         params = [p for net in self._trained for p in net.parameters()] + [self.log_alpha]  # the optimizer's order
-        adam_update(params, grads, exp_avgs, exp_avg_sqs, steps, *hyper)
+        adam_update(params, grads, exp_avgs, exp_avg_sqs, scales, *hyper)
         targets = [(self.critic_target, self.critic), (self.value_target, self.value)]
         for target_net, net in targets[: 2 if self.value is not None else 1]:
             torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), self.config.tau)
@@ -396,7 +436,7 @@ class SAC:
         g_log_std = (g_pre * std * eps - g_log_prob) * ((log_std_raw >= LOG_STD_MIN) & (log_std_raw <= LOG_STD_MAX))
         grads[self.actor] = self.actor.trunk.backward_saved(actor_in, torch.cat([g_pre, g_log_std], -1))[0]
         # alpha (27): d/dlog_alpha of -mean_b log_alpha (log pi + H_bar)
-        g_log_alpha = torch.stack([-(row + self.target_entropy).mean() for row in log_prob.reshape(s, -1)])
+        g_log_alpha = seed_mean(-(log_prob + self.target_entropy))
         return metrics, [g for net in self._trained for g in grads[net]] + [g_log_alpha]
 
     @torch.inference_mode()
