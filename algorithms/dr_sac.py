@@ -23,7 +23,9 @@ import torch
 
 from algorithms.common import Batch, EnsembleMLP, TransitionVAE, resolve_precision
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
-from algorithms.sac import SAC, SACConfig, adam, gradient_step, seed_mean
+from algorithms.sac import (
+    SAC, SACConfig, _compile, adam, adam_scales, adam_update, gradient_step, init_adam_state, seed_mean,
+)
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
 
@@ -130,15 +132,25 @@ def fit_dual(
     v_next: torch.Tensor,
     delta: float,
     steps: int,
+    compiled: bool = False,
 ) -> torch.Tensor:
     """Eq. 20: a few gradient steps of g_eta on the batch mean of the dual objective; returns g*(s,a).
 
     sa ``[S, B, .]``, v_next ``[S, B, m]`` (computed once by the caller, reused across the steps)
     -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds. An
     :class:`EnsembleMLP` (DR-SAC's g) takes its gradients from :func:`dual_gradients`, by hand;
-    any other module through autograd.
+    any other module through autograd. ``compiled`` (an EnsembleMLP whose optimizer state exists,
+    :func:`init_adam_state`) runs the steps, Adam written out, as one torch.compile graph.
     """
     v_next = v_next.detach()
+    if compiled and isinstance(dual_net, EnsembleMLP) and steps > 0:
+        group = optimizer.param_groups[0]
+        states = [optimizer.state[p] for p in group["params"]]
+        (beta1, beta2), eps = group["betas"], group["eps"]
+        scales = torch.stack([adam_scales([st["step"] for st in states], group["lr"], beta1, beta2)
+                              for _ in range(steps)])
+        return _COMPILED_DUAL_FIT(dual_net, sa, v_next, delta, [st["exp_avg"] for st in states],
+                                  [st["exp_avg_sq"] for st in states], scales, (beta1, beta2, eps))
     for _ in range(steps):
         if isinstance(dual_net, EnsembleMLP):
             with torch.no_grad():
@@ -152,6 +164,21 @@ def fit_dual(
             gradient_step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
     with torch.no_grad():
         return dual_value(dual_net, sa)
+
+
+@torch.no_grad()
+def _dual_fit_steps(
+    net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, exp_avgs: list[torch.Tensor],
+    exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float],
+) -> torch.Tensor:
+    """fit_dual's steps (one per row of ``scales``, see :func:`adam_scales`) and g*(s, a), for torch.compile."""
+    params = list(net.parameters())
+    for k in range(scales.shape[0]):
+        adam_update(params, dual_gradients(net, sa, v_next, delta), exp_avgs, exp_avg_sqs, scales[k], *hyper)
+    return dual_value(net, sa)
+
+
+_COMPILED_DUAL_FIT = _compile(_dual_fit_steps)
 
 
 @torch.no_grad()
@@ -241,6 +268,7 @@ class DRSAC(SAC):
         super()._make_optimizers()
         self.vae_opt = adam(self.vae.parameters(), self.config.vae_lr)
         self.dual_opt = adam(self.dual_net.parameters(), self.config.dual_lr)
+        init_adam_state(self.dual_opt)
         self.vae_steps = 0
 
     def vae_update(self, batch: Batch) -> torch.Tensor:
@@ -322,7 +350,7 @@ class DRSAC(SAC):
             robust = kl_robust_value_exact(v_next.reshape(-1, m), c.delta).reshape(n_seeds, b, 1)
         else:
             sa = torch.cat([batch.observations, batch.actions], -1)
-            beta = fit_dual(self.dual_net, self.dual_opt, sa, v_next, c.delta, c.dual_steps)
+            beta = fit_dual(self.dual_net, self.dual_opt, sa, v_next, c.delta, c.dual_steps, c.compile_step)
             with torch.no_grad():
                 robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
             metrics["train/beta"] = seed_mean(beta)
