@@ -17,6 +17,7 @@ scalar problem over :math:`\beta` for every (s, a): :func:`kl_robust_value_exact
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -143,14 +144,20 @@ def fit_dual(
     :func:`init_adam_state`) runs the steps, Adam written out, as one torch.compile graph.
     """
     v_next = v_next.detach()
-    if compiled and isinstance(dual_net, EnsembleMLP) and steps > 0:
+    if compiled and isinstance(dual_net, EnsembleMLP) and steps > 0 and _COMPILED_DUAL_FIT.works:
         group = optimizer.param_groups[0]
         states = [optimizer.state[p] for p in group["params"]]
         (beta1, beta2), eps = group["betas"], group["eps"]
-        scales = torch.stack([adam_scales([st["step"] for st in states], group["lr"], beta1, beta2)
-                              for _ in range(steps)])
-        return _COMPILED_DUAL_FIT(dual_net, sa, v_next, delta, [st["exp_avg"] for st in states],
-                                  [st["exp_avg_sq"] for st in states], scales, (beta1, beta2, eps))
+        counters = [st["step"] for st in states]
+        scales = torch.stack([adam_scales(counters, group["lr"], beta1, beta2) for _ in range(steps)])
+        try:
+            return _COMPILED_DUAL_FIT(dual_net, sa, v_next, delta, [st["exp_avg"] for st in states],
+                                      [st["exp_avg_sq"] for st in states], scales, (beta1, beta2, eps))
+        except torch._dynamo.exc.BackendCompilerFailed as err:  # e.g. no C++ compiler: nothing ran
+            torch._foreach_add_(counters, -float(steps))
+            warnings.warn(f"compile_step: torch.compile failed here ({type(err).__name__}); the dual fit "
+                          "runs eagerly", RuntimeWarning, stacklevel=2)
+            _COMPILED_DUAL_FIT.works = False
     for _ in range(steps):
         if isinstance(dual_net, EnsembleMLP):
             with torch.no_grad():
@@ -178,7 +185,18 @@ def _dual_fit_steps(
     return dual_value(net, sa)
 
 
-_COMPILED_DUAL_FIT = _compile(_dual_fit_steps)
+class _CompiledDualFit:
+    """:func:`_dual_fit_steps` compiled on first use; ``works`` turns False where compiling fails."""
+
+    works = True
+
+    def __call__(self, *args):
+        if not hasattr(self, "fn"):
+            self.fn = _compile(_dual_fit_steps)
+        return self.fn(*args)
+
+
+_COMPILED_DUAL_FIT = _CompiledDualFit()
 
 
 @torch.no_grad()

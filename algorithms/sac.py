@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -301,23 +302,18 @@ class SAC:
 
     def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         c = self.config
-        compiled = c.compile_step and self.by_hand
+        compiled = c.compile_step and self.by_hand and self._compiled_step is not False
         # SAC's V target draws no noise: inside the compiled step it is part of the same graph
         target, metrics = (None, {}) if compiled and self._target_compiles() else self.q_target(batch)
         eps = self.noise((batch.observations.shape[1], self.act_dim))
-        if not self.by_hand:
+        if compiled and self._run_compiled(batch, target, eps, metrics):
+            pass
+        elif not self.by_hand:
             metrics.update(self._gradients_by_autograd(batch, target, eps))
             self._optimizer_step()
-        elif compiled:
-            if self._compiled_step is None:
-                self._compiled_step = _compile(type(self)._whole_step)
-            group = self.optimizer.param_groups[0]  # read here: dynamo would guard on the optimizer's id
-            states = [self.optimizer.state[p] for p in group["params"]]
-            (beta1, beta2), adam_eps = group["betas"], group["eps"]
-            scales = adam_scales([st["step"] for st in states], group["lr"], beta1, beta2)
-            adam_state = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq")]
-            metrics.update(self._compiled_step(self, batch, target, eps, *adam_state, scales, (beta1, beta2, adam_eps)))
         else:
+            if target is None:  # the compiled step could not run: the target eagerly, as it would have
+                target, metrics = self.q_target(batch)
             step_metrics, grads = self._gradients_by_hand(batch, target, eps)
             metrics.update(step_metrics)
             for p, g in zip(self.optimizer.param_groups[0]["params"], grads):
@@ -327,6 +323,29 @@ class SAC:
         if "train/q_target_mean" not in metrics:
             metrics["train/q_target_mean"] = seed_mean(target)
         return metrics
+
+    def _run_compiled(
+        self, batch: Batch, target: torch.Tensor | None, eps: torch.Tensor, metrics: dict[str, torch.Tensor]
+    ) -> bool:
+        """The step as one compiled graph, its metrics into ``metrics``; False (with a warning, once)
+        where torch.compile cannot compile here, e.g. without a C++ compiler: then the eager step."""
+        if self._compiled_step is None:
+            self._compiled_step = _compile(type(self)._whole_step)
+        group = self.optimizer.param_groups[0]  # read here: dynamo would guard on the optimizer's id
+        states = [self.optimizer.state[p] for p in group["params"]]
+        (beta1, beta2), adam_eps = group["betas"], group["eps"]
+        steps = [st["step"] for st in states]
+        scales = adam_scales(steps, group["lr"], beta1, beta2)
+        adam_state = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq")]
+        try:
+            metrics.update(self._compiled_step(self, batch, target, eps, *adam_state, scales, (beta1, beta2, adam_eps)))
+        except torch._dynamo.exc.BackendCompilerFailed as err:  # InductorError included; nothing ran
+            torch._foreach_add_(steps, -1.0)
+            warnings.warn(f"compile_step: torch.compile failed here ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0][:200]}); the step runs eagerly", RuntimeWarning, stacklevel=3)
+            self._compiled_step = False
+            return False
+        return True
 
     def _target_compiles(self) -> bool:
         """Whether q_target can be traced into the compiled step: SAC's own, with a V network (the

@@ -175,6 +175,36 @@ def test_compiled_step_follows_the_eager_step(cls, config, tmp_path):
     assert [resumed.update(b) for b in more] == [compiled.update(b) for b in more]
 
 
+@pytest.mark.parametrize("cls", [SACConfig, DRSACConfig], ids=["sac", "drsac"])
+def test_compiled_step_falls_back_to_the_eager_step_where_it_cannot_compile(cls, monkeypatch):
+    """Without a working torch.compile (e.g. no C++ compiler) a compile_step run warns once and goes on
+    eagerly, with exactly the eager run's numbers (Adam's step count not advanced twice)."""
+    import algorithms.sac as sac_module
+
+    def broken_compile(fn):
+        def run(*args, **kwargs):
+            raise torch._inductor.exc.InductorError(RuntimeError("no C++ compiler"), None)
+        return run
+
+    import algorithms.dr_sac as dr_sac_module
+
+    monkeypatch.setattr(sac_module, "_compile", broken_compile)
+    monkeypatch.setattr(dr_sac_module, "_compile", broken_compile)
+    monkeypatch.setattr(dr_sac_module, "_COMPILED_DUAL_FIT", dr_sac_module._CompiledDualFit())
+    data = contextual_bandit(500)
+    config = cls(**(TINY if cls is SACConfig else TINY_DR), train_precision="float32")
+    make = SAC if cls is SACConfig else DRSAC
+    eager, fallback = make(2, 1, config, seed=2), make(2, 1, dataclasses.replace(config, compile_step=True), seed=2)
+    batches = [data_batch(data, config.batch_size, seed=t) for t in range(3)]
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+        first = fallback.update(batches[0])
+    assert first == eager.update(batches[0])
+    assert [fallback.update(b) for b in batches[1:]] == [eager.update(b) for b in batches[1:]]
+    assert all(float(st["step"]) == 3.0 for st in fallback.optimizer.state.values())
+    if make is DRSAC:  # g's 5 dual steps per update, counted once
+        assert all(float(st["step"]) == 15.0 for st in fallback.dual_opt.state.values())
+
+
 def data_batch(data, batch_size, seed):
     idx = torch.randint(data.rewards.shape[0], (batch_size,), generator=torch.Generator().manual_seed(seed))
     return Batch(*(x[idx] for x in data))
