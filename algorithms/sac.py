@@ -63,9 +63,10 @@ class SACConfig:
     train_precision: str = "auto"
     # run the whole gradient step (the gradients by hand, Adam and the target networks' Polyak step;
     # in DR-SAC also g's dual fit) as one torch.compile graph: inductor's C++ kernels fuse the
-    # elementwise passes and drop the per-op overhead that bounds this step on a CPU. It costs a compilation of 10-30 s, once per
-    # network shape and process (inductor caches it on disk), so it pays on long runs: the paper
-    # preset turns it on, the library default and the quick preset leave it off
+    # elementwise passes and drop the per-op overhead that bounds this step on a CPU. It costs a
+    # compilation of 10-30 s, once per network shape and process (inductor caches it on disk), so
+    # it pays on long runs: the paper preset turns it on, the library default and the quick preset
+    # leave it off. Where torch.compile cannot compile (no C++ compiler) the step runs eagerly
     compile_step: bool = False
 
     def __post_init__(self) -> None:
@@ -227,8 +228,7 @@ class SAC:
         self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
         self._make_optimizers()
         init_adam_state(self.optimizer)
-        self._trained = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
-        self._compiled_step = None
+        self._compiled_step = None  # compiled on first use; False where compiling failed
         self.step = 0
 
     # -- construction hooks -------------------------------------------------------------------------
@@ -247,9 +247,10 @@ class SAC:
 
     def _make_optimizers(self) -> None:
         """One Adam (lambda_psi) over the actor, the critics, V and alpha."""
-        nets = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
-        # the order of the gradients _gradients_by_hand returns
-        self.optimizer = adam([p for net in nets for p in net.parameters()] + [self.log_alpha], self.config.lr)
+        # the networks in the order of the gradients _gradients_by_hand returns, then alpha
+        self._trained = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
+        params = [p for net in self._trained for p in net.parameters()] + [self.log_alpha]
+        self.optimizer = adam(params, self.config.lr)
 
     # -- helpers over the seed axis -----------------------------------------------------------------
     @property
@@ -306,18 +307,16 @@ class SAC:
         # SAC's V target draws no noise: inside the compiled step it is part of the same graph
         target, metrics = (None, {}) if compiled and self._target_compiles() else self.q_target(batch)
         eps = self.noise((batch.observations.shape[1], self.act_dim))
-        if compiled and self._run_compiled(batch, target, eps, metrics):
-            pass
-        elif not self.by_hand:
-            metrics.update(self._gradients_by_autograd(batch, target, eps))
-            self._optimizer_step()
-        else:
+        if not (compiled and self._run_compiled(batch, target, eps, metrics)):
             if target is None:  # the compiled step could not run: the target eagerly, as it would have
                 target, metrics = self.q_target(batch)
-            step_metrics, grads = self._gradients_by_hand(batch, target, eps)
-            metrics.update(step_metrics)
-            for p, g in zip(self.optimizer.param_groups[0]["params"], grads):
-                p.grad = g.contiguous()  # fused CPU Adam reads .grad as flat memory
+            if self.by_hand:
+                step_metrics, grads = self._gradients_by_hand(batch, target, eps)
+                metrics.update(step_metrics)
+                for p, g in zip(self.optimizer.param_groups[0]["params"], grads):
+                    p.grad = g.contiguous()  # fused CPU Adam reads .grad as flat memory
+            else:
+                metrics.update(self._gradients_by_autograd(batch, target, eps))
             self._optimizer_step()
         self.step += 1
         if "train/q_target_mean" not in metrics:
