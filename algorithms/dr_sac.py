@@ -16,8 +16,8 @@ scalar problem over :math:`\beta` for every (s, a): :func:`kl_robust_value_exact
 
 from __future__ import annotations
 
+import functools
 import math
-import warnings
 from dataclasses import dataclass
 
 import torch
@@ -25,7 +25,7 @@ import torch
 from algorithms.common import Batch, EnsembleMLP, TransitionVAE, resolve_precision
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
 from algorithms.sac import (
-    SAC, SACConfig, _compile, adam, adam_scales, adam_update, gradient_step, init_adam_state, seed_mean,
+    SAC, SACConfig, _compile, adam, adam_update, gradient_step, init_adam_state, run_compiled_adam, seed_mean,
 )
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
@@ -144,20 +144,12 @@ def fit_dual(
     :func:`init_adam_state`) runs the steps, Adam written out, as one torch.compile graph.
     """
     v_next = v_next.detach()
-    if compiled and isinstance(dual_net, EnsembleMLP) and steps > 0 and _COMPILED_DUAL_FIT.works:
-        group = optimizer.param_groups[0]
-        states = [optimizer.state[p] for p in group["params"]]
-        (beta1, beta2), eps = group["betas"], group["eps"]
-        counters = [st["step"] for st in states]
-        scales = torch.stack([adam_scales(counters, group["lr"], beta1, beta2) for _ in range(steps)])
-        try:
-            return _COMPILED_DUAL_FIT(dual_net, sa, v_next, delta, [st["exp_avg"] for st in states],
-                                      [st["exp_avg_sq"] for st in states], scales, (beta1, beta2, eps))
-        except torch._dynamo.exc.BackendCompilerFailed as err:  # e.g. no C++ compiler: nothing ran
-            torch._foreach_add_(counters, -float(steps))
-            warnings.warn(f"compile_step: torch.compile failed here ({type(err).__name__}); the dual fit "
-                          "runs eagerly", RuntimeWarning, stacklevel=2)
-            _COMPILED_DUAL_FIT.works = False
+    global _dual_fit_compiles
+    if compiled and isinstance(dual_net, EnsembleMLP) and steps > 0 and _dual_fit_compiles:
+        beta = run_compiled_adam(_compiled_dual_fit(), optimizer, steps, dual_net, sa, v_next, delta)
+        if beta is not None:
+            return beta
+        _dual_fit_compiles = False
     for _ in range(steps):
         if isinstance(dual_net, EnsembleMLP):
             with torch.no_grad():
@@ -178,25 +170,19 @@ def _dual_fit_steps(
     net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, exp_avgs: list[torch.Tensor],
     exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float],
 ) -> torch.Tensor:
-    """fit_dual's steps (one per row of ``scales``, see :func:`adam_scales`) and g*(s, a), for torch.compile."""
+    """fit_dual's steps (one per row of ``scales``, :func:`run_compiled_adam`) and g*(s, a), for torch.compile."""
     params = list(net.parameters())
     for k in range(scales.shape[0]):
         adam_update(params, dual_gradients(net, sa, v_next, delta), exp_avgs, exp_avg_sqs, scales[k], *hyper)
     return dual_value(net, sa)
 
 
-class _CompiledDualFit:
-    """:func:`_dual_fit_steps` compiled on first use; ``works`` turns False where compiling fails."""
-
-    works = True
-
-    def __call__(self, *args):
-        if not hasattr(self, "fn"):
-            self.fn = _compile(_dual_fit_steps)
-        return self.fn(*args)
+_dual_fit_compiles = True  # False once torch.compile has failed in this process
 
 
-_COMPILED_DUAL_FIT = _CompiledDualFit()
+@functools.cache
+def _compiled_dual_fit():
+    return _compile(_dual_fit_steps)
 
 
 @torch.no_grad()

@@ -161,8 +161,8 @@ def adam_update(
 ) -> None:
     """``torch.optim.Adam.step`` written out (no weight decay, no amsgrad), in place on its state.
 
-    ``scales`` holds this step's ``lr / (1 - beta1^t)`` and ``1 / sqrt(1 - beta2^t)``, computed
-    once by :func:`adam_scales` (inside a compiled loop they would be recomputed every iteration).
+    ``scales`` holds this step's ``lr / (1 - beta1^t)`` and ``1 / sqrt(1 - beta2^t)``, a row of
+    :func:`adam_scales`, computed outside (inside a compiled loop they were recomputed every iteration).
     """
     for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs):
         m.lerp_(g, 1 - beta1)
@@ -170,12 +170,35 @@ def adam_update(
         p.sub_(m / (v.sqrt() * scales[1] + eps) * scales[0])
 
 
-def adam_scales(steps: list[torch.Tensor], lr: float, beta1: float, beta2: float) -> torch.Tensor:
-    """Count the step (every parameter's counter; they step together) and return Adam's step size and
-    second-moment bias correction for it, ``[2]``."""
-    torch._foreach_add_(steps, 1.0)
-    t = float(steps[0])
-    return torch.tensor([lr / (1 - beta1**t), 1 / math.sqrt(1 - beta2**t)])
+def adam_scales(steps: list[torch.Tensor], lr: float, beta1: float, beta2: float, n: int = 1) -> torch.Tensor:
+    """Count ``n`` steps (every parameter's counter; they step together) and return Adam's step size
+    and second-moment bias correction for each, ``[n, 2]`` (the ``scales`` of :func:`adam_update`)."""
+    rows = []
+    for _ in range(n):
+        torch._foreach_add_(steps, 1.0)
+        t = float(steps[0])
+        rows.append([lr / (1 - beta1**t), 1 / math.sqrt(1 - beta2**t)])
+    return torch.tensor(rows)
+
+
+def run_compiled_adam(fn, optimizer: torch.optim.Adam, n_steps: int, *args):
+    """``fn(*args, exp_avgs, exp_avg_sqs, scales, (beta1, beta2, eps))`` for a compiled function that
+    takes ``n_steps`` Adam steps (:func:`adam_update`) on ``optimizer``'s state, its step counters
+    advanced here. Returns fn's result, or None where torch.compile cannot compile on this machine
+    (e.g. no C++ compiler): then nothing ran, the counters are put back and a warning says so."""
+    group = optimizer.param_groups[0]
+    states = [optimizer.state[p] for p in group["params"]]  # read here: dynamo would guard on the optimizer's id
+    (beta1, beta2), eps = group["betas"], group["eps"]
+    counters = [st["step"] for st in states]
+    scales = adam_scales(counters, group["lr"], beta1, beta2, n_steps)
+    moments = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq")]
+    try:
+        return fn(*args, *moments, scales, (beta1, beta2, eps))
+    except torch._dynamo.exc.BackendCompilerFailed as err:  # InductorError included
+        torch._foreach_add_(counters, -float(n_steps))
+        warnings.warn(f"compile_step: torch.compile failed here ({type(err).__name__}: "
+                      f"{str(err).splitlines()[0][:200]}); running eagerly", RuntimeWarning, stacklevel=3)
+        return None
 
 
 def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -326,24 +349,15 @@ class SAC:
     def _run_compiled(
         self, batch: Batch, target: torch.Tensor | None, eps: torch.Tensor, metrics: dict[str, torch.Tensor]
     ) -> bool:
-        """The step as one compiled graph, its metrics into ``metrics``; False (with a warning, once)
-        where torch.compile cannot compile here, e.g. without a C++ compiler: then the eager step."""
+        """The step as one compiled graph, its metrics into ``metrics``; False where torch.compile
+        cannot compile here (then, and from then on, the eager step)."""
         if self._compiled_step is None:
             self._compiled_step = _compile(type(self)._whole_step)
-        group = self.optimizer.param_groups[0]  # read here: dynamo would guard on the optimizer's id
-        states = [self.optimizer.state[p] for p in group["params"]]
-        (beta1, beta2), adam_eps = group["betas"], group["eps"]
-        steps = [st["step"] for st in states]
-        scales = adam_scales(steps, group["lr"], beta1, beta2)
-        adam_state = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq")]
-        try:
-            metrics.update(self._compiled_step(self, batch, target, eps, *adam_state, scales, (beta1, beta2, adam_eps)))
-        except torch._dynamo.exc.BackendCompilerFailed as err:  # InductorError included; nothing ran
-            torch._foreach_add_(steps, -1.0)
-            warnings.warn(f"compile_step: torch.compile failed here ({type(err).__name__}: "
-                          f"{str(err).splitlines()[0][:200]}); the step runs eagerly", RuntimeWarning, stacklevel=3)
+        step_metrics = run_compiled_adam(self._compiled_step, self.optimizer, 1, self, batch, target, eps)
+        if step_metrics is None:
             self._compiled_step = False
             return False
+        metrics.update(step_metrics)
         return True
 
     def _target_compiles(self) -> bool:
@@ -365,14 +379,14 @@ class SAC:
         exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float],
     ) -> dict[str, torch.Tensor]:
         """The step of ``compile_step``: the Q target where ``target`` is None, the gradients by hand,
-        Adam on them (the optimizer's moments, :func:`adam_scales` and ``(beta1, beta2, eps)`` passed
-        in, the moments updated in place) and the Polyak steps, as one function for torch.compile."""
+        Adam on them (the state from :func:`run_compiled_adam`, updated in place) and the Polyak
+        steps, as one function for torch.compile."""
         if target is None:
             target, _ = self.q_target(batch)
         metrics, grads = self._gradients_by_hand(batch, target, eps)
         metrics["train/q_target_mean"] = seed_mean(target)
         params = [p for net in self._trained for p in net.parameters()] + [self.log_alpha]  # the optimizer's order
-        adam_update(params, grads, exp_avgs, exp_avg_sqs, scales, *hyper)
+        adam_update(params, grads, exp_avgs, exp_avg_sqs, scales[0], *hyper)
         targets = [(self.critic_target, self.critic), (self.value_target, self.value)]
         for target_net, net in targets[: 2 if self.value is not None else 1]:
             torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), self.config.tau)

@@ -189,8 +189,8 @@ def test_compiled_step_falls_back_to_the_eager_step_where_it_cannot_compile(cls,
     import algorithms.dr_sac as dr_sac_module
 
     monkeypatch.setattr(sac_module, "_compile", broken_compile)
-    monkeypatch.setattr(dr_sac_module, "_compile", broken_compile)
-    monkeypatch.setattr(dr_sac_module, "_COMPILED_DUAL_FIT", dr_sac_module._CompiledDualFit())
+    monkeypatch.setattr(dr_sac_module, "_compiled_dual_fit", lambda: broken_compile(None))
+    monkeypatch.setattr(dr_sac_module, "_dual_fit_compiles", True)
     data = contextual_bandit(500)
     config = cls(**(TINY if cls is SACConfig else TINY_DR), train_precision="float32")
     make = SAC if cls is SACConfig else DRSAC
