@@ -23,6 +23,15 @@ from robustbench_rl.progress import Progress
 
 ARRAYS = ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")
 BEHAVIORS = ("td3", "sac")
+# how the behavior policy is trained and the data collected:
+# - "authors": as the DR-SAC authors' data script does: d3rlpy on the raw env with no action scaler
+#   (so a tanh policy acts in [-1, 1] of the env's range), no exploration noise, 50 updates every 50
+#   env steps from step 10,000 on; then episode by episode (episode k reset with seed + k), with
+#   probability epsilon ``action_space.sample()``, else the policy's deterministic action
+# - "project": d3rlpy on the env rescaled to [-1, 1] (the full range), Gaussian exploration noise 0.1
+#   (TD3), one update per step after a short warm-up; 16 env streams collected in lockstep
+PROTOCOLS = ("authors", "project")
+AUTHORS_FIT_ONLINE = {"update_interval": 50, "n_updates": 50, "update_start_step": 10_000, "random_steps": 0}
 
 # reward transforms of the authors' code, applied when training reads the data (SPEC section 3)
 REWARD_TRANSFORMS = {
@@ -66,22 +75,40 @@ def _normalized_env(env: gym.Env) -> gym.Env:
     return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))
 
 
-def train_behavior_policy(env_key: str, behavior: str, steps: int, seed: int, progress: bool = True):
+def _check_protocol(protocol: str) -> None:
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown data protocol '{protocol}'; valid: {', '.join(PROTOCOLS)}")
+
+
+def fit_online_settings(protocol: str, steps: int) -> dict:
+    """d3rlpy ``fit_online``'s update schedule for a data protocol (see PROTOCOLS)."""
+    _check_protocol(protocol)
+    if protocol == "authors":
+        return dict(AUTHORS_FIT_ONLINE)
+    warmup = min(1_000, max(steps // 5, 1))
+    return {"update_interval": 1, "n_updates": 1, "update_start_step": warmup, "random_steps": warmup}
+
+
+def train_behavior_policy(
+    env_key: str, behavior: str, steps: int, seed: int, progress: bool = True, protocol: str = "project"
+):
     """Train TD3 or SAC online with d3rlpy on the nominal env; returns the d3rlpy algorithm."""
     d3rlpy = import_d3rlpy()
 
+    schedule = fit_online_settings(protocol, steps)
     d3rlpy.seed(seed)
-    env = _normalized_env(envs.make(env_key, seed=seed))
+    env = envs.make(env_key, seed=seed)
+    if protocol == "project":
+        env = _normalized_env(env)
     env.reset(seed=seed)
     if behavior == "td3":
         algo = d3rlpy.algos.TD3Config(batch_size=256).create(device="cpu:0")
-        explorer = d3rlpy.algos.NormalNoise(std=0.1)
+        explorer = d3rlpy.algos.NormalNoise(std=0.1) if protocol == "project" else None
     elif behavior == "sac":
         algo = d3rlpy.algos.SACConfig(batch_size=256).create(device="cpu:0")
         explorer = None
     else:
         raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
-    warmup = min(1_000, max(steps // 5, 1))
     bar = Progress(steps, f"behavior {behavior}", enabled=progress)
 
     def callback(algo, epoch, total_step):
@@ -89,12 +116,48 @@ def train_behavior_policy(env_key: str, behavior: str, steps: int, seed: int, pr
 
     buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=max(steps, 1_000), env=env)
     algo.fit_online(
-        env, buffer, explorer, n_steps=steps, n_steps_per_epoch=max(steps, 1), update_start_step=warmup,
-        random_steps=warmup, logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False,
-        callback=callback, save_interval=10**9,
+        env, buffer, explorer, n_steps=steps, n_steps_per_epoch=max(steps, 1), **schedule,
+        logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False, callback=callback,
+        save_interval=10**9,
     )
     bar.close()
     return algo
+
+
+def collect_episodes(
+    env_key: str, policy, samples: int, epsilon: float, seed: int, progress: bool = True
+) -> dict[str, np.ndarray]:
+    """The authors' epsilon-greedy collection: one env, episode k reset with seed ``seed + k``; with
+    probability epsilon (numpy's legacy generator seeded with ``seed``) ``action_space.sample()``
+    (the space seeded with ``seed``), else ``policy(obs [1, S])[0]``, passed to the env as it is.
+    Stops after ``samples`` transitions; a last episode cut short is marked truncated.
+    """
+    rng = np.random.RandomState(seed)
+    env = envs.make(env_key)
+    env.action_space.seed(seed)
+    buf = {k: [] for k in ARRAYS}
+    bar = Progress(samples, "collect", enabled=progress)
+    episode = 0
+    while len(buf["rewards"]) < samples:
+        obs, _ = env.reset(seed=seed + episode)
+        episode += 1
+        done = False
+        while not done and len(buf["rewards"]) < samples:
+            if rng.random() < epsilon:
+                action = env.action_space.sample()
+            else:
+                action = np.asarray(policy(obs[np.newaxis].astype(np.float32))[0], dtype=env.action_space.dtype)
+            nxt, r, term, trunc, _ = env.step(action)
+            for k, v in zip(ARRAYS, (obs, action, r, nxt, term, trunc)):
+                buf[k].append(v)
+            obs, done = nxt, term or trunc
+            if len(buf["rewards"]) % 10_000 == 0:
+                bar.update(len(buf["rewards"]))
+    bar.close()
+    if not (buf["terminated"][-1] or buf["truncated"][-1]):
+        buf["truncated"][-1] = True
+    dtypes = {"terminated": bool, "truncated": bool}
+    return {k: np.ascontiguousarray(np.asarray(v), dtype=dtypes.get(k, np.float32)) for k, v in buf.items()}
 
 
 def collect(
@@ -137,16 +200,26 @@ def collect(
 
 def generate_dataset(
     data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
-    progress: bool = True,
+    progress: bool = True, protocol: str = "project",
 ) -> Path:
     """Train the behavior policy, collect, and write the dataset directory atomically."""
+    _check_protocol(protocol)
     t0 = time.perf_counter()
-    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress)
+    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol)
     t_behavior = time.perf_counter() - t0
-    arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress)
-    final = store.dataset_dir(data_dir, env_key, store.dataset_name(behavior, behavior_steps, epsilon, samples, seed))
+    if protocol == "authors":
+        arrays = collect_episodes(env_key, algo.predict, samples, epsilon, seed, progress=progress)
+    else:
+        arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress)
+    name = store.dataset_name(behavior, behavior_steps, epsilon, samples, seed, protocol)
+    final = store.dataset_dir(data_dir, env_key, name)
     behavior_info = {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy",
-                     "train_seconds": round(t_behavior, 2)}
+                     "train_seconds": round(t_behavior, 2), "protocol": protocol,
+                     "fit_online": fit_online_settings(protocol, behavior_steps),
+                     "action_space": "raw env" if protocol == "authors" else "rescaled to [-1, 1]",
+                     "exploration": "none" if protocol == "authors" or behavior == "sac" else "NormalNoise(0.1)",
+                     "collection": "episodes, deterministic action" if protocol == "authors"
+                     else "16 streams in lockstep"}
     return write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
                          behavior_model=lambda path: algo.save(str(path)))
 
@@ -225,8 +298,9 @@ def find_datasets(data_dir: Path, env_key: str) -> list[Path]:
     return sorted(p for p in base.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "manifest.json").is_file())
 
 
-def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None):
-    """The dataset as a d3rlpy ``MDPDataset`` (actions in [-1, 1]; terminals and time-outs kept apart)."""
+def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None, timeouts_as_terminals: bool = False):
+    """The dataset as a d3rlpy ``MDPDataset`` (actions in [-1, 1]; terminals and time-outs kept apart,
+    unless ``timeouts_as_terminals`` marks a time-out as terminal too)."""
     d3rlpy = import_d3rlpy()
 
     low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
@@ -236,6 +310,6 @@ def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None):
         observations=ds.observations,
         actions=2.0 * (ds.actions - low) / (high - low) - 1.0,
         rewards=np.asarray(rewards, dtype=np.float32).reshape(-1, 1),
-        terminals=ds.terminated.astype(np.float32),
+        terminals=(ds.terminated | ds.truncated if timeouts_as_terminals else ds.terminated).astype(np.float32),
         timeouts=ds.truncated.astype(np.float32),
     )

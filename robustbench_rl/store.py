@@ -122,8 +122,12 @@ def fmt_number(x: float) -> str:
     return f"{x:g}"
 
 
-def dataset_name(behavior: str, behavior_steps: int, epsilon: float, samples: int, seed: int) -> str:
-    return f"{behavior}{behavior_steps}_eps{fmt_number(epsilon)}_n{samples}_seed{seed}"
+def dataset_name(
+    behavior: str, behavior_steps: int, epsilon: float, samples: int, seed: int, protocol: str = "project"
+) -> str:
+    """The dataset's directory name; the authors' data protocol adds ``_authors``."""
+    name = f"{behavior}{behavior_steps}_eps{fmt_number(epsilon)}_n{samples}_seed{seed}"
+    return name if protocol == "project" else f"{name}_{protocol}"
 
 
 def dataset_dir(data_dir: Path, env: str, name: str) -> Path:
