@@ -229,22 +229,50 @@ class EnsembleCritic(nn.Module):
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+INITS = ("pytorch", "edac")
+
+
+@torch.no_grad()
+def init_edac(net: EnsembleMLP, output_bound: float, hidden_fan_out: bool) -> None:
+    """The DR-SAC authors' EDAC-style initialisation of a critic or actor network, in place.
+
+    Hidden-layer biases 0.1; the output layer's weight and bias U(-output_bound, output_bound)
+    (3e-3 for the critics, 1e-3 for the actor's mean and log-std heads). ``hidden_fan_out`` draws the
+    hidden weights as the authors' vectorized critic does: PyTorch's kaiming-uniform applied to an
+    ``[in, out]`` tensor takes its fan-in from the second axis, so the bound is 1/sqrt(out), not
+    1/sqrt(in) (their actor's ``nn.Linear`` layers keep 1/sqrt(in), this class's default).
+    """
+    for layer in net.layers[:-1]:
+        if hidden_fan_out:
+            bound = 1.0 / math.sqrt(layer.weight.shape[-1])
+            layer.weight.uniform_(-bound, bound)
+        layer.bias.fill_(0.1)
+    net.layers[-1].weight.uniform_(-output_bound, output_bound)
+    net.layers[-1].bias.uniform_(-output_bound, output_bound)
 
 
 class TanhGaussianActor(nn.Module):
-    """pi(a|s): a = tanh(mu + sigma * eps), the reparameterized squashed Gaussian of SAC, one per seed."""
+    """pi(a|s): a = tanh(mu + sigma * eps), the reparameterized squashed Gaussian of SAC, one per seed.
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, hidden_layers: int, seeds: int = 1) -> None:
+    The trunk's output holds the mean and the log-std heads side by side; the log-std is clamped to
+    [log_std_min, LOG_STD_MAX].
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: int, hidden_layers: int, seeds: int = 1,
+        log_std_min: float = LOG_STD_MIN,
+    ) -> None:
         super().__init__()
         self.trunk = EnsembleMLP(obs_dim, 2 * act_dim, hidden, hidden_layers, seeds)
         self.act_dim = act_dim
+        self.log_std_min = log_std_min
 
     def forward(
         self, obs: torch.Tensor, eps: torch.Tensor, members: slice | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """a ~ pi(.|s) from standard-normal noise ``eps`` with its log-probability: ``[S, B, A]``, ``[S, B, 1]``."""
         mu, log_std = self.trunk(obs, members).chunk(2, dim=-1)
-        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std = log_std.clamp(self.log_std_min, LOG_STD_MAX)
         pre_tanh = mu + log_std.exp() * eps
         action = torch.tanh(pre_tanh)
         # log N(pre_tanh; mu, sigma) - sum log(1 - tanh^2), the latter in its stable form

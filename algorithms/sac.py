@@ -32,6 +32,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from algorithms.common import (
+    INITS,
     LOG_STD_MAX,
     LOG_STD_MIN,
     Batch,
@@ -39,6 +40,7 @@ from algorithms.common import (
     EnsembleMLP,
     TanhGaussianActor,
     frozen_copy,
+    init_edac,
     polyak_update,
     resolve_precision,
 )
@@ -68,9 +70,20 @@ class SACConfig:
     # it pays on long runs: the paper preset turns it on, the library default and the quick preset
     # leave it off. Where torch.compile cannot compile (no C++ compiler) the step runs eagerly
     compile_step: bool = False
+    # AdamW's decoupled weight decay on every network and on log alpha (the authors' code: one
+    # torch.optim.AdamW per network at PyTorch's default 0.01); 0 is plain Adam
+    weight_decay: float = 0.0
+    # "edac": the authors' initialisation of the actor and critics (algorithms.common.init_edac);
+    # "pytorch": nn.Linear's default everywhere
+    init: str = "pytorch"
+    log_std_min: float = LOG_STD_MIN  # the actor's log-std clamp [log_std_min, 2]; the authors' -20
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "train_precision", resolve_precision("train_precision", self.train_precision))
+        if self.init not in INITS:
+            raise ValueError(f"unknown init '{self.init}'; valid: {', '.join(INITS)}")
+        if self.weight_decay < 0 or not self.log_std_min < LOG_STD_MAX:
+            raise ValueError(f"weight_decay must be >= 0 and log_std_min < {LOG_STD_MAX}")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
@@ -140,9 +153,20 @@ def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: 
     return seed_mean(-(log_alpha.view(-1, 1, 1) * (log_prob.detach() + target_entropy)))
 
 
-def adam(params, lr: float) -> torch.optim.Adam:
-    """Adam with the fused CPU kernel: one pass over each parameter."""
+def adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
+    """Adam with the fused CPU kernel (one pass over each parameter); AdamW where ``weight_decay`` > 0."""
+    if weight_decay > 0:
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
     return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def decay_factor(optimizer: torch.optim.Optimizer) -> float:
+    """AdamW's per-step shrink of every parameter, ``1 - lr * weight_decay`` (1 for plain Adam)."""
+    group = optimizer.param_groups[0]
+    decoupled = group.get("decoupled_weight_decay", isinstance(optimizer, torch.optim.AdamW))
+    if group["weight_decay"] and not decoupled:
+        raise ValueError("the written-out Adam step supports decoupled weight decay (AdamW) only")
+    return 1.0 - group["lr"] * group["weight_decay"] if decoupled else 1.0
 
 
 def init_adam_state(optimizer: torch.optim.Adam) -> None:
@@ -158,13 +182,17 @@ def init_adam_state(optimizer: torch.optim.Adam) -> None:
 def adam_update(
     params: list[torch.Tensor], grads: list[torch.Tensor], exp_avgs: list[torch.Tensor],
     exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, beta1: float, beta2: float, eps: float,
+    decay: float = 1.0,
 ) -> None:
-    """``torch.optim.Adam.step`` written out (no weight decay, no amsgrad), in place on its state.
+    """``torch.optim.Adam.step`` written out (no amsgrad), in place on its state; ``decay`` < 1 is
+    AdamW's decoupled weight decay, ``p *= 1 - lr * weight_decay`` before the step (:func:`decay_factor`).
 
     ``scales`` holds this step's ``lr / (1 - beta1^t)`` and ``1 / sqrt(1 - beta2^t)``, a row of
     :func:`adam_scales`, computed outside (inside a compiled loop they were recomputed every iteration).
     """
     for p, g, m, v in zip(params, grads, exp_avgs, exp_avg_sqs):
+        if decay != 1.0:
+            p.mul_(decay)
         m.lerp_(g, 1 - beta1)
         v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
         p.sub_(m / (v.sqrt() * scales[1] + eps) * scales[0])
@@ -182,7 +210,7 @@ def adam_scales(steps: list[torch.Tensor], lr: float, beta1: float, beta2: float
 
 
 def run_compiled_adam(fn, optimizer: torch.optim.Adam, n_steps: int, *args):
-    """``fn(*args, exp_avgs, exp_avg_sqs, scales, (beta1, beta2, eps))`` for a compiled function that
+    """``fn(*args, exp_avgs, exp_avg_sqs, scales, (beta1, beta2, eps, decay))`` for a compiled function that
     takes ``n_steps`` Adam steps (:func:`adam_update`) on ``optimizer``'s state, its step counters
     advanced here. Returns fn's result, or None where torch.compile cannot compile on this machine
     (e.g. no C++ compiler): then nothing ran, the counters are put back and a warning says so."""
@@ -193,7 +221,7 @@ def run_compiled_adam(fn, optimizer: torch.optim.Adam, n_steps: int, *args):
     scales = adam_scales(counters, group["lr"], beta1, beta2, n_steps)
     moments = [[st[k] for st in states] for k in ("exp_avg", "exp_avg_sq")]
     try:
-        return fn(*args, *moments, scales, (beta1, beta2, eps))
+        return fn(*args, *moments, scales, (beta1, beta2, eps, decay_factor(optimizer)))
     except torch._dynamo.exc.BackendCompilerFailed as err:  # InductorError included
         torch._foreach_add_(counters, -float(n_steps))
         warnings.warn(f"compile_step: torch.compile failed here ({type(err).__name__}: "
@@ -256,11 +284,17 @@ class SAC:
 
     # -- construction hooks -------------------------------------------------------------------------
     def _networks(self, n_seeds: int) -> dict[str, nn.Module | None]:
-        """The vectorized networks for ``n_seeds`` seeds (subclasses add theirs)."""
+        """The vectorized networks for ``n_seeds`` seeds (subclasses add theirs), initialised as
+        ``config.init`` says (V keeps PyTorch's default, as in the authors' code)."""
         c = self.config
+        actor = TanhGaussianActor(self.obs_dim, self.act_dim, c.hidden, c.hidden_layers, n_seeds, c.log_std_min)
+        critic = EnsembleCritic(self.obs_dim, self.act_dim, c.hidden, c.hidden_layers, c.n_critics, n_seeds)
+        if c.init == "edac":
+            init_edac(actor.trunk, 1e-3, hidden_fan_out=False)
+            init_edac(critic.net, 3e-3, hidden_fan_out=True)
         return {
-            "actor": TanhGaussianActor(self.obs_dim, self.act_dim, c.hidden, c.hidden_layers, n_seeds),
-            "critic": EnsembleCritic(self.obs_dim, self.act_dim, c.hidden, c.hidden_layers, c.n_critics, n_seeds),
+            "actor": actor,
+            "critic": critic,
             "value": EnsembleMLP(self.obs_dim, 1, c.hidden, c.hidden_layers, n_seeds) if c.use_v_network else None,
         }
 
@@ -273,7 +307,7 @@ class SAC:
         # the networks in the order of the gradients _gradients_by_hand returns, then alpha
         self._trained = [self.actor, self.critic] + ([self.value] if self.value is not None else [])
         params = [p for net in self._trained for p in net.parameters()] + [self.log_alpha]
-        self.optimizer = adam(params, self.config.lr)
+        self.optimizer = adam(params, self.config.lr, self.config.weight_decay)
 
     # -- helpers over the seed axis -----------------------------------------------------------------
     @property
@@ -376,7 +410,7 @@ class SAC:
     @torch.no_grad()
     def _whole_step(
         self, batch: Batch, target: torch.Tensor | None, eps: torch.Tensor, exp_avgs: list[torch.Tensor],
-        exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float],
+        exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float, float],
     ) -> dict[str, torch.Tensor]:
         """The step of ``compile_step``: the Q target where ``target`` is None, the gradients by hand,
         Adam on them (the state from :func:`run_compiled_adam`, updated in place) and the Polyak
@@ -436,7 +470,8 @@ class SAC:
 
         out, actor_in = self.actor.trunk.forward_saved(obs, lp)
         mu, log_std_raw = out.chunk(2, dim=-1)
-        log_std = log_std_raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std_min = self.config.log_std_min
+        log_std = log_std_raw.clamp(log_std_min, LOG_STD_MAX)
         std = log_std.exp()
         pre_tanh = mu + std * eps
         action = torch.tanh(pre_tanh)
@@ -465,7 +500,7 @@ class SAC:
         g_action = g_x.reshape(s, n, b, -1)[..., obs_dim:].sum(1)  # [S, B, A]
         g_log_prob = alpha / b
         g_pre = g_action * (1 - action.pow(2)) + g_log_prob * 2 * action
-        g_log_std = (g_pre * std * eps - g_log_prob) * ((log_std_raw >= LOG_STD_MIN) & (log_std_raw <= LOG_STD_MAX))
+        g_log_std = (g_pre * std * eps - g_log_prob) * ((log_std_raw >= log_std_min) & (log_std_raw <= LOG_STD_MAX))
         grads[self.actor] = self.actor.trunk.backward_saved(actor_in, torch.cat([g_pre, g_log_std], -1))[0]
         # alpha (27): d/dlog_alpha of -mean_b log_alpha (log pi + H_bar)
         g_log_alpha = seed_mean(-(log_prob + self.target_entropy))
