@@ -29,7 +29,7 @@ class AlgoSpec:
     seed_vectorized: bool = False  # cls(..., seed=[s0, s1, ...]) trains the seeds as one model (member(i))
 
 
-SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "compile_step")
+SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "compile_step", "weight_decay", "init", "log_std_min")
 DRSAC_FIELDS = SAC_FIELDS + ("dual_lr", "latent_dim", "vae_lr", "vae_pretrain_steps", "n_next_samples")
 
 

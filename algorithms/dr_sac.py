@@ -29,6 +29,7 @@ from algorithms.sac import (
 )
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
+TARGETS = ("robust", "nominal_vae", "oracle")
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:
@@ -168,7 +169,7 @@ def fit_dual(
 @torch.no_grad()
 def _dual_fit_steps(
     net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, exp_avgs: list[torch.Tensor],
-    exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float],
+    exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float, float],
 ) -> torch.Tensor:
     """fit_dual's steps (one per row of ``scales``, :func:`run_compiled_adam`) and g*(s, a), for torch.compile."""
     params = list(net.parameters())
@@ -234,9 +235,21 @@ class DRSACConfig(SACConfig):
     # is recorded resolved in the run's config
     sample_precision: str = "auto"
     sample_chunk: int = 8192  # rows of B x m per pass, so activations stay in cache
+    # the Q target's next-state value, for the diagnosis of DR-SAC against SAC: "robust" (Algorithm 1),
+    # "nominal_vae" (mean_j Vbar(s'_j) over the m samples, no dual) or "oracle" (SAC's Vbar of the
+    # dataset's s'); the VAE, its samples and g train the same in all three
+    target: str = "robust"
+    # every N steps, metrics from samples of their own generator (training's numbers unchanged):
+    # mean_j Vbar(s'_j) - Vbar(s'), the fraction of samples outside the data's support (see
+    # DRSAC.support), f(g*) minus the exact dual value, beta's quantiles; 0: none
+    diagnose_every: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.target not in TARGETS:
+            raise ValueError(f"unknown target '{self.target}'; valid: {', '.join(TARGETS)}")
+        if self.diagnose_every < 0:
+            raise ValueError(f"diagnose_every must be >= 0, got {self.diagnose_every}")
         if not self.delta > 0:
             raise ValueError(f"delta must be > 0, got {self.delta}")
         if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
@@ -257,6 +270,9 @@ class DRSAC(SAC):
 
     name = "drsac"
     config: DRSACConfig
+    # ``support(samples [..., D]) -> bool [...]``: whether a next state lies outside the data's
+    # support, for the diagnostics (set by the trainer from the dataset and the env)
+    support = None
 
     def _networks(self, n_seeds: int) -> dict:
         c = self.config
@@ -270,8 +286,9 @@ class DRSAC(SAC):
 
     def _make_optimizers(self) -> None:
         super()._make_optimizers()
-        self.vae_opt = adam(self.vae.parameters(), self.config.vae_lr)
-        self.dual_opt = adam(self.dual_net.parameters(), self.config.dual_lr)
+        c = self.config
+        self.vae_opt = adam(self.vae.parameters(), c.vae_lr, c.weight_decay)
+        self.dual_opt = adam(self.dual_net.parameters(), c.dual_lr, c.weight_decay)
         init_adam_state(self.dual_opt)
         self.vae_steps = 0
 
@@ -350,6 +367,7 @@ class DRSAC(SAC):
         v_next = self.robust_next_values(batch)  # [S, B, m]
         n_seeds, b, m = v_next.shape
         metrics = {"train/nominal_value": seed_mean(v_next)}
+        beta = None
         if c.accurate:
             robust = kl_robust_value_exact(v_next.reshape(-1, m), c.delta).reshape(n_seeds, b, 1)
         else:
@@ -358,10 +376,55 @@ class DRSAC(SAC):
             with torch.no_grad():
                 robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
             metrics["train/beta"] = seed_mean(beta)
-        with torch.no_grad():
-            target = batch.rewards + c.gamma * (1.0 - batch.terminals) * robust
         metrics["train/dual_value"] = seed_mean(robust)
+        if c.diagnose_every and (self.step + 1) % c.diagnose_every == 0:
+            metrics.update(self.diagnostics(batch, v_next, robust, beta))
+        with torch.no_grad():
+            if c.target == "oracle":
+                value = self.next_state_value(batch.next_observations)
+            elif c.target == "nominal_vae":
+                value = v_next.mean(-1, keepdim=True)
+            else:
+                value = robust
+            target = batch.rewards + c.gamma * (1.0 - batch.terminals) * value
         return target, metrics
+
+    @torch.no_grad()
+    def diagnostics(
+        self, batch: Batch, v_next: torch.Tensor, robust: torch.Tensor, beta: torch.Tensor | None
+    ) -> dict[str, torch.Tensor]:
+        """What separates DR-SAC's target from SAC's, per seed (``diagnose_every``).
+
+        - ``diag/sample_bias``, ``diag/sample_abs_bias``: mean_j Vbar(s'_j) - Vbar(s'), its batch mean
+          and mean absolute value, on m fresh samples per row;
+        - ``diag/off_support``: the fraction of those samples outside the data's support;
+        - ``diag/dual_gap``: f(g*) minus the exact dual value (:func:`kl_robust_value_exact`) on the
+          training samples, batch mean (<= 0 up to the exact solver's tolerance);
+        - ``diag/beta_q10``, ``_q50``, ``_q90``: quantiles of g*(s, a) over the batch.
+
+        The samples come from a generator of their own, so training's random numbers are unchanged.
+        """
+        if not hasattr(self, "_diag_generators"):
+            self._diag_generators = [torch.Generator().manual_seed(10_009 * s + 7) for s in self.seeds]
+        c = self.config
+        m = c.n_next_samples
+        v_data = self.next_state_value(batch.next_observations)  # [S, B, 1]
+        bias, off = [], []
+        for i, (vae, g) in enumerate(zip(self.vae, self._diag_generators)):
+            samples = vae.sample_next(batch.observations[i], batch.actions[i], m, g)  # [B, m, D]
+            v = self.next_state_value(samples.reshape(1, -1, samples.shape[-1]), seed=i).reshape(-1, m)
+            bias.append(v.mean(-1) - v_data[i, :, 0])
+            off.append(self.support(samples).float().mean() if self.support is not None
+                       else torch.tensor(float("nan")))
+        bias = torch.stack(bias)
+        n_seeds, b, _ = v_next.shape
+        exact = kl_robust_value_exact(v_next.reshape(-1, m), c.delta).reshape(n_seeds, b, 1)
+        out = {"diag/sample_bias": seed_mean(bias), "diag/sample_abs_bias": seed_mean(bias.abs()),
+               "diag/off_support": torch.stack(off), "diag/dual_gap": seed_mean(robust - exact)}
+        if beta is not None:
+            q = torch.quantile(beta.reshape(n_seeds, -1), torch.tensor([0.1, 0.5, 0.9]), dim=1)  # [3, S]
+            out.update({"diag/beta_q10": q[0], "diag/beta_q50": q[1], "diag/beta_q90": q[2]})
+        return out
 
     def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         vae_loss = self.vae_update(batch)

@@ -81,6 +81,8 @@ class EnvSpec:
     act_dim: int
     params: tuple[ParamSpec, ...]
     noise_dims: tuple[int, ...] | None = None
+    # pairs of observation dimensions that are (cos, sin) of an angle: on the unit circle
+    unit_circle_dims: tuple[tuple[int, int], ...] = ()
 
     def param(self, name: str) -> ParamSpec:
         """The parameter called ``name``; an error naming the valid ones otherwise."""
@@ -172,6 +174,7 @@ _PENDULUM = EnvSpec(
         ParamSpec("mass", 1.0, "factor", "pendulum mass m"),
         ParamSpec("gravity", 10.0, "factor", "gravitational acceleration g"),
     ),
+    unit_circle_dims=((0, 1),),
 )
 
 _CARTPOLE = EnvSpec(

@@ -146,7 +146,8 @@ def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], s
             available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
             fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
         return path
-    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed)
+    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed,
+                              preset.data_protocol)
     path = store.dataset_dir(data_dir, env, name)
     if (path / "manifest.json").is_file():
         return path
@@ -167,6 +168,10 @@ def gen_data(
     behavior_steps: Optional[int] = typer.Option(None, help="Online training steps of the behavior policy."),
     samples: Optional[int] = typer.Option(None, help="Transitions to collect."),
     epsilon: Optional[float] = typer.Option(None, help="Probability of a uniformly random action."),
+    protocol: Optional[str] = typer.Option(
+        None, help="authors (the DR-SAC authors' data script: raw env, no exploration noise, 50 updates "
+        "every 50 steps from step 10k, deterministic actions) | project (actions rescaled to the full "
+        "range, Gaussian exploration) (default: the preset's)."),
     seed: int = typer.Option(0, help="Seed."),
     force: bool = typer.Option(False, help="Regenerate a dataset that already exists."),
     preset: str = PRESET,
@@ -174,11 +179,12 @@ def gen_data(
     progress: bool = PROGRESS,
 ):
     """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
-    from robustbench_rl.datasets import BEHAVIORS, generate_dataset, load_dataset
+    from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS, generate_dataset, load_dataset
 
     env = _env(env)
     p = _preset(preset, env)
     behavior = _choice(behavior or p.behavior, BEHAVIORS, "behavior algorithm")
+    protocol = _choice(protocol or p.data_protocol, PROTOCOLS, "data protocol")
     _positive(behavior_steps, "--behavior-steps")
     _positive(samples, "--samples")
     if seed < 0:
@@ -187,12 +193,12 @@ def gen_data(
     if not (0.0 <= eps <= 1.0):
         fail(f"--epsilon must be in [0, 1], got {eps}")
     steps, n = behavior_steps or p.behavior_steps, samples or p.samples
-    existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed))
+    existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed, protocol))
     if existing.is_dir() and not force:
         load_dataset(existing)  # verified, or a one-line error naming the bad file
         typer.echo(f"skip (exists, verified): {existing}  (--force regenerates it)")
         return
-    path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress)
+    path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol)
     typer.echo(f"dataset: {path}")
 
 
@@ -222,6 +228,9 @@ def train(
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
     eval_episodes: Optional[int] = typer.Option(None, help="Nominal-env episodes after training (default: the preset's; 0: none)."),
     eval_every: Optional[int] = typer.Option(None, help="Evaluate on the nominal env every N gradient steps: the learning curve in metrics.csv."),
+    timeouts_as_terminals: Optional[bool] = typer.Option(
+        None, "--timeouts-as-terminals/--timeouts-apart",
+        help="Mark a time-out as done in the Q target, as the DR-SAC authors' data does (default: the preset's)."),
     executor: str = typer.Option("local", help="local (in this process, or a process pool with --workers) | ray."),
     workers: Optional[int] = typer.Option(None, help="Training jobs at once (default 1 locally: one job uses every core)."),
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
@@ -274,16 +283,22 @@ def train(
         fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
     training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
+    # a run that departs from the preset's time-out convention is named apart
+    name_options = dict(overrides)
+    if timeouts_as_terminals is not None and timeouts_as_terminals != p.timeouts_as_terminals:
+        name_options["timeouts_as_terminals"] = timeouts_as_terminals
+    timeouts = p.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
     jobs = []
     for d in deltas:
         todo = []
         for s in seed_list:
-            run_path = store.run_dir(results_dir, env, algo, d, s, overrides)
+            run_path = store.run_dir(results_dir, env, algo, d, s, name_options)
             if store.is_complete(run_path) and not force:
                 # a foreign, old-format or corrupt run is refused, not overwritten
                 store.read_run_config(run_path)
                 store.verify_checkpoint(run_path)
-            if store.is_complete(run_path) and not force and _same_run(run_path, n_steps, ds, build_config(spec, p, d, overrides), eval_every):
+            if store.is_complete(run_path) and not force and _same_run(
+                    run_path, n_steps, ds, build_config(spec, p, d, overrides), eval_every, timeouts):
                 typer.echo(f"skip (complete): {run_path}")
                 continue
             todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
@@ -294,7 +309,7 @@ def train(
         jobs += [[(str(path), cfg) for path, cfg in group] for group in groups if group]
     parallel = executor == "ray" or (workers or 1) > 1
     jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
-                     progress and not parallel) for runs in jobs]
+                     progress and not parallel, timeouts) for runs in jobs]
     # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
     for _, paths in execute(run_train_job, jobs, executor, (workers or 1) if executor == "local" else workers, address):
         for run_path in paths:
@@ -309,7 +324,8 @@ def _need_ray(executor: str) -> None:
             fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
 
 
-def _same_run(run_path: Path, steps: int, ds, config, eval_every: int | None = None) -> bool:
+def _same_run(run_path: Path, steps: int, ds, config, eval_every: int | None = None,
+              timeouts_as_terminals: bool | None = None) -> bool:
     import dataclasses
 
     try:
@@ -320,7 +336,8 @@ def _same_run(run_path: Path, steps: int, ds, config, eval_every: int | None = N
 
     as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
     return (cfg.get("steps") == steps and cfg.get("dataset", {}).get("sha256") == ds.manifest["sha256"]
-            and cfg.get("algo_config") == as_json and cfg.get("eval_every") == eval_every)
+            and cfg.get("algo_config") == as_json and cfg.get("eval_every") == eval_every
+            and cfg.get("timeouts_as_terminals") == timeouts_as_terminals)
 
 
 def run_labels(configs: list[dict]) -> list[str]:
@@ -456,16 +473,16 @@ def reproduce(
     missing = [a for a in p.algorithms if a not in ALGORITHMS]
     if missing:
         fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")
-    name = store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0)
+    name = store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)
     if (store.dataset_dir(data_dir, env, name) / "manifest.json").is_file():
         typer.echo(f"skip (exists): dataset {name}")
     else:
-        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, seed=0, force=False,
+        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0, force=False,
                  preset=preset, data_dir=data_dir, progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False, eval_episodes=None,
-              eval_every=None, executor="local", workers=None, address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
+              eval_every=None, timeouts_as_terminals=None, executor="local", workers=None, address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
     runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     for param in p.figure_params:
         summary, _ = store.sweep_paths(results_dir, env, param)

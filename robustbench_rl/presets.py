@@ -41,6 +41,21 @@ class EnvPreset:
     episodes: int
     sweep_levels: MappingProxyType  # param -> levels
     batch_size: int = 256
+    # the DR-SAC authors' code (config/env/sac/<env>.yaml): its ``max_train_steps`` for a robust run
+    # counts the VAE pre-training steps, so DR-SAC's policy steps are this minus vae_pretrain_steps
+    robust_max_train_steps: int = 0
+    # how gen-data trains the behavior policy and collects (robustbench_rl.datasets.PROTOCOLS)
+    data_protocol: str = "authors"
+    # the authors' data marks a time-out as done: the Q target then bootstraps from no time-out
+    timeouts_as_terminals: bool = True
+    # the authors' optimizer, one torch.optim.AdamW per network at PyTorch's default weight decay
+    weight_decay: float = 0.01
+    # the authors' initialisation (EDAC style, algorithms.common.init_edac) and log-std clamp
+    init: str = "edac"
+    log_std_min: float = -20.0
+    # where this preset runs the authors' code's value and the paper states another: field -> the
+    # paper's value (the preset's own field holds the code's)
+    paper_values: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     # SAC's and DR-SAC's gradient step as one torch.compile graph (algorithms.sac.SACConfig): a
     # compilation of 10-30 s per process that pays over the paper's 10k+ steps, not over the quick
     # preset's 1-2k
@@ -52,6 +67,9 @@ class EnvPreset:
     algo_options: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
 
     def steps_for(self, algo: str) -> int:
+        """Gradient steps of ``algo`` after any pre-training (DR-SAC's VAE steps come on top)."""
+        if algo == "drsac" and self.robust_max_train_steps:
+            return self.robust_max_train_steps - self.vae_pretrain_steps
         return self.train_steps.get(algo, self.train_steps["default"])
 
 
@@ -69,9 +87,12 @@ PAPER = MappingProxyType(
     {
         "pendulum": EnvPreset(
             behavior="td3", behavior_steps=50_000, epsilon=0.5, samples=1_000_000,
-            lr=5e-4, dual_lr=5e-5, n_critics=2, latent_dim=5, delta=0.5, hidden_layers=2,
-            vae_lr=5e-5, vae_pretrain_steps=5_000, n_next_samples=200,
-            train_steps=_m(default=10_000, sac=10_000, drsac=15_000, **{"drsac-accurate": 8_000}),
+            # g's lr: the Pendulum config sets b_lr (read only by the unused per-sample beta optimizer),
+            # so g trains at g_lr's default 5e-4; Table 2 says 5e-5
+            lr=5e-4, dual_lr=5e-4, n_critics=2, latent_dim=5, delta=0.5, hidden_layers=2,
+            vae_lr=5e-5, vae_pretrain_steps=5_000, n_next_samples=200, robust_max_train_steps=15_000,
+            paper_values=_m(dual_lr=5e-5),
+            train_steps=_m(default=10_000, sac=10_000, **{"drsac-accurate": 8_000}),
             reward_transform="pendulum", episodes=50,
             sweep_levels=_m(length=_levels(1.0, 1.6, 0.1), mass=_levels(1.0, 2.4, 0.2),
                             gravity=_levels(1.0, 1.6, 0.1), **_NOISE_LEVELS),
@@ -81,7 +102,7 @@ PAPER = MappingProxyType(
         "cartpole": EnvPreset(
             behavior="sac", behavior_steps=500_000, epsilon=0.5, samples=1_000_000,
             lr=3e-4, dual_lr=5e-4, n_critics=2, latent_dim=5, delta=0.75, hidden_layers=2,
-            vae_lr=5e-4, vae_pretrain_steps=0, n_next_samples=200,
+            vae_lr=5e-4, vae_pretrain_steps=0, n_next_samples=200, robust_max_train_steps=8_000,
             train_steps=_m(default=8_000), reward_transform=None, episodes=50,
             figure_params=("random_action", "obs_noise", "force_mag"),
             sweep_levels=_m(force_mag=_levels(0.2, 1.0, 0.1), length=_levels(1.0, 2.0, 0.2),
@@ -91,7 +112,7 @@ PAPER = MappingProxyType(
         "lunarlander": EnvPreset(
             behavior="td3", behavior_steps=300_000, epsilon=0.5, samples=1_000_000,
             lr=5e-4, dual_lr=5e-4, n_critics=2, latent_dim=10, delta=0.25, hidden_layers=2,
-            vae_lr=5e-4, vae_pretrain_steps=10_000, n_next_samples=200,
+            vae_lr=5e-4, vae_pretrain_steps=10_000, n_next_samples=200, robust_max_train_steps=50_000,
             train_steps=_m(default=50_000), reward_transform="lunarlander", episodes=50,
             figure_params=("engine_power", "wind_power"),
             sweep_levels=_m(engine_power=_levels(0.7, 1.3, 0.1), main_engine_power=_levels(0.7, 1.3, 0.1),
@@ -101,7 +122,7 @@ PAPER = MappingProxyType(
         "reacher": EnvPreset(
             behavior="td3", behavior_steps=1_000_000, epsilon=0.3, samples=1_000_000,
             lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=10, delta=0.2, hidden_layers=4,
-            vae_lr=5e-4, vae_pretrain_steps=5_000, n_next_samples=200,
+            vae_lr=5e-4, vae_pretrain_steps=5_000, n_next_samples=200, robust_max_train_steps=50_000,
             train_steps=_m(default=50_000), reward_transform=None, episodes=50,
             figure_params=("obs_noise", "joint_damping"),
             sweep_levels=_m(joint_damping=_levels(1.0, 7.0, 1.0), **_NOISE_LEVELS),
@@ -109,8 +130,8 @@ PAPER = MappingProxyType(
         "halfcheetah": EnvPreset(
             behavior="td3", behavior_steps=1_000_000, epsilon=0.3, samples=1_000_000,
             lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=32, delta=0.2, hidden_layers=4,
-            vae_lr=5e-4, vae_pretrain_steps=100_000, n_next_samples=200,
-            train_steps=_m(default=500_000, drsac=600_000), reward_transform=None, episodes=50,
+            vae_lr=5e-4, vae_pretrain_steps=100_000, n_next_samples=200, robust_max_train_steps=600_000,
+            train_steps=_m(default=500_000), reward_transform=None, episodes=50,
             figure_params=("back_damping", "front_stiff", "front_damping", "back_stiff"),
             sweep_levels=_m(back_stiff=_levels(1.0, 1.8, 0.1), back_damping=_levels(1.0, 1.8, 0.1),
                             front_stiff=_levels(1.0, 1.8, 0.1), front_damping=_levels(1.0, 1.8, 0.1),
@@ -128,7 +149,10 @@ def _quick(p: EnvPreset) -> EnvPreset:
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
         compile_step=False,
-        train_steps=_m(default=2_000, drsac=1_000, fqi=500, rfqi=300, cql=500, **{"drsac-accurate": 500}),
+        robust_max_train_steps=1_000 + min(p.vae_pretrain_steps, 300),
+        # the quick behavior policy trains for too few steps to reach the authors' update_start_step
+        data_protocol="project",
+        train_steps=_m(default=2_000, fqi=500, rfqi=300, cql=500, **{"drsac-accurate": 500}),
         episodes=10,
         algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),
         sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),

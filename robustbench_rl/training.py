@@ -60,6 +60,25 @@ def tensors_from_dataset(ds: Dataset, reward_transform: str | None, timeouts_as_
     )
 
 
+def support_check(env_key: str, data: Batch, circle_tolerance: float = 0.01):
+    """``outside(states [..., D]) -> bool [...]``: a state outside the data's support, i.e. outside
+    the dataset's per-dimension range of states and next states, or, for an env's (cos, sin) pairs,
+    off the unit circle by more than ``circle_tolerance`` (relative, in cos^2 + sin^2)."""
+    import envs
+
+    states = torch.cat([data.observations, data.next_observations])
+    low, high = states.min(0).values, states.max(0).values
+    circles = envs.get_spec(env_key).unit_circle_dims
+
+    def outside(x: torch.Tensor) -> torch.Tensor:
+        out = ((x < low) | (x > high)).any(-1)
+        for i, j in circles:
+            out |= (x[..., i].pow(2) + x[..., j].pow(2) - 1.0).abs() > circle_tolerance
+        return out
+
+    return outside
+
+
 class BatchSampler:
     """Uniform minibatches with replacement, from a seeded generator of the run's own."""
 
@@ -86,8 +105,12 @@ def train_seeds(
     progress: bool = True,
     eval_episodes: int | None = None,
     eval_every: int | None = None,
+    timeouts_as_terminals: bool | None = None,
 ) -> list[Path]:
     """Train runs that differ only in their seed for ``steps`` gradient steps, one run directory each.
+
+    ``timeouts_as_terminals`` (default: the preset's) marks a time-out as done in the Q target, as
+    the authors' data does; otherwise only true terminal states are.
 
     ``runs`` pairs each run directory with its run config (env, algo, delta, seed, preset, options,
     recorded as is). Each trained policy is then evaluated on the nominal env (``eval_episodes``,
@@ -106,13 +129,17 @@ def train_seeds(
     spec = ALGORITHMS[runs[0][1]["algo"]]
     if len(runs) > 1 and not spec.seed_vectorized:
         return [train_seeds([run], dataset, preset, steps, overrides, log_every, progress, eval_episodes,
-                            eval_every)[0] for run in runs]
+                            eval_every, timeouts_as_terminals)[0] for run in runs]
     seeds = [int(rc["seed"]) for _, rc in runs]
     config = build_config(spec, preset, runs[0][1].get("delta"), overrides)
-    data = tensors_from_dataset(dataset, preset.reward_transform)
+    if timeouts_as_terminals is None:
+        timeouts_as_terminals = preset.timeouts_as_terminals
+    data = tensors_from_dataset(dataset, preset.reward_transform, timeouts_as_terminals)
     obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
     vectorized = len(runs) > 1
     algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])
+    if getattr(config, "diagnose_every", 0):
+        algo.support = support_check(runs[0][1]["env"], data)
     batch_size = getattr(config, "batch_size", preset.batch_size)
     samplers = [BatchSampler(data, batch_size, s) for s in seeds]
     pretrain = int(getattr(config, "vae_pretrain_steps", 0))
@@ -141,7 +168,7 @@ def train_seeds(
     if hasattr(algo, "minibatches"):  # d3rlpy's algorithms: its MDPDataset and transition picker
         from robustbench_rl.datasets import to_mdp_dataset
 
-        draw = algo.minibatches(to_mdp_dataset(dataset, preset.reward_transform))
+        draw = algo.minibatches(to_mdp_dataset(dataset, preset.reward_transform, timeouts_as_terminals))
     t0 = time.perf_counter()
     eval_seconds = 0.0
     for i in range(1, total + 1):
@@ -169,8 +196,9 @@ def train_seeds(
     bar.close()
     models = [algo.member(k) for k in range(len(seeds))] if vectorized else [algo]
     for (run_path, run_config), model, seed_rows in zip(runs, models, rows):
-        _write_run(run_path, run_config, model, config, seed_rows, keys, seconds, total, len(seeds), dataset,
-                   preset, steps, eval_episodes, obs_dim, act_dim)
+        _write_run(run_path, {**run_config, "timeouts_as_terminals": timeouts_as_terminals}, model, config,
+                   seed_rows, keys, seconds, total, len(seeds), dataset, preset, steps, eval_episodes, obs_dim,
+                   act_dim)
     return [run_path for run_path, _ in runs]
 
 
@@ -268,6 +296,7 @@ class TrainJob:
     eval_episodes: int | None
     eval_every: int | None
     progress: bool
+    timeouts_as_terminals: bool | None = None
 
     @property
     def key(self) -> str:
@@ -287,5 +316,6 @@ def run_train_job(job: TrainJob) -> list[str]:
     preset = get_preset(job.preset, job.runs[0][1]["env"])
     runs = [(Path(path), cfg) for path, cfg in job.runs]
     paths = train_seeds(runs, dataset, preset, job.steps, job.overrides, progress=job.progress,
-                        eval_episodes=job.eval_episodes, eval_every=job.eval_every)
+                        eval_episodes=job.eval_episodes, eval_every=job.eval_every,
+                        timeouts_as_terminals=job.timeouts_as_terminals)
     return [str(p) for p in paths]
