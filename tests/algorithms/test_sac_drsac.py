@@ -14,6 +14,7 @@ from algorithms.sac import SAC, SACConfig
 
 TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5)
 TINY_DR = dict(TINY, latent_dim=2, vae_hidden=64, vae_lr=3e-3, n_next_samples=16, dual_lr=1e-2)
+AUTHORS = dict(weight_decay=0.01, init="edac", log_std_min=-20.0)  # the paper preset's optimizer and init
 TINY_BCQ = dict(actor_hidden=(32, 32), critic_hidden=(32, 32), vae_hidden=(32, 32), batch_size=64, gamma=0.5)
 TINY_BY_ALGO = {"fqi": TINY_BCQ, "rfqi": dict(TINY_BCQ, dual_steps=10), "cql": dict(hidden=32, batch_size=64),
                 "ddpg": dict(hidden=32, batch_size=64)}
@@ -148,8 +149,10 @@ def test_contract_determinism_and_save_load(name, tmp_path):
         (SAC, SACConfig(**TINY, train_precision="float32")),
         (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, train_precision="float32")),
         (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32")),
+        (SAC, SACConfig(**TINY, **AUTHORS, train_precision="float32")),
+        (DRSAC, DRSACConfig(**TINY_DR, **AUTHORS, train_precision="float32")),
     ],
-    ids=["sac", "sac-no-v-3-critics", "drsac"],
+    ids=["sac", "sac-no-v-3-critics", "drsac", "sac-adamw-edac", "drsac-adamw-edac"],
 )
 def test_compiled_step_follows_the_eager_step(cls, config, tmp_path):
     """compile_step (gradients, Adam written out, Polyak in one torch.compile graph) against the eager
@@ -286,9 +289,10 @@ def test_chunking_does_not_change_the_sample_path_statistics():
         (DRSAC, DRSACConfig(**TINY_DR, generative_model="flow")),
         (SAC, SACConfig(**TINY, train_precision="bfloat16", compile_step=True)),
         (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32", compile_step=True)),
+        (DRSAC, DRSACConfig(**TINY_DR, **AUTHORS, train_precision="float32", compile_step=True)),
     ],
     ids=["sac-fp32", "sac-bf16", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow",
-         "sac-bf16-compiled", "drsac-fp32-compiled"],
+         "sac-bf16-compiled", "drsac-fp32-compiled", "drsac-adamw-edac-compiled"],
 )
 def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
     """Seeds 0, 3, 7 as one vectorized model: per seed, bit-identical metrics, actions and continuation."""
@@ -337,8 +341,9 @@ def test_fused_sample_path_equals_decoder_samples_then_v_target():
         (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, train_precision="float32")),
         (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32")),
         (SAC, SACConfig(**dict(TINY, hidden_layers=4, n_critics=5), train_precision="float32")),
+        (SAC, SACConfig(**TINY, **AUTHORS, train_precision="float32")),
     ],
-    ids=["sac", "sac-no-v-3-critics", "drsac", "sac-4-layers-5-critics"],
+    ids=["sac", "sac-no-v-3-critics", "drsac", "sac-4-layers-5-critics", "sac-adamw-edac"],
 )
 def test_gradients_by_hand_equal_autograd(cls, config, seeds):
     """The chain rule of the SAC step against autograd: every gradient of one step, then 20 steps."""
