@@ -97,7 +97,15 @@ class SACConfig:
 
 def _compile(fn):
     """``torch.compile`` for one step on a CPU: shapes static, the generated kernels called from C++
-    (inductor's ``cpp_wrapper``, which drops Python's per-kernel dispatch)."""
+    (inductor's ``cpp_wrapper``, which drops Python's per-kernel dispatch).
+
+    Each model shape and config is one more compiled variant of the same function. Past dynamo's
+    recompile limit (8 by default) a function silently runs eagerly, with other rounding: a process
+    that trains several configurations (the tests, a grid in one worker) would then mix compiled
+    and eager steps, so the limit is raised here.
+    """
+    limit = "recompile_limit" if hasattr(torch._dynamo.config, "recompile_limit") else "cache_size_limit"
+    setattr(torch._dynamo.config, limit, max(getattr(torch._dynamo.config, limit), 256))
     return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
 
 

@@ -6,13 +6,15 @@
 # AUTHORS_DIR: a checkout of the authors' repository (branch `submission`), outside this project,
 # with a Python of its own that has torch, gymnasium 1.0, hydra-core, scipy and tqdm: set
 # AUTHORS_PYTHON (default: python3). DATASET_DIR: a robustbench dataset (gen-data). SEEDS default
-# "0 1 2". Each job runs on one thread. What it writes under OUT_DIR:
+# "0 1 2"; ALGOS (default "sac drsac") limits the algorithms. Each job runs on one thread; completed
+# runs are skipped, so a rerun continues where a killed one stopped. What it writes under OUT_DIR:
 #   data/dataset/*.npy            the dataset in the authors' buffer format
 #   patch_{on,off}.json, patch.txt  the check that the speed patch changes no number (100 steps)
 #   authors/{sac,drsac}_seed*/    the authors' runs (their Hydra output directories)
 #   authors_sweep.csv             their policies at lengths x1.0..x1.6, their evaluation, 50 episodes
 set -euo pipefail
 AUTHORS=$(realpath "$1"); DATASET=$(realpath "$2"); OUT=$(realpath -m "$3"); SEEDS=${4:-"0 1 2"}
+ALGOS=${ALGOS:-"sac drsac"}
 PY=${AUTHORS_PYTHON:-python3}
 HERE=$(dirname "$(realpath "$0")")
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
@@ -33,7 +35,7 @@ if [ ! -f "$OUT/patch.txt" ]; then   # 1000 VAE steps, then 100 policy steps wit
 fi
 
 for seed in $SEEDS; do
-  for algo in sac drsac; do
+  for algo in $ALGOS; do
     dir="$OUT/authors/${algo}_seed$seed"
     [ -f "$dir/models/SAC_model/PV1/actor.pth" ] && grep -q "TRAINING COMPLETED" "$dir/summary.log" 2>/dev/null && continue
     if [ $algo = sac ]; then args=("${SAC[@]}"); else args=("${ROBUST[@]}"); fi
@@ -44,8 +46,10 @@ done
 
 runs=()
 for seed in $SEEDS; do
-  runs+=("$OUT/authors/sac_seed$seed:sac;seed=$seed;robust=false")
-  runs+=("$OUT/authors/drsac_seed$seed:drsac;seed=$seed;robust=true;delta=0.5")
+  for algo in $ALGOS; do
+    if [ $algo = sac ]; then runs+=("$OUT/authors/sac_seed$seed:sac;seed=$seed;robust=false")
+    else runs+=("$OUT/authors/drsac_seed$seed:drsac;seed=$seed;robust=true;delta=0.5"); fi
+  done
 done
 rm -f "$OUT/authors_sweep.csv"
 $PY "$HERE/evaluate_authors.py" "$AUTHORS" "$OUT/authors_sweep.csv" "${runs[@]}" -- "${COMMON[@]}"
