@@ -283,7 +283,8 @@ def train(
         fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
     training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
-    # a run that departs from the preset's time-out convention is named apart
+    # a run that departs from the preset's time-out convention is named and labelled apart (its
+    # recorded options; the algorithm's config takes the overrides alone)
     name_options = dict(overrides)
     if timeouts_as_terminals is not None and timeouts_as_terminals != p.timeouts_as_terminals:
         name_options["timeouts_as_terminals"] = timeouts_as_terminals
@@ -302,7 +303,7 @@ def train(
                 typer.echo(f"skip (complete): {run_path}")
                 continue
             todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
-                                    "options": overrides, "eval_every": eval_every}))
+                                    "options": name_options, "eval_every": eval_every}))
         # the seeds of one (algo, delta) are one job (one vectorized model) where the algorithm has a
         # seed axis; otherwise each seed is a job of its own
         groups = [todo] if spec.seed_vectorized else [[run] for run in todo]

@@ -306,10 +306,11 @@ def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None, timeouts_as
     low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
     high = np.asarray(ds.manifest["action_high"], dtype=np.float32)
     rewards = ds.rewards if reward_transform is None else REWARD_TRANSFORMS[reward_transform](ds.rewards)
+    terminals = ds.terminated | ds.truncated if timeouts_as_terminals else ds.terminated
     return d3rlpy.dataset.MDPDataset(
         observations=ds.observations,
         actions=2.0 * (ds.actions - low) / (high - low) - 1.0,
         rewards=np.asarray(rewards, dtype=np.float32).reshape(-1, 1),
-        terminals=(ds.terminated | ds.truncated if timeouts_as_terminals else ds.terminated).astype(np.float32),
-        timeouts=ds.truncated.astype(np.float32),
+        terminals=terminals.astype(np.float32),
+        timeouts=(ds.truncated & ~terminals).astype(np.float32),  # d3rlpy: never both on one row
     )

@@ -211,3 +211,18 @@ def test_preset_configs_reach_the_algorithm():
     assert (config.weight_decay, config.init, config.log_std_min, config.dual_lr) == (0.01, "edac", -20.0, 5e-4)
     algo = DRSAC(3, 1, dataclasses.replace(config, compile_step=False, n_next_samples=4), seed=0)
     assert all(isinstance(o, torch.optim.AdamW) for o in (algo.optimizer, algo.vae_opt, algo.dual_opt))
+
+
+def test_d3rlpy_dataset_takes_time_outs_as_terminals_too():
+    from robustbench_rl.datasets import Dataset, to_mdp_dataset
+
+    n = 8
+    ds = Dataset(path=None, manifest={"action_low": [-2.0], "action_high": [2.0]},
+                 observations=np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32),
+                 actions=np.zeros((n, 1), np.float32), rewards=np.zeros(n, np.float32),
+                 next_observations=np.zeros((n, 3), np.float32),
+                 terminated=np.array([0, 0, 1, 0, 0, 0, 0, 0], bool), truncated=np.array([0, 0, 0, 0, 0, 1, 0, 1], bool))
+    apart = to_mdp_dataset(ds)
+    as_done = to_mdp_dataset(ds, timeouts_as_terminals=True)
+    assert [bool(e.terminated) for e in apart.episodes] == [True, False, False]
+    assert [bool(e.terminated) for e in as_done.episodes] == [True, True, True]

@@ -38,8 +38,10 @@ def workdir(tmp_path_factory):
 def test_dataset_directory_and_manifest(workdir):
     (ds,) = list((workdir / "datasets" / "pendulum").iterdir())
     manifest = json.loads((ds / "manifest.json").read_text())
-    assert manifest["env"] == "pendulum" and manifest["behavior"] == {
-        "algorithm": "td3", "steps": 300, "library": "d3rlpy", "train_seconds": manifest["behavior"]["train_seconds"]}
+    behavior = manifest["behavior"]
+    assert manifest["env"] == "pendulum" and {k: behavior[k] for k in ("algorithm", "steps", "library", "protocol")} == {
+        "algorithm": "td3", "steps": 300, "library": "d3rlpy", "protocol": "project"}  # the quick preset's
+    assert behavior["fit_online"]["update_interval"] == 1 and behavior["exploration"] == "NormalNoise(0.1)"
     assert manifest["epsilon"] == 0.5 and manifest["counts"]["transitions"] == 1200
     assert set(manifest["sha256"]) == {"behavior_policy.d3"} | {f"{k}.npy" for k in (
         "observations", "actions", "rewards", "next_observations", "terminated", "truncated")}
@@ -47,6 +49,22 @@ def test_dataset_directory_and_manifest(workdir):
     # Pendulum never terminates; its 200-step time-outs are truncations, stored apart
     assert manifest["counts"]["terminated"] == 0 and manifest["counts"]["truncated"] >= 1200 // 200
     assert {"gymnasium", "d3rlpy", "torch", "numpy"} <= set(manifest["versions"])
+
+
+def test_train_records_the_time_out_convention_and_names_a_departure_apart(workdir, tmp_path):
+    data = workdir / "datasets"
+    args = ["train", "sac", "--steps", 20, "--data-dir", data, "--results-dir", tmp_path, "--preset", "quick",
+            "--no-progress", "--eval-episodes", 0]
+    assert invoke(*args).exit_code == 0
+    assert invoke(*args, "--timeouts-apart").exit_code == 0
+    runs = tmp_path / "runs" / "pendulum"
+    assert sorted(p.name for p in runs.iterdir()) == ["sac_seed0", "sac_timeouts_as_terminals=False_seed0"]
+    as_done = json.loads((runs / "sac_seed0" / "config.json").read_text())
+    apart = json.loads((runs / "sac_timeouts_as_terminals=False_seed0" / "config.json").read_text())
+    assert as_done["timeouts_as_terminals"] is True and apart["timeouts_as_terminals"] is False
+    assert apart["options"] == {"timeouts_as_terminals": False} and as_done["options"] == {}
+    again = invoke(*args, "--timeouts-apart")
+    assert again.exit_code == 0 and "skip (complete)" in again.output
 
 
 def test_run_directories(workdir):
