@@ -11,7 +11,8 @@
 #   data/dataset/*.npy            the dataset in the authors' buffer format
 #   patch_{on,off}.json, patch.txt  the check that the speed patch changes no number (100 steps)
 #   authors/{sac,drsac}_seed*/    the authors' runs (their Hydra output directories)
-#   authors_sweep.csv             their policies at lengths x1.0..x1.6, their evaluation, 50 episodes
+#   authors_sweep.csv             every completed run of theirs at lengths x1.0..x1.6, their
+#                                 evaluation, 50 episodes (episode seeds 0..49)
 set -euo pipefail
 AUTHORS=$(realpath "$1"); DATASET=$(realpath "$2"); OUT=$(realpath -m "$3"); SEEDS=${4:-"0 1 2"}
 ALGOS=${ALGOS:-"sac drsac"}
@@ -44,12 +45,14 @@ for seed in $SEEDS; do
   done
 done
 
+# every completed run under OUT/authors, whichever invocation trained it
 runs=()
-for seed in $SEEDS; do
-  for algo in $ALGOS; do
-    if [ $algo = sac ]; then runs+=("$OUT/authors/sac_seed$seed:sac;seed=$seed;robust=false")
-    else runs+=("$OUT/authors/drsac_seed$seed:drsac;seed=$seed;robust=true;delta=0.5"); fi
-  done
+for dir in "$OUT"/authors/*_seed*/; do
+  name=$(basename "$dir"); algo=${name%_seed*}; seed=${name##*_seed}
+  grep -q "TRAINING COMPLETED" "$dir/summary.log" 2>/dev/null || continue
+  if [ "$algo" = sac ]; then runs+=("${dir%/}:sac;seed=$seed;robust=false")
+  else runs+=("${dir%/}:drsac;seed=$seed;robust=true;delta=0.5"); fi
 done
-rm -f "$OUT/authors_sweep.csv"
-$PY "$HERE/evaluate_authors.py" "$AUTHORS" "$OUT/authors_sweep.csv" "${runs[@]}" -- "${COMMON[@]}"
+rm -f "$OUT/authors_sweep.csv.tmp"
+$PY "$HERE/evaluate_authors.py" "$AUTHORS" "$OUT/authors_sweep.csv.tmp" "${runs[@]}" -- "${COMMON[@]}"
+mv "$OUT/authors_sweep.csv.tmp" "$OUT/authors_sweep.csv"

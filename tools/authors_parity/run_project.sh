@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# This project's side of the fidelity comparison (Pendulum, paper preset), on one thread per job.
+#
+#   tools/authors_parity/run_project.sh DATA_DIR DATASET_NAME RESULTS_DIR [SEEDS] [WHAT]
+#
+# SEEDS default 0,1,2 (trained as one vectorized model). WHAT (default "parity"):
+#   parity     SAC and DR-SAC as the paper preset runs them (the authors' settings), learning curves
+#              every 1000 steps and DR-SAC's diagnostics every 500, then the length sweep x1.0..x1.6
+#   sac-facts  SAC with none of the authors' settings, then with each one alone
+#   diagnosis  DR-SAC with SAC's target (oracle), with the VAE samples' mean (nominal_vae), at
+#              delta 0.01, and with each of the authors' settings switched off in turn
+# Completed runs are skipped, so a rerun continues where a killed one stopped.
+set -euo pipefail
+DATA=$1; DS=$2; RES=$3; SEEDS=${4:-0,1,2}; WHAT=${5:-parity}
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+train() { robustbench train "$@" --preset paper --data-dir "$DATA" --dataset "$DS" --results-dir "$RES" \
+            --seeds "$SEEDS" --eval-every 1000 --no-progress; }
+OFF_ADAMW=(--option weight_decay=0)
+OFF_INIT=(--option init=pytorch --option log_std_min=-5)
+OFF_TIMEOUTS=(--timeouts-apart)
+DIAG=(--option diagnose_every=500)
+case $WHAT in
+  parity)
+    train sac
+    train drsac "${DIAG[@]}"
+    robustbench sweep --env pendulum --param length --preset paper --data-dir "$DATA" --results-dir "$RES" --no-progress
+    ;;
+  sac-facts)
+    train sac "${OFF_ADAMW[@]}" "${OFF_INIT[@]}" "${OFF_TIMEOUTS[@]}"
+    train sac "${OFF_ADAMW[@]}" "${OFF_INIT[@]}"          # time-outs as done only
+    train sac "${OFF_INIT[@]}" "${OFF_TIMEOUTS[@]}"       # AdamW only
+    train sac "${OFF_ADAMW[@]}" "${OFF_TIMEOUTS[@]}"      # EDAC init and clamp only
+    ;;
+  diagnosis)
+    train drsac "${DIAG[@]}" --option target=oracle
+    train drsac "${DIAG[@]}" --option target=nominal_vae
+    train drsac "${DIAG[@]}" --delta 0.01
+    train drsac "${DIAG[@]}" "${OFF_TIMEOUTS[@]}"
+    train drsac "${DIAG[@]}" "${OFF_INIT[@]}"
+    train drsac "${DIAG[@]}" "${OFF_ADAMW[@]}"
+    train drsac "${DIAG[@]}" --option dual_lr=5e-5
+    ;;
+  *) echo "WHAT: parity | sac-facts | diagnosis" >&2; exit 2 ;;
+esac

@@ -1,0 +1,113 @@
+"""Tables of the fidelity comparison, in Markdown.
+
+    python tools/authors_parity/summarize.py parity AUTHORS_SWEEP.csv PROJECT_SWEEP.csv[:label] ...
+    python tools/authors_parity/summarize.py diagnosis RUNS_DIR[:label] ... [--sweep SWEEP.csv]
+
+``parity``: per (code, algorithm) and length, the mean over seeds of each seed's mean return
+(50 episodes) with a 95% t interval over the seeds. AUTHORS_SWEEP is evaluate_authors.py's output,
+each PROJECT_SWEEP a ``robustbench sweep`` CSV (results/sweeps/<env>/length.csv).
+
+``diagnosis``: per group of runs (a results/runs/<env> directory or a glob of run directories),
+the learning curve (eval/return_mean at each evaluation, mean over seeds) and the means over
+training of the diagnostics DR-SAC logs with ``--option diagnose_every=N``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def t_interval(values) -> tuple[float, float, float]:
+    from scipy import stats
+
+    v = np.asarray(values, dtype=float)
+    mean = float(v.mean())
+    if len(v) < 2:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+    return mean, mean - half, mean + half
+
+
+def cell(values) -> str:
+    mean, lo, hi = t_interval(values)
+    if math.isnan(lo):
+        return f"{mean:.0f}"
+    return f"{mean:.0f} [{lo:.0f}, {hi:.0f}]"
+
+
+def parity(authors_csv: str, project_specs: list[str]) -> str:
+    frames = []
+    a = pd.read_csv(authors_csv)
+    a["who"] = "authors' code: " + a["run"].str.split(";").str[0]
+    frames.append(a[["who", "seed", "level", "return_mean"]])
+    for spec in project_specs:
+        path, _, label = spec.partition(":")
+        p = pd.read_csv(path)
+        p["who"] = (label + ": " if label else "project: ") + p["algo"]
+        frames.append(p[["who", "seed", "level", "return_mean"]])
+    df = pd.concat(frames)
+    levels = sorted(df["level"].unique())
+    lines = ["| code: algorithm | seeds | " + " | ".join(f"x{lv:g}" for lv in levels) + " |",
+             "|---|---|" + "---|" * len(levels)]
+    for who, g in df.groupby("who", sort=False):
+        cells = [cell(g[g["level"] == lv]["return_mean"]) for lv in levels]
+        lines.append(f"| {who} | {g['seed'].nunique()} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def diagnosis(specs: list[str]) -> str:
+    rows = []
+    curve_steps: set[int] = set()
+    for spec in specs:
+        pattern, _, label = spec.partition(":")
+        run_dirs = sorted(p for p in map(Path, glob.glob(pattern)) if (p / "metrics.csv").is_file())
+        if not run_dirs:
+            raise SystemExit(f"no runs match {pattern}")
+        curves, diags = [], []
+        for run in run_dirs:
+            m = pd.read_csv(run / "metrics.csv")
+            cfg = json.loads((run / "config.json").read_text())
+            pretrain = int(cfg["algo_config"].get("vae_pretrain_steps", 0))
+            ev = m.dropna(subset=["eval/return_mean"]) if "eval/return_mean" in m else m.iloc[:0]
+            ev = ev[ev["step"] > pretrain]
+            curves.append(pd.Series(ev["eval/return_mean"].values, index=ev["step"].values - pretrain))
+            diag_cols = [c for c in m.columns if c.startswith("diag/")]
+            if diag_cols:
+                diags.append(m[diag_cols].dropna(how="all").mean())
+        curve = pd.concat(curves, axis=1)
+        curve_steps |= set(curve.index)
+        diag = pd.concat(diags, axis=1).mean(axis=1) if diags else pd.Series(dtype=float)
+        rows.append((label or pattern, len(run_dirs), curve, diag))
+    steps = sorted(s for s in curve_steps if s % 2000 == 0 or s == max(curve_steps))
+    diag_keys = ["diag/sample_bias", "diag/sample_abs_bias", "diag/off_support", "diag/dual_gap", "diag/beta_q50"]
+    head = ("| runs | seeds | " + " | ".join(f"{s // 1000}k" for s in steps) + " | "
+            + " | ".join(k.removeprefix("diag/") for k in diag_keys) + " |")
+    lines = [head, "|---|---|" + "---|" * (len(steps) + len(diag_keys))]
+    for label, n, curve, diag in rows:
+        cells = [cell(curve.loc[s].dropna()) if s in curve.index else "" for s in steps]
+        dcells = [f"{diag[k]:.4g}" if k in diag else "" for k in diag_keys]
+        lines.append(f"| {label} | {n} | " + " | ".join(cells + dcells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="what", required=True)
+    a = sub.add_parser("parity")
+    a.add_argument("authors_csv")
+    a.add_argument("project", nargs="+")
+    d = sub.add_parser("diagnosis")
+    d.add_argument("runs", nargs="+")
+    args = p.parse_args()
+    print(parity(args.authors_csv, args.project) if args.what == "parity" else diagnosis(args.runs))
+
+
+if __name__ == "__main__":
+    main()
