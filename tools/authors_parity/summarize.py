@@ -50,7 +50,10 @@ def parity(authors_csv: str, project_specs: list[str]) -> str:
     for spec in project_specs:
         path, _, label = spec.partition(":")
         p = pd.read_csv(path)
-        p["who"] = (label + ": " if label else "project: ") + p["algo"]
+        # diagnose_every only logs (training's numbers are unchanged): not part of the label
+        algo = p["algo"].str.replace(r"\[diagnose_every=\d+\]", "", regex=True)
+        algo = algo.str.replace(r"diagnose_every=\d+,?", "", regex=True).str.replace(",]", "]")
+        p["who"] = (label + ": " if label else "project: ") + algo
         frames.append(p[["who", "seed", "level", "return_mean"]])
     df = pd.concat(frames)
     levels = sorted(df["level"].unique())
