@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from robustbench_rl.bench import TARGETS
@@ -19,7 +20,7 @@ def test_bench_tiny_writes_every_entry(tmp_path):
     assert {e["name"] for e in report["results"]} == NAMES
     for e in report["results"]:
         assert e["steps_per_s"] > 0 and len(e["repeats"]) == 2
-        assert e["steps_per_s"] == sorted(e["repeats"])[0] + (sorted(e["repeats"])[1] - sorted(e["repeats"])[0]) / 2
+        assert e["steps_per_s"] == pytest.approx(sum(e["repeats"]) / 2, rel=1e-12)  # the median of two
         assert ("first_call_s" in e) == e["name"].endswith(("sac", "seeds", "eager", "fp32", "rfqi"))
     assert [(t["name"], t["reference"]) for t in report["targets"]] == [(n, ref) for n, ref, _ in TARGETS]
     assert "| sac / d3rlpy-sac |" in r.output and "| drsac |" in r.output
