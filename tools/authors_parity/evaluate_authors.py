@@ -18,9 +18,9 @@ import sys
 
 
 def main() -> None:
-    argv = sys.argv[1:]
-    overrides = argv[argv.index("--") + 1 :] if "--" in argv else []
-    own = argv[: argv.index("--")] if "--" in argv else argv
+    from split_args import split_args  # beside this script
+
+    own, overrides = split_args()
     p = argparse.ArgumentParser()
     p.add_argument("authors_dir")
     p.add_argument("out_csv")

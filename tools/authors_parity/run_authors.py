@@ -82,9 +82,9 @@ def _fingerprint(sac_module, path: str, steps: int) -> None:
 
 
 def main() -> None:
-    argv = sys.argv[1:]
-    overrides = argv[argv.index("--") + 1 :] if "--" in argv else []
-    own = argv[: argv.index("--")] if "--" in argv else argv
+    from split_args import split_args  # beside this script
+
+    own, overrides = split_args()
     p = argparse.ArgumentParser()
     p.add_argument("authors_dir")
     p.add_argument("--no-patch", action="store_true")
