@@ -53,6 +53,6 @@ for dir in "$OUT"/authors/*_seed*/; do
   if [ "$algo" = sac ]; then runs+=("${dir%/}:sac;seed=$seed;robust=false")
   else runs+=("${dir%/}:drsac;seed=$seed;robust=true;delta=0.5"); fi
 done
-rm -f "$OUT/authors_sweep.csv.tmp"
-$PY "$HERE/evaluate_authors.py" "$AUTHORS" "$OUT/authors_sweep.csv.tmp" "${runs[@]}" -- "${COMMON[@]}"
-mv "$OUT/authors_sweep.csv.tmp" "$OUT/authors_sweep.csv"
+tmp="$OUT/authors_sweep.csv.tmp.$$"   # per invocation: two invocations may evaluate at once
+$PY "$HERE/evaluate_authors.py" "$AUTHORS" "$tmp" "${runs[@]}" -- "${COMMON[@]}"
+mv "$tmp" "$OUT/authors_sweep.csv"
