@@ -109,7 +109,8 @@ def train_behavior_policy(
         explorer = None
     else:
         raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
-    bar = Progress(steps, f"behavior {behavior}", enabled=progress)
+    # the rate leaves out the steps before the first update, which cost a fraction of one after it
+    bar = Progress(steps, f"behavior {behavior}", enabled=progress, warmup=schedule["update_start_step"])
 
     def callback(algo, epoch, total_step):
         bar.update(total_step)
