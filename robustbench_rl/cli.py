@@ -9,15 +9,29 @@ from __future__ import annotations
 import difflib
 import functools
 import math
+import shlex
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-import envs
-from algorithms import ALGORITHMS
 from robustbench_rl import store
 from robustbench_rl.presets import PRESET_NAMES, get_preset
+
+# torch, gymnasium and d3rlpy load inside the commands that use them, so that --help answers at once
+
+
+def _envs():
+    import envs
+
+    return envs
+
+
+def _algorithms() -> dict:
+    from algorithms import ALGORITHMS
+
+    return ALGORITHMS
+
 
 class OneLineErrors(typer.core.TyperGroup):
     """Usage errors (unknown option, missing argument) as one line on stderr, exit code 2."""
@@ -99,7 +113,7 @@ def _choice(value: str, valid, what: str) -> str:
 
 
 def _env(key: str) -> str:
-    return _choice(key, envs.ENVS, "env")
+    return _choice(key, _envs().ENVS, "env")
 
 
 def _preset(preset: str, env: str):
@@ -135,7 +149,64 @@ def _positive(value: Optional[int], what: str) -> None:
         fail(f"{what} must be >= 1, got {value}")
 
 
-def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], seed: int) -> Path:
+def _cmd(*words, preset: str | None = None, data_dir: Path | None = None, results_dir: Path | None = None) -> str:
+    """A full ``robustbench`` command line: ``words``, then those of --preset, --data-dir and
+    --results-dir that differ from their defaults, quoted for a shell."""
+    out = ["robustbench", *(str(w) for w in words)]
+    if preset is not None and preset != "paper":
+        out += ["--preset", preset]
+    if data_dir is not None and Path(data_dir) != Path("datasets"):
+        out += ["--data-dir", str(data_dir)]
+    if results_dir is not None and Path(results_dir) != Path("results"):
+        out += ["--results-dir", str(results_dir)]
+    return " ".join(shlex.quote(w) for w in out)
+
+
+def _this_command(**changes) -> str:
+    """The command being run as a full command line: its arguments and every option not at its
+    default, with ``changes`` (parameter name -> value) applied."""
+    try:  # typer >= 0.22 vendors click
+        from typer._click.globals import get_current_context
+    except ImportError:
+        from click import get_current_context
+
+    ctx = get_current_context(silent=True)
+    if ctx is None:
+        return "robustbench"
+    words = ["robustbench", ctx.info_name]
+    params = {**ctx.params, **changes}
+    for param in ctx.command.params:
+        value = params.get(param.name)
+        if param.param_type_name == "argument":
+            words.append(str(value))
+            continue
+        if value is None or value == param.default or value == () or value == []:
+            continue
+        if getattr(param, "is_flag", False) or isinstance(value, bool):
+            opts = param.opts if value else (param.secondary_opts or [])
+            words += opts[:1]
+        elif isinstance(value, (list, tuple)):
+            for v in value:
+                words += [param.opts[0], str(v)]
+        else:
+            words += [param.opts[0], str(value)]
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def _gen_data_cmd(env: str, preset: str, data_dir: Path, seed: int = 0) -> str:
+    return _cmd("gen-data", env, *(["--seed", seed] if seed else []), preset=preset, data_dir=data_dir)
+
+
+def _preset_dataset(data_dir: Path, env: str, preset, seed: int = 0) -> Path:
+    """Where the preset's dataset of ``env`` lives (it may not exist yet)."""
+    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed,
+                              preset.data_protocol)
+    return store.dataset_dir(data_dir, env, name)
+
+
+def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], seed: int,
+                     preset_name: str = "paper", missing_ok: bool = False) -> Path | None:
+    """The dataset a training uses; with ``missing_ok``, None where the preset's is still to be made."""
     from robustbench_rl.datasets import find_datasets
 
     if dataset is not None:
@@ -146,19 +217,32 @@ def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], s
             available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
             fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
         return path
-    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed,
-                              preset.data_protocol)
-    path = store.dataset_dir(data_dir, env, name)
+    path = _preset_dataset(data_dir, env, preset, seed)
     if (path / "manifest.json").is_file():
         return path
     found = find_datasets(data_dir, env)
     if len(found) == 1:
         return found[0]
     if not found:
-        fail(f"no dataset for {env} under {data_dir}; run: robustbench gen-data {env} --preset <quick|paper>")
-    fail(f"several datasets for {env} under {data_dir}, none named {name}; choose one with --dataset: "
-         + ", ".join(p.name for p in found))
+        if missing_ok:
+            return None
+        fail(f"no dataset for {env} under {data_dir}; run: {_gen_data_cmd(env, preset_name, data_dir, seed)} "
+             f"&& {_this_command()}")
+    fail(f"several datasets for {env} under {data_dir}, none named {path.name}; choose one with --dataset: "
+         + ", ".join(p.name for p in found) + f"; e.g. {_this_command(dataset=found[0].name)}")
     return path
+
+
+def _announce(line: str) -> None:
+    typer.echo(line)
+
+
+def _gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protocol: str):
+    from robustbench_rl import costs
+
+    est = costs.Estimate()
+    est.add(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps))
+    return est.add(costs.collect_key(env, protocol), samples)
 
 
 @command("gen-data")
@@ -174,11 +258,15 @@ def gen_data(
         "range, Gaussian exploration) (default: the preset's)."),
     seed: int = typer.Option(0, help="Seed."),
     force: bool = typer.Option(False, help="Regenerate a dataset that already exists."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the dataset's settings and the estimate; write nothing."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     progress: bool = PROGRESS,
 ):
     """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
+    import time
+
+    from robustbench_rl import costs
     from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS, generate_dataset, load_dataset
 
     env = _env(env)
@@ -194,11 +282,28 @@ def gen_data(
         fail(f"--epsilon must be in [0, 1], got {eps}")
     steps, n = behavior_steps or p.behavior_steps, samples or p.samples
     existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed, protocol))
-    if existing.is_dir() and not force:
+    exists = existing.is_dir() and not force
+    what = f"{behavior} {steps:,} behavior steps ({protocol} protocol), {n:,} transitions at epsilon {eps:g}"
+    if dry_run:
+        typer.echo(f"dataset {existing}: {'exists, skipped' if exists else 'would be generated'}")
+        typer.echo(f"  env={env} behavior={behavior} behavior_steps={steps} samples={n} epsilon={eps:g} "
+                   f"protocol={protocol} seed={seed}")
+    if exists:
+        if dry_run:
+            return
         load_dataset(existing)  # verified, or a one-line error naming the bad file
-        typer.echo(f"skip (exists, verified): {existing}  (--force regenerates it)")
+        typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
         return
+    _announce(costs.plan_line(f"gen-data {env}", preset, 1, what, _gen_data_estimate(env, behavior, steps, n, protocol)))
+    if dry_run:
+        return
+    t0 = time.perf_counter()
     path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol)
+    behavior_seconds = float(load_dataset(path).manifest["behavior"]["train_seconds"])
+    collect_seconds = time.perf_counter() - t0 - behavior_seconds
+    costs.record(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps)
+                 / max(behavior_seconds, 1e-3), unit="updates/s")
+    costs.record(costs.collect_key(env, protocol), n / max(collect_seconds, 1e-3), unit="transitions/s")
     typer.echo(f"dataset: {path}")
 
 
@@ -212,6 +317,29 @@ def _parse_options(options: list[str]) -> dict:
         k, v = item.split("=", 1)
         out[k.strip()] = yaml.safe_load(v)
     return out
+
+
+def _train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,
+                    curve_points: int = 0):
+    """A training job's time: its gradient steps at this machine's rate for (env, algo, preset, seeds
+    in the model), and its evaluations on the nominal env."""
+    from robustbench_rl import costs
+
+    rates = costs.load_rates()
+    key = costs.train_key(env, algo, preset)
+    est = costs.Estimate()
+    exact = f"{key}/s{seeds}"
+    if exact in rates:
+        est.add(exact, gradient_steps, rates=rates)
+    else:
+        other = sorted(k for k in rates if k.startswith(key + "/s"))
+        if other:  # another seed count: time in proportion to the seeds
+            est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
+        else:
+            est.add(exact, gradient_steps, seeds, rates=rates)
+    steps = _envs().get_spec(env).max_episode_steps
+    est.add(costs.eval_key(env), eval_episodes * steps * seeds * (1 + curve_points), rates=rates)
+    return est
 
 
 @command()
@@ -234,21 +362,24 @@ def train(
     executor: str = typer.Option("local", help="local (in this process, or a process pool with --workers) | ray."),
     workers: Optional[int] = typer.Option(None, help="Training jobs at once (default 1 locally: one job uses every core)."),
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print every run's resolved config, the jobs and the estimate; train nothing, write nothing."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
     progress: bool = PROGRESS,
 ):
     """Train an algorithm offline on the env's dataset; one run directory per (env, algo, delta, seed)."""
+    from robustbench_rl import costs
     from robustbench_rl.datasets import load_dataset
     from robustbench_rl.executors import EXECUTORS, execute
     from robustbench_rl import training
-    from robustbench_rl.training import TrainJob, build_config, run_train_job
+    from robustbench_rl.training import TrainJob, build_config, planned_run_config, run_train_job
 
-    algo = _choice(algo, ALGORITHMS, "algorithm")
+    algorithms = _algorithms()
+    algo = _choice(algo, algorithms, "algorithm")
     env = _env(env)
     p = _preset(preset, env)
-    spec = ALGORITHMS[algo]
+    spec = algorithms[algo]
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
     _positive(workers, "--workers")
@@ -277,11 +408,13 @@ def train(
             build_config(spec, p, d, overrides)
     except (ValueError, TypeError) as e:
         fail(str(e))
-    ds_path = _resolve_dataset(data_dir, env, p, dataset, dataset_seed)
-    ds = load_dataset(ds_path)
-    if ds.manifest["env"] != env:
-        fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
-    training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
+    ds_path = _resolve_dataset(data_dir, env, p, dataset, dataset_seed, preset, missing_ok=dry_run)
+    ds = None
+    if ds_path is not None:
+        ds = load_dataset(ds_path)
+        if ds.manifest["env"] != env:
+            fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
+        training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
     # a run that departs from the preset's time-out convention is named and labelled apart (its
     # recorded options; the algorithm's config takes the overrides alone)
@@ -298,7 +431,7 @@ def train(
                 # a foreign, old-format or corrupt run is refused, not overwritten
                 store.read_run_config(run_path)
                 store.verify_checkpoint(run_path)
-            if store.is_complete(run_path) and not force and _same_run(
+            if store.is_complete(run_path) and not force and ds is not None and _same_run(
                     run_path, n_steps, ds, build_config(spec, p, d, overrides), eval_every, timeouts):
                 typer.echo(f"skip (complete): {run_path}")
                 continue
@@ -309,10 +442,44 @@ def train(
         groups = [todo] if spec.seed_vectorized else [[run] for run in todo]
         jobs += [[(str(path), cfg) for path, cfg in group] for group in groups if group]
     parallel = executor == "ray" or (workers or 1) > 1
+    dataset_text = str(ds_path) if ds_path is not None else (
+        f"{_preset_dataset(data_dir, env, p, dataset_seed)} (not there yet: "
+        f"{_gen_data_cmd(env, preset, data_dir, dataset_seed)} makes it)")
     jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
                      progress and not parallel, timeouts) for runs in jobs]
+    n_eval = p.episodes if eval_episodes is None else eval_episodes
+    pretrain = int(getattr(build_config(spec, p, deltas[0], overrides), "vae_pretrain_steps", 0))
+    curve_points = -(-(n_steps + pretrain) // eval_every) if eval_every else 0
+    estimate = costs.Estimate()
+    for job in jobs:
+        estimate += _train_estimate(env, algo, preset, n_steps + pretrain, len(job.runs) if spec.seed_vectorized
+                                    else 1, n_eval, curve_points)
+    if dry_run:
+        for job in jobs:
+            for path, cfg in job.runs:
+                config = planned_run_config(cfg, spec, p, overrides, n_steps, eval_episodes, timeouts)
+                typer.echo(f"run {path}: would train")
+                typer.echo(f"  dataset: {dataset_text}")
+                for key, value in config.items():
+                    if key == "algo_config":
+                        value = ", ".join(f"{k}={v}" for k, v in value.items())
+                    typer.echo(f"  {key}: {value}")
+        for i, job in enumerate(jobs, 1):
+            seeds_text = ",".join(str(cfg["seed"]) for _, cfg in job.runs)
+            typer.echo(f"job {i}/{len(jobs)}: {algo} {env} delta {job.runs[0][1]['delta']} seeds {seeds_text}"
+                       f"{' (one vectorized model)' if len(job.runs) > 1 else ''}: {n_steps + pretrain:,} gradient steps")
+    what = f"{algo}, {len(seed_list)} seed{'s' if len(seed_list) > 1 else ''} x {len(deltas)} delta" \
+        f"{'s' if len(deltas) > 1 else ''}, {n_steps + pretrain:,} gradient steps each"
+    if jobs or dry_run:
+        _announce(costs.plan_line(f"train {algo} on {env}", preset, len(jobs), what, estimate))
+    if dry_run:
+        return
     # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
-    for _, paths in execute(run_train_job, jobs, executor, (workers or 1) if executor == "local" else workers, address):
+    for job, paths in execute(run_train_job, jobs, executor, (workers or 1) if executor == "local" else workers, address):
+        if not overrides:
+            timing = store.read_json(Path(paths[0]) / "training_time.json")
+            costs.record(f"{costs.train_key(env, algo, preset)}/s{timing['seeds_in_model']}", timing["steps_per_s"],
+                         unit="gradient steps/s")
         for run_path in paths:
             typer.echo(f"run: {run_path}")
 
@@ -359,14 +526,36 @@ def run_labels(configs: list[dict]) -> list[str]:
 
 
 def _infer_env(param: str) -> str:
+    envs = _envs()
     candidates = envs.envs_with_param(param)
     if len(candidates) == 1:
         return candidates[0]
     if not candidates:
         names = sorted({p.name for s in envs.ENVS.values() for p in s.params} | set(envs.PERTURBATION_KINDS))
         _choice(param, names, "parameter")
-    fail(f"parameter '{param}' exists in several envs; choose one with --env: {', '.join(candidates)}")
+    fail(f"parameter '{param}' exists in several envs; choose one with --env: {', '.join(candidates)}; "
+         f"e.g. {_this_command(env=candidates[0])}")
     return ""
+
+
+def _train_first(env: str, algo: str, preset: str, data_dir: Path, results_dir: Path, seeds: str | None = None) -> str:
+    """The commands that make a first trained run of ``algo`` on ``env``: gen-data where the preset's
+    dataset (or any dataset of the env) is not there yet, then train."""
+    from robustbench_rl.datasets import find_datasets
+
+    p = get_preset(preset, env)
+    train_cmd = _cmd("train", algo, "--env", env, *(["--seeds", seeds] if seeds else []), preset=preset,
+                     data_dir=data_dir, results_dir=results_dir)
+    if (_preset_dataset(data_dir, env, p) / "manifest.json").is_file() or len(find_datasets(data_dir, env)) == 1:
+        return train_cmd
+    return f"{_gen_data_cmd(env, preset, data_dir)} && {train_cmd}"
+
+
+def _sweep_estimate(env: str, jobs: int, episodes: int, workers: int):
+    from robustbench_rl import costs
+
+    steps = _envs().get_spec(env).max_episode_steps
+    return costs.Estimate().add(costs.eval_key(env), jobs * episodes * steps, 1.0 / max(1, workers))
 
 
 @command()
@@ -379,6 +568,7 @@ def sweep(
     executor: str = typer.Option("local", help="local (a process pool) | ray (--address, or a local Ray instance)."),
     workers: Optional[int] = typer.Option(None, help="Local worker processes (default: the machine's cores)."),
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs, levels, jobs and estimate; evaluate nothing."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -386,9 +576,13 @@ def sweep(
 ):
     """Evaluate every trained run of the env at each level of one perturbation (finished jobs are kept
     and skipped on a rerun)."""
-    from robustbench_rl.evaluation import EvalJob, sweep_runs
-    from robustbench_rl.executors import EXECUTORS
+    import time
 
+    from robustbench_rl import costs
+    from robustbench_rl.evaluation import EvalJob, job_path, load_job_result, sweep_runs
+    from robustbench_rl.executors import EXECUTORS, default_workers
+
+    envs = _envs()
     env = _env(env) if env is not None else _infer_env(param)
     spec = envs.get_spec(env)
     valid = [p.name for p in spec.params] + list(envs.PERTURBATION_KINDS)
@@ -399,7 +593,7 @@ def sweep(
     elif param in p.sweep_levels:
         level_list = list(p.sweep_levels[param])
     else:
-        fail(f"no default levels for {env} {param}; give --levels, e.g. --levels 1.0,1.2,1.4")
+        fail(f"no default levels for {env} {param}; give --levels, e.g. {_this_command(levels='1.0,1.2,1.4')}")
     for lv in level_list:
         try:
             spec.validate(envs.Perturbation.single(param, lv))
@@ -413,7 +607,7 @@ def sweep(
     if algos is not None:
         wanted = [a.strip() for a in algos.split(",") if a.strip()]
         for a in wanted:
-            _choice(a, ALGORITHMS, "algorithm")
+            _choice(a, _algorithms(), "algorithm")
     run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
     configs = [(r, store.read_run_config(r)) for r in run_paths]
     if wanted is not None:
@@ -422,13 +616,30 @@ def sweep(
         store.verify_checkpoint(r)
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
-             f"{' for ' + algos if algos else ''}; run: robustbench train sac --env {env}")
+             f"{' for ' + algos if algos else ''}; run: "
+             f"{_train_first(env, (wanted or ['sac'])[0], preset, data_dir, results_dir)} && {_this_command()}")
     n_episodes = episodes or p.episodes
     jobs = []
     for (r, c), label in zip(configs, run_labels([c for _, c in configs])):
         sha = store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")
         jobs += [EvalJob(str(r), label, int(c["seed"]), env, param, float(lv), n_episodes, sha) for lv in level_list]
+    todo = [j for j in jobs if load_job_result(job_path(results_dir, j), j) is None]
+    n_workers = min(workers or default_workers(), max(1, len(todo))) if executor == "local" else (workers or default_workers())
+    what = (f"{len(configs)} run{'s' if len(configs) != 1 else ''} x {len(level_list)} levels of {param}, "
+            f"{n_episodes} episodes each, {len(jobs) - len(todo)} done before, {n_workers} worker"
+            f"{'s' if n_workers != 1 else ''}")
+    _announce(costs.plan_line(f"sweep {env} {param}", preset, len(todo), what,
+                              _sweep_estimate(env, len(todo), n_episodes, n_workers)))
+    if dry_run:
+        for r, c in configs:
+            typer.echo(f"  run {r}: levels {', '.join(store.fmt_number(lv) for lv in level_list)}")
+        return
+    t0 = time.perf_counter()
     summary, ep_path = sweep_runs(jobs, results_dir, executor, workers, address, progress)
+    if todo:
+        seconds = time.perf_counter() - t0
+        costs.record(costs.eval_key(env), len(todo) * n_episodes * spec.max_episode_steps / (seconds * n_workers),
+                     unit="env steps/s per worker")
     typer.echo(f"sweep: {summary}")
     typer.echo(f"episodes: {ep_path}")
 
@@ -446,7 +657,12 @@ def report(
     has_runs = any(store.is_complete(r) for r in (Path(results_dir) / "runs").glob("*/*"))
     has_sweeps = any((Path(results_dir) / "sweeps").glob("*/*.csv"))
     if not (has_runs or has_sweeps):
-        fail(f"nothing to report under {results_dir}: no runs or sweeps; run: robustbench train sac, then robustbench sweep")
+        env = "pendulum"
+        param = get_preset(preset, env).figure_params[0]
+        fail(f"nothing to report under {results_dir}: no runs or sweeps; run: "
+             f"{_train_first(env, 'sac', preset, data_dir, results_dir)} && "
+             f"{_cmd('sweep', '--env', env, '--param', param, preset=preset, results_dir=results_dir)} && "
+             f"{_this_command()}")
     for path in write_report(results_dir):
         typer.echo(str(path))
     for name in ("training_time.md", "best_delta.md"):
@@ -455,10 +671,55 @@ def report(
             typer.echo(table.read_text(encoding="utf-8"))
 
 
+def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Path, results_dir: Path):
+    """The stages reproduce would run, each with its job count and estimate: the dataset (unless it
+    exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet."""
+    from robustbench_rl import costs
+    from robustbench_rl.evaluation import EvalJob, job_path
+
+    algorithms = _algorithms()
+    stages = []
+    ds = _preset_dataset(data_dir, env, p)
+    if not (ds / "manifest.json").is_file():
+        stages.append((f"gen-data {env}", 1, _gen_data_estimate(env, p.behavior, p.behavior_steps, p.samples,
+                                                               p.data_protocol)))
+    runs = set()
+    for algo in p.algorithms:
+        spec = algorithms[algo]
+        d = p.delta if spec.robust else None
+        paths = [store.run_dir(results_dir, env, algo, d, s) for s in seed_list]
+        runs.update(paths)
+        todo = [path for path in paths if not store.is_complete(path)]
+        if todo:
+            pretrain = p.vae_pretrain_steps if "vae_pretrain_steps" in spec.preset_fields else 0
+            n_jobs = 1 if spec.seed_vectorized else len(todo)
+            est = costs.Estimate()
+            for _ in range(n_jobs):
+                est += _train_estimate(env, algo, preset, p.steps_for(algo) + pretrain,
+                                       len(todo) if spec.seed_vectorized else 1, p.episodes)
+            stages.append((f"train {algo} on {env}", n_jobs, est))
+    runs.update(r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r))
+    for param in p.figure_params:
+        levels = p.sweep_levels[param]
+        todo = 0
+        for run in runs:
+            for lv in levels:
+                job = EvalJob(str(run), "", 0, env, param, float(lv), p.episodes, "")
+                if not job_path(results_dir, job).is_file():
+                    todo += 1
+        if todo:
+            from robustbench_rl.executors import default_workers
+
+            stages.append((f"sweep {env} {param}", todo, _sweep_estimate(env, todo, p.episodes,
+                                                                         min(default_workers(), todo))))
+    return stages
+
+
 @command()
 def reproduce(
     env: str = typer.Argument(..., help="Env key, see `robustbench envs`."),
     seeds: str = typer.Option("0", help="Training seeds, e.g. 0,1,2."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print every stage's plan, every run's resolved config and the estimate; run nothing, write nothing."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -468,22 +729,40 @@ def reproduce(
     report. Stages whose outputs exist and are complete are skipped."""
     import pandas as pd
 
+    from robustbench_rl import costs
+
     env = _env(env)
     p = _preset(preset, env)
     seed_list = _ints(seeds, "--seeds")
-    missing = [a for a in p.algorithms if a not in ALGORITHMS]
+    algorithms = _algorithms()
+    missing = [a for a in p.algorithms if a not in algorithms]
     if missing:
-        fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")
+        fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(algorithms))}")
+    stages = _reproduce_plan(env, p, preset, seed_list, data_dir, results_dir)
+    total = costs.Estimate()
+    for _, _, est in stages:
+        total += est
+    what = ", ".join(f"{name}: {n}" for name, n, _ in stages) or "everything done before"
+    _announce(costs.plan_line(f"reproduce {env}", preset, sum(n for _, n, _ in stages), what, total))
     name = store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)
-    if (store.dataset_dir(data_dir, env, name) / "manifest.json").is_file():
+    ds_path = store.dataset_dir(data_dir, env, name)
+    if (ds_path / "manifest.json").is_file():
         typer.echo(f"skip (exists): dataset {name}")
     else:
-        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0, force=False,
-                 preset=preset, data_dir=data_dir, progress=progress)
+        gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0,
+                 force=False, dry_run=dry_run, preset=preset, data_dir=data_dir, progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
-              dataset=str(store.dataset_dir(data_dir, env, name)), dataset_seed=0, option=[], force=False, eval_episodes=None,
-              eval_every=None, timeouts_as_terminals=None, executor="local", workers=None, address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
+              dataset=str(ds_path) if not dry_run else None, dataset_seed=0, option=[], force=False,
+              eval_episodes=None, eval_every=None, timeouts_as_terminals=None, executor="local", workers=None,
+              address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,
+              progress=progress)
+    if dry_run:
+        for param in p.figure_params:
+            typer.echo(f"sweep {env} {param}: levels {', '.join(store.fmt_number(v) for v in p.sweep_levels[param])}, "
+                       f"{p.episodes} episodes per level, every complete run")
+        typer.echo(f"report: {_cmd('report', preset=preset, results_dir=results_dir)}")
+        return
     runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     for param in p.figure_params:
         summary, _ = store.sweep_paths(results_dir, env, param)
@@ -493,7 +772,8 @@ def reproduce(
                 typer.echo(f"skip (exists): sweep {env} {param}")
                 continue
         sweep(param=param, env=env, levels=None, episodes=None, algos=None, executor="local", workers=None,
-              address=None, preset=preset, data_dir=data_dir, results_dir=results_dir, progress=progress)
+              address=None, dry_run=False, preset=preset, data_dir=data_dir, results_dir=results_dir,
+              progress=progress)
     report(results_dir=results_dir, data_dir=data_dir, preset=preset)
 
 
@@ -532,6 +812,7 @@ def bench(
 @command("envs")
 def list_envs():
     """Environments, their parameters (nominal values, level units) and noise dimensions."""
+    envs = _envs()
     for key, spec in envs.ENVS.items():
         dims = "all" if spec.noise_dims is None else ",".join(map(str, spec.noise_dims))
         typer.echo(f"{key}  ({spec.gym_id}, {spec.max_episode_steps} steps, obs {spec.obs_dim}, act {spec.act_dim}, noise dims {dims})")
@@ -542,15 +823,40 @@ def list_envs():
 
 
 @command("algos")
-def list_algos():
-    """Algorithms and their default configs."""
+def list_algos(
+    env: str = typer.Option("pendulum", help="Env whose preset fills the configs."),
+    preset: str = PRESET,
+):
+    """Algorithms and the configs a run of each uses with the env's preset (the values `train` resolves)."""
     import dataclasses
 
-    for name, spec in ALGORITHMS.items():
-        typer.echo(f"{name:<16} {'robust' if spec.robust else 'non-robust'}  {spec.description}")
-        defaults = {f.name: f.default for f in dataclasses.fields(spec.config_cls)}
-        defaults.update(dict(spec.fixed))
-        typer.echo("    " + ", ".join(f"{k}={v}" for k, v in defaults.items()))
+    from robustbench_rl.training import build_config
+
+    env = _env(env)
+    p = _preset(preset, env)
+    typer.echo(f"configs with the {preset} preset of {env} (what `{_cmd('train', 'ALGO', '--env', env, preset=preset)}` runs):")
+    for name, spec in _algorithms().items():
+        marks = ("robust" if spec.robust else "non-robust") + ("" if name in p.algorithms else
+                                                               f", not in the {preset} preset's comparison for {env}")
+        typer.echo(f"{name:<16} {marks}  {spec.description}")
+        config = build_config(spec, p, p.delta if spec.robust else None)
+        pretrain = int(getattr(config, "vae_pretrain_steps", 0))
+        steps = f"steps={p.steps_for(name)}" + (f" (+{pretrain} VAE pre-training)" if pretrain else "")
+        typer.echo(f"    {steps}, " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items()))
+
+
+@command("status")
+def status(
+    data_dir: Path = DATA_DIR,
+    results_dir: Path = RESULTS_DIR,
+):
+    """What is on disk: datasets, runs (complete, partial, diverged), sweeps and their coverage, and
+    the commands that make what is missing."""
+    from robustbench_rl.status import collect_status, format_status
+
+    st = collect_status(data_dir, results_dir)
+    for line in format_status(st, lambda *w, **kw: _cmd(*w, **kw), data_dir, results_dir):
+        typer.echo(line)
 
 
 def main() -> None:

@@ -163,6 +163,42 @@ def is_complete(run: Path) -> bool:
     return (Path(run) / COMPLETE).is_file()
 
 
+def retrain_command(run: Path, cfg: dict | None = None) -> str:
+    """The full ``robustbench train`` command that writes this run directory again (``--force``):
+    its algo, env, seed, delta and options from its config.json (or, unreadable, its name), its
+    results directory and its dataset."""
+    import shlex
+
+    run = Path(run)
+    if cfg is None:
+        try:
+            cfg = json.loads((run / "config.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            cfg = {}
+    words = ["robustbench", "train", str(cfg.get("algo") or run.name.split("_")[0]), "--env", run.parent.name]
+    seed = cfg.get("seed", run.name.rsplit("_seed", 1)[-1] if "_seed" in run.name else None)
+    if seed is not None:
+        words += ["--seed", str(seed)]
+    if cfg.get("delta") is not None:
+        words += ["--delta", fmt_number(cfg["delta"])]
+    for k, v in sorted((cfg.get("options") or {}).items()):
+        if k == "timeouts_as_terminals":
+            words.append("--timeouts-as-terminals" if v else "--timeouts-apart")
+        else:
+            words += ["--option", f"{k}={json.dumps(v) if isinstance(v, bool) or v is None else v}"]
+    if cfg.get("eval_every"):
+        words += ["--eval-every", str(cfg["eval_every"])]
+    if cfg.get("preset") and cfg["preset"] != "paper":
+        words += ["--preset", str(cfg["preset"])]
+    dataset = (cfg.get("dataset") or {}).get("path")
+    if dataset:
+        words += ["--dataset", str(dataset)]
+    results = run.parent.parent.parent
+    if results != Path("results"):
+        words += ["--results-dir", str(results)]
+    return " ".join(shlex.quote(w) for w in words + ["--force"])
+
+
 def read_run_config(run: Path) -> dict:
     """A complete run's config.json, refused (StoreError naming the file) when it was written by
     another format version or belongs to another env than the ``runs/<env>/`` directory it is in."""
@@ -170,7 +206,7 @@ def read_run_config(run: Path) -> dict:
     cfg = read_json(path)
     if cfg.get("format_version") != RUN_FORMAT_VERSION:
         raise StoreError(f"{path}: run of format version {cfg.get('format_version')}, this suite reads "
-                         f"{RUN_FORMAT_VERSION}; retrain it (robustbench train ... --force)")
+                         f"{RUN_FORMAT_VERSION}; retrain it: {retrain_command(run, cfg)}")
     env_dir = Path(run).parent.name
     if cfg.get("env") != env_dir:
         raise StoreError(f"{path}: run of env '{cfg.get('env')}' under runs/{env_dir}/; a results directory "
@@ -186,5 +222,6 @@ def verify_checkpoint(run: Path) -> Path:
     if not ckpt.is_file():
         raise StoreError(f"{ckpt}: missing")
     if sha256_file(ckpt) != marker.get("checkpoint_sha256"):
-        raise StoreError(f"{ckpt}: checksum mismatch with the run's {COMPLETE} marker; retrain it (--force)")
+        raise StoreError(f"{ckpt}: checksum mismatch with the run's {COMPLETE} marker; retrain it: "
+                         f"{retrain_command(run)}")
     return ckpt

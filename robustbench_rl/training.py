@@ -44,6 +44,22 @@ def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrid
     return spec.config_cls(**values)
 
 
+def planned_run_config(run_config: dict, spec: AlgoSpec, preset: EnvPreset, overrides: dict | None, steps: int,
+                       eval_episodes: int | None, timeouts_as_terminals: bool) -> dict:
+    """What a run's ``config.json`` will record of its settings, before it trains (a dry run): the
+    run config, its step counts, the resolved algorithm config and the nominal evaluation."""
+    config = build_config(spec, preset, run_config.get("delta"), overrides)
+    return {
+        **run_config,
+        "timeouts_as_terminals": timeouts_as_terminals,
+        "steps": steps,
+        "gradient_steps": steps + int(getattr(config, "vae_pretrain_steps", 0)),
+        "reward_transform": preset.reward_transform,
+        "eval_episodes": preset.episodes if eval_episodes is None else eval_episodes,
+        "algo_config": dataclasses.asdict(config),
+    }
+
+
 def tensors_from_dataset(ds: Dataset, reward_transform: str | None, timeouts_as_terminals: bool = False) -> Batch:
     """The whole dataset as tensors: actions normalized to [-1, 1], the preset's reward transform."""
     low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
@@ -147,8 +163,9 @@ def train_seeds(
 
     rows: list[list[dict]] = [[] for _ in seeds]
     keys: list[str] = []
+    # the rate leaves out the VAE pre-training and the first step (a compiled step compiles there)
     bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
-                   enabled=progress)
+                   enabled=progress, warmup=pretrain + 1)
     low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
     high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
     curve_episodes = eval_episodes or preset.episodes

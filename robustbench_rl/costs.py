@@ -1,0 +1,142 @@
+"""What a stage will cost before it starts: its jobs and a time estimate from measured rates.
+
+Every stage that does work records what it measured when it ends: gradient steps/s of a training
+job (its ``training_time.json``), behavior-policy updates/s and collected transitions/s of
+gen-data, env steps/s of a sweep's evaluation. The rates live in one small JSON file per machine
+(``$ROBUSTBENCH_RATES``, default ``~/.cache/robustbench/rates.json``), since they describe the
+machine, not a results directory. Before its work a stage prints one line: the preset, the job
+count and the estimate. Where this machine has measured nothing yet for a key, the estimate uses
+``REFERENCE_RATES`` (measured on a shared 2-core CPU, one thread, Pendulum) and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+# Rates measured on this project's shared 2-core CPU (Xeon with AMX, OMP_NUM_THREADS=1), Pendulum,
+# 2026-12-16: the paper preset's from its 3-seed runs (training_time.json), the quick preset's from
+# docs/2026-12-16-first-hour.md. Keys as in ``train_key`` etc.; values in the unit of the key.
+REFERENCE_RATES = {
+    "train/paper/sac": 95.7, "train/paper/drsac": 8.4, "train/paper/drsac-accurate": 2.0,
+    "train/paper/fqi": 60.0, "train/paper/rfqi": 15.0, "train/paper/cql": 40.0, "train/paper/ddpg": 120.0,
+    "train/quick/sac": 160.0, "train/quick/drsac": 45.0, "train/quick/drsac-accurate": 10.0,
+    "train/quick/fqi": 60.0, "train/quick/rfqi": 15.0, "train/quick/cql": 40.0, "train/quick/ddpg": 120.0,
+    "behavior/td3": 74.0, "behavior/sac": 50.0,  # updates/s
+    "collect/authors": 1500.0, "collect/project": 5000.0,  # transitions/s
+    "eval": 8000.0,  # env steps/s per worker
+}
+
+
+def rates_path() -> Path:
+    path = os.environ.get("ROBUSTBENCH_RATES")
+    if path:
+        return Path(path)
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "robustbench" / "rates.json"
+
+
+def load_rates() -> dict[str, dict]:
+    try:
+        rates = json.loads(rates_path().read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return rates if isinstance(rates, dict) else {}
+
+
+def record(key: str, rate: float, **info) -> None:
+    """Keep this machine's latest rate for ``key`` (a cache: a failed write is not an error)."""
+    from robustbench_rl import store
+
+    if not (rate > 0 and rate != float("inf")):
+        return
+    rates = load_rates()
+    rates[key] = {"rate": round(float(rate), 4), **info}
+    try:
+        store.atomic_write_json(rates_path(), rates)
+    except OSError:
+        pass
+
+
+def train_key(env: str, algo: str, preset: str) -> str:
+    return f"train/{env}/{algo}/{preset}"
+
+
+def behavior_key(env: str, behavior: str, protocol: str) -> str:
+    return f"behavior/{env}/{behavior}/{protocol}"
+
+
+def collect_key(env: str, protocol: str) -> str:
+    return f"collect/{env}/{protocol}"
+
+
+def eval_key(env: str) -> str:
+    return f"eval/{env}"
+
+
+def _reference(key: str) -> float:
+    parts = key.split("/")
+    if parts[0] == "train":  # train/<env>/<algo>/<preset>
+        return REFERENCE_RATES.get(f"train/{parts[3]}/{parts[2]}", 30.0)
+    if parts[0] == "behavior":  # behavior/<env>/<behavior>/<protocol>
+        return REFERENCE_RATES.get(f"behavior/{parts[2]}", 60.0)
+    if parts[0] == "collect":
+        return REFERENCE_RATES.get(f"collect/{parts[2]}", 1500.0)
+    return REFERENCE_RATES["eval"]
+
+
+@dataclass
+class Estimate:
+    """Seconds of a plan, and whether every rate in it was measured on this machine."""
+
+    seconds: float = 0.0
+    measured: bool = True
+
+    def add(self, key: str, amount: float, scale: float = 1.0, rates: dict | None = None) -> "Estimate":
+        """``amount`` units at ``key``'s rate (this machine's, else the reference), times ``scale``."""
+        rates = load_rates() if rates is None else rates
+        entry = rates.get(key)
+        if isinstance(entry, dict) and entry.get("rate", 0) > 0:
+            rate = float(entry["rate"])
+        else:
+            rate, self.measured = _reference(key), False
+        self.seconds += scale * amount / rate
+        return self
+
+    def __iadd__(self, other: "Estimate") -> "Estimate":
+        self.seconds += other.seconds
+        self.measured = self.measured and other.measured
+        return self
+
+    def text(self) -> str:
+        where = "this machine's measured rates" if self.measured else (
+            "reference rates of a 2-core CPU where this machine has measured none yet")
+        return f"estimate {fmt_duration(self.seconds)} ({where})"
+
+
+def fmt_duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{max(1, round(seconds))} s"
+    if seconds < 90 * 60:
+        return f"{round(seconds / 60)} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def behavior_updates(protocol: str, steps: int) -> int:
+    """Gradient updates of the behavior policy in ``steps`` env steps (its fit_online schedule)."""
+    from robustbench_rl.datasets import fit_online_settings
+
+    s = fit_online_settings(protocol, steps)
+    after = max(0, steps - s["update_start_step"])
+    return max(1, after // s["update_interval"] * s["n_updates"])
+
+
+def plan_line(stage: str, preset: str, jobs: int, what: str, estimate: Estimate) -> str:
+    """The one line a stage prints before its work."""
+    line = f"plan: {stage}, preset {preset}: {jobs} job{'s' if jobs != 1 else ''}"
+    line += f" ({what}); {estimate.text()}" if what else f"; {estimate.text()}"
+    if preset == "paper":
+        line += "; add --preset quick for a minutes-long run"
+    return line

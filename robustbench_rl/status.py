@@ -1,0 +1,250 @@
+"""What a data and a results directory hold, and the commands that make what is missing.
+
+Read only: datasets (complete, or a staging directory an interrupted gen-data left), runs (complete,
+diverged: a non-finite loss or return; partial: no ``COMPLETE`` marker, with the last logged step
+where its metrics were written), and sweeps with their coverage (which runs x levels have a finished
+evaluation job).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from robustbench_rl import store
+from robustbench_rl.presets import PRESETS, get_preset
+
+
+@dataclass
+class DatasetStatus:
+    env: str
+    name: str
+    state: str  # complete | partial
+    transitions: int | None = None
+    preset: str | None = None  # the preset whose key this dataset is
+
+
+@dataclass
+class RunStatus:
+    env: str
+    name: str
+    state: str  # complete | diverged | partial
+    config: dict = field(default_factory=dict)
+    step: int | None = None  # last logged gradient step
+    return_mean: float | None = None
+    path: Path | None = None  # where the complete run is (or will be)
+
+
+@dataclass
+class SweepStatus:
+    env: str
+    param: str
+    levels: tuple[float, ...]  # the preset's grid (or, without one, the levels present)
+    present: dict[str, set[float]]  # complete run name -> levels with a finished job
+    runs: list[str]  # complete runs of the env
+
+    def missing(self) -> dict[str, list[float]]:
+        return {r: [lv for lv in self.levels if lv not in self.present.get(r, set())] for r in self.runs
+                if any(lv not in self.present.get(r, set()) for lv in self.levels)}
+
+
+@dataclass
+class Status:
+    datasets: list[DatasetStatus]
+    runs: list[RunStatus]
+    sweeps: list[SweepStatus]
+    presets: dict[str, str]  # env -> the preset its runs (or dataset) use
+
+
+def _staged_name(path: Path) -> str | None:
+    """The final name of a staging directory ``.<name>.<random>.tmp`` (store.staging_dir), else None."""
+    if path.name.startswith(".") and path.name.endswith(".tmp"):
+        return path.name[1:].rsplit(".", 2)[0]
+    return None
+
+
+def _last_step_and_finite(metrics: Path) -> tuple[int | None, bool]:
+    """The last logged step of a metrics.csv and whether every loss and return in it is finite."""
+    if not metrics.is_file():
+        return None, True
+    step, finite = None, True
+    with open(metrics, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            try:
+                step = int(float(row.get("step") or 0))
+            except ValueError:
+                continue
+            for k, v in row.items():
+                if k and (k.startswith("train/") or k.startswith("eval/")) and v not in ("", None):
+                    try:
+                        finite = finite and math.isfinite(float(v))
+                    except ValueError:
+                        pass
+    return step, finite
+
+
+def _dataset_preset(env: str, name: str) -> str | None:
+    for preset, table in PRESETS.items():
+        p = table.get(env)
+        if p is not None and name == store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0,
+                                                        p.data_protocol):
+            return preset
+    return None
+
+
+def collect_status(data_dir: Path, results_dir: Path) -> Status:
+    datasets = []
+    for env_dir in sorted(p for p in Path(data_dir).glob("*") if p.is_dir()):
+        for d in sorted(p for p in env_dir.iterdir() if p.is_dir()):
+            staged = _staged_name(d)
+            if staged is not None:
+                datasets.append(DatasetStatus(env_dir.name, staged, "partial"))
+            elif not d.name.startswith(".") and (d / "manifest.json").is_file():
+                try:
+                    n = int(store.read_json(d / "manifest.json")["counts"]["transitions"])
+                except (store.StoreError, KeyError, TypeError, ValueError):
+                    n = None
+                datasets.append(DatasetStatus(env_dir.name, d.name, "complete", n, _dataset_preset(env_dir.name, d.name)))
+    runs = []
+    for env_dir in sorted(p for p in (Path(results_dir) / "runs").glob("*") if p.is_dir()):
+        for d in sorted(p for p in env_dir.iterdir() if p.is_dir()):
+            staged = _staged_name(d)
+            if d.name.startswith(".") and staged is None:
+                continue  # a replaced run's leftover (.<name>.old)
+            try:
+                cfg = json.loads((d / "config.json").read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                cfg = {}
+            step, finite = _last_step_and_finite(d / "metrics.csv")
+            if staged is None and store.is_complete(d):
+                try:
+                    ret = float(store.read_json(d / "evaluation.json")["return_mean"])
+                except (store.StoreError, KeyError, TypeError, ValueError):
+                    ret = None
+                diverged = not finite or (ret is not None and not math.isfinite(ret))
+                runs.append(RunStatus(env_dir.name, d.name, "diverged" if diverged else "complete", cfg, step, ret, d))
+            else:
+                runs.append(RunStatus(env_dir.name, staged or d.name, "partial", cfg, step, None,
+                                      env_dir / (staged or d.name)))
+    presets = {}
+    for env in sorted({r.env for r in runs} | {d.env for d in datasets}):
+        used = Counter(r.config.get("preset") for r in runs if r.env == env and r.config.get("preset") in PRESETS)
+        used = used or Counter(d.preset for d in datasets if d.env == env and d.preset)
+        presets[env] = used.most_common(1)[0][0] if used else "paper"
+    sweeps = []
+    for env in sorted({r.env for r in runs}):
+        complete = [r.name for r in runs if r.env == env and r.state == "complete"]
+        base = Path(results_dir) / "sweeps" / env
+        p = get_preset(presets[env], env) if env in PRESETS[presets[env]] else None
+        params = list(p.figure_params) if p is not None else []
+        params += sorted(f.stem for f in base.glob("*.csv") if not f.stem.endswith("_episodes")
+                         and f.stem not in params)
+        params += sorted(d.name for d in (base / ".jobs").glob("*") if d.is_dir() and d.name not in params)
+        for param in params:
+            present: dict[str, set[float]] = {}
+            for job in (base / ".jobs" / param).glob("*.json"):
+                parts = job.stem.split("__")  # <run>__<param>=<level>__ep<episodes> (evaluation.EvalJob.key)
+                if len(parts) == 3 and "=" in parts[1]:
+                    try:
+                        present.setdefault(parts[0], set()).add(float(parts[1].split("=", 1)[1]))
+                    except ValueError:
+                        pass
+            if p is not None and param in p.sweep_levels:
+                levels = tuple(p.sweep_levels[param])
+            else:
+                levels = tuple(sorted(set().union(*present.values()))) if present else ()
+            sweeps.append(SweepStatus(env, param, levels, present, complete))
+    return Status(datasets, runs, sweeps, presets)
+
+
+def _levels_text(levels) -> str:
+    return ", ".join(store.fmt_number(lv) for lv in levels)
+
+
+def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tuple[str, str]]:
+    """(command, why) for what is missing, in pipeline order."""
+    todo = []
+    envs_with_data = {d.env for d in st.datasets if d.state == "complete"}
+    envs_with_runs = {r.env for r in st.runs}
+    if not envs_with_data and not envs_with_runs:
+        return [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
+                 "no datasets: the quick Pendulum pipeline starts here")]
+    for env in sorted(envs_with_data - envs_with_runs):
+        preset = st.presets[env]
+        todo.append((cmd("train", "sac", "--env", env, preset=preset, data_dir=data_dir, results_dir=results_dir),
+                     f"a dataset of {env}, no runs"))
+    for env in sorted(envs_with_runs):
+        preset = st.presets[env]
+        runs = [r for r in st.runs if r.env == env]
+        for r in runs:
+            if r.state in ("partial", "diverged"):
+                todo.append((store.retrain_command(r.path, r.config), f"{r.state} run {r.name}"))
+        p = get_preset(preset, env)
+        done_algos = {r.config.get("algo") for r in runs if r.state == "complete"}
+        seeds = sorted({int(r.config["seed"]) for r in runs if "seed" in r.config})
+        for algo in p.algorithms:
+            if algo not in done_algos:
+                seed_words = ["--seeds", ",".join(map(str, seeds))] if seeds and seeds != [0] else []
+                todo.append((cmd("train", algo, "--env", env, *seed_words, preset=preset, data_dir=data_dir,
+                                 results_dir=results_dir), f"no {algo} run of the {preset} preset's comparison"))
+        for sw in st.sweeps:
+            if sw.env == env and sw.runs and sw.missing():
+                words = ["sweep", "--env", env, "--param", sw.param]
+                if sw.param not in p.sweep_levels:
+                    words += ["--levels", ",".join(store.fmt_number(lv) for lv in sw.levels)]
+                todo.append((cmd(*words, preset=preset, results_dir=results_dir),
+                             f"sweep {env} {sw.param} incomplete"))
+    if not todo:
+        todo.append((cmd("report", results_dir=results_dir), "everything present: figures and tables"))
+    return todo
+
+
+def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[str]:
+    lines = [f"datasets under {data_dir}:"]
+    for d in st.datasets:
+        if d.state == "complete":
+            extra = f", the {d.preset} preset's" if d.preset else ""
+            lines.append(f"  {d.env}  {d.name}  complete: {d.transitions:,} transitions{extra}"
+                         if d.transitions is not None else f"  {d.env}  {d.name}  complete{extra}")
+        else:
+            lines.append(f"  {d.env}  {d.name}  partial: left by an interrupted gen-data")
+    if not st.datasets:
+        lines.append("  none")
+    lines.append(f"runs under {Path(results_dir) / 'runs'}:")
+    for r in st.runs:
+        cfg = r.config
+        total = cfg.get("gradient_steps")
+        if r.state == "partial":
+            at = f" at step {r.step:,}" + (f" of {total:,}" if total else "") if r.step is not None else ""
+            lines.append(f"  {r.env}  {r.name}  partial{at}: no COMPLETE marker")
+            continue
+        parts = [f"{total:,} steps" if total else None, f"preset {cfg['preset']}" if cfg.get("preset") else None,
+                 f"return {r.return_mean:.0f} at nominal" if r.return_mean is not None else None]
+        why = ": a non-finite loss or return" if r.state == "diverged" else ""
+        lines.append(f"  {r.env}  {r.name}  {r.state}{why}" + (f" ({', '.join(x for x in parts if x)})"
+                                                            if any(parts) else ""))
+    if not st.runs:
+        lines.append("  none")
+    lines.append(f"sweeps under {Path(results_dir) / 'sweeps'}:")
+    for sw in st.sweeps:
+        covered = [r for r in sw.runs if sw.present.get(r)]
+        missing = sw.missing()
+        head = (f"  {sw.env}  {sw.param}: {len(covered)} of {len(sw.runs)} runs x levels {_levels_text(sw.levels)}")
+        if not missing:
+            lines.append(head + ": complete")
+        elif not covered:
+            lines.append(f"  {sw.env}  {sw.param}: not run (levels {_levels_text(sw.levels)})")
+        else:
+            gaps = "; ".join(f"{r} at {'every level' if len(m) == len(sw.levels) else _levels_text(m)}"
+                             for r, m in missing.items())
+            lines.append(head + f"; missing: {gaps}")
+    if not st.sweeps:
+        lines.append("  none")
+    lines.append("next:")
+    for command, why in next_commands(st, cmd, data_dir, results_dir):
+        lines.append(f"  {command}    # {why}")
+    return lines
