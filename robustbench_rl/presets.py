@@ -1,8 +1,10 @@
 """Presets: the paper's numbers (Tables 2 and 3, sections C.1 and C.2) and a quick variant, as data.
 
 ``paper`` is the settings of the paper; ``quick`` runs the same code paths in minutes on a 2-core
-CPU (fewer behavior steps, samples, gradient steps, next-state samples and episodes). Nothing else
-in the project branches on an env's name: every per-env number lives in these tables.
+CPU (fewer behavior steps, samples, gradient steps, next-state samples and episodes), and still
+learns: on Pendulum its TD3 behavior policy swings the pendulum up and its SAC scores about -220 to
+-250 at the nominal length (a uniform random policy: about -1176; docs/2026-12-16-first-hour.md).
+Nothing else in the project branches on an env's name: every per-env number lives in these tables.
 """
 
 from __future__ import annotations
@@ -141,18 +143,25 @@ PAPER = MappingProxyType(
 )
 
 
+# SAC's and DR-SAC's policy steps in the quick preset: on Pendulum's quick data SAC's return is still
+# below a random policy's at 3k steps, about -800 at 4k, -220 to -250 at 6k (seeds 0, 3, 7)
+QUICK_POLICY_STEPS = 6_000
+
+
 def _quick(p: EnvPreset) -> EnvPreset:
     return replace(
         p,
-        behavior_steps=min(p.behavior_steps, 4_000),
-        samples=min(p.samples, 20_000),
+        # 10k TD3 steps swing Pendulum up: its epsilon-0.5 data averages about -490 per episode
+        behavior_steps=min(p.behavior_steps, 10_000),
+        samples=min(p.samples, 50_000),
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
         compile_step=False,
-        robust_max_train_steps=1_000 + min(p.vae_pretrain_steps, 300),
-        # the quick behavior policy trains for too few steps to reach the authors' update_start_step
+        robust_max_train_steps=QUICK_POLICY_STEPS + min(p.vae_pretrain_steps, 300),
+        # the quick behavior policy trains for too few steps to learn on the authors' schedule
+        # (no update before step 10k; 20k steps of it gave data of about -970 per episode)
         data_protocol="project",
-        train_steps=_m(default=2_000, fqi=500, rfqi=300, cql=500, **{"drsac-accurate": 500}),
+        train_steps=_m(default=QUICK_POLICY_STEPS, fqi=500, rfqi=300, cql=500, ddpg=2_000, **{"drsac-accurate": 500}),
         episodes=10,
         algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),
         sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),
