@@ -2,8 +2,9 @@
 
 ``paper`` is the settings of the paper; ``quick`` runs the same code paths in minutes on a 2-core
 CPU (fewer behavior steps, samples, gradient steps, next-state samples and episodes), and still
-learns: on Pendulum its TD3 behavior policy swings the pendulum up and its SAC scores about -220 to
--250 at the nominal length (a uniform random policy: about -1176; docs/2026-12-16-first-hour.md).
+learns: on Pendulum its TD3 behavior policy swings the pendulum up and its SAC scores about -220
+at the nominal length (a uniform random policy: about -1300; docs/2026-12-16-first-hour.md). Its
+Q target bootstraps through time-outs, where the paper preset follows the authors (see ``_quick``).
 Nothing else in the project branches on an env's name: every per-env number lives in these tables.
 """
 
@@ -143,8 +144,9 @@ PAPER = MappingProxyType(
 )
 
 
-# SAC's and DR-SAC's policy steps in the quick preset: on Pendulum's quick data SAC's return is still
-# below a random policy's at 3k steps, about -800 at 4k, -220 to -250 at 6k (seeds 0, 3, 7)
+# SAC's and DR-SAC's policy steps in the quick preset: on Pendulum's quick data (time-outs apart)
+# SAC's return is still below a random policy's at 3k steps, -440 to -720 at 4k, -220 at 6k, -200 to
+# -210 at 7k (seeds 0, 3, 7; docs/2026-12-16-first-hour.md)
 QUICK_POLICY_STEPS = 6_000
 
 
@@ -161,6 +163,12 @@ def _quick(p: EnvPreset) -> EnvPreset:
         # the quick behavior policy trains for too few steps to learn on the authors' schedule
         # (no update before step 10k; 20k steps of it gave data of about -970 per episode)
         data_protocol="project",
+        # time-outs bootstrapped, where the paper preset marks them done as the authors' data does:
+        # with time-outs as done, SAC on the quick data
+        # peaked at 4k steps (-410 to -480) and fell to -640..-1070 by 8k (seeds 0, 3, 7), the
+        # instability the paper preset's SAC shows on `project` data (README, Fidelity); bootstrapped
+        # through time-outs it rises steadily
+        timeouts_as_terminals=False,
         train_steps=_m(default=QUICK_POLICY_STEPS, fqi=500, rfqi=300, cql=500, ddpg=2_000, **{"drsac-accurate": 500}),
         episodes=10,
         algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),

@@ -55,15 +55,16 @@ def test_train_records_the_time_out_convention_and_names_a_departure_apart(workd
     data = workdir / "datasets"
     args = ["train", "sac", "--steps", 20, "--data-dir", data, "--results-dir", tmp_path, "--preset", "quick",
             "--no-progress", "--eval-episodes", 0]
+    # the quick preset bootstraps through time-outs; marking them done, as the paper preset does, is the departure
     assert invoke(*args).exit_code == 0
-    assert invoke(*args, "--timeouts-apart").exit_code == 0
+    assert invoke(*args, "--timeouts-as-terminals").exit_code == 0
     runs = tmp_path / "runs" / "pendulum"
-    assert sorted(p.name for p in runs.iterdir()) == ["sac_seed0", "sac_timeouts_as_terminals=False_seed0"]
-    as_done = json.loads((runs / "sac_seed0" / "config.json").read_text())
-    apart = json.loads((runs / "sac_timeouts_as_terminals=False_seed0" / "config.json").read_text())
+    assert sorted(p.name for p in runs.iterdir()) == ["sac_seed0", "sac_timeouts_as_terminals=True_seed0"]
+    apart = json.loads((runs / "sac_seed0" / "config.json").read_text())
+    as_done = json.loads((runs / "sac_timeouts_as_terminals=True_seed0" / "config.json").read_text())
     assert as_done["timeouts_as_terminals"] is True and apart["timeouts_as_terminals"] is False
-    assert apart["options"] == {"timeouts_as_terminals": False} and as_done["options"] == {}
-    again = invoke(*args, "--timeouts-apart")
+    assert as_done["options"] == {"timeouts_as_terminals": True} and apart["options"] == {}
+    again = invoke(*args, "--timeouts-as-terminals")
     assert again.exit_code == 0 and "skip (complete)" in again.output
 
 
