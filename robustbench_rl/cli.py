@@ -283,7 +283,7 @@ def gen_data(
     steps, n = behavior_steps or p.behavior_steps, samples or p.samples
     existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed, protocol))
     exists = existing.is_dir() and not force
-    what = f"{behavior} {steps:,} behavior steps ({protocol} protocol), {n:,} transitions at epsilon {eps:g}"
+    what = f"{behavior}, {steps:,} behavior steps, {protocol} protocol, {n:,} transitions at epsilon {eps:g}"
     if dry_run:
         typer.echo(f"dataset {existing}: {'exists, skipped' if exists else 'would be generated'}")
         typer.echo(f"  env={env} behavior={behavior} behavior_steps={steps} samples={n} epsilon={eps:g} "
@@ -742,7 +742,7 @@ def reproduce(
     total = costs.Estimate()
     for _, _, est in stages:
         total += est
-    what = ", ".join(f"{name}: {n}" for name, n, _ in stages) or "everything done before"
+    what = ", ".join(f"{name}: {n}" for name, n, _ in stages) or "nothing left to do"
     _announce(costs.plan_line(f"reproduce {env}", preset, sum(n for _, n, _ in stages), what, total))
     name = store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)
     ds_path = store.dataset_dir(data_dir, env, name)

@@ -16,18 +16,20 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-# Rates measured on this project's shared 2-core CPU (Xeon with AMX, OMP_NUM_THREADS=1), Pendulum,
-# 2026-12-16: the paper preset's from its 3-seed runs (training_time.json), the quick preset's from
-# docs/2026-12-16-first-hour.md. Keys as in ``train_key`` etc.; values in the unit of the key.
+# Rates for a machine that has measured none yet: this project's shared 2-core CPU (Xeon with AMX,
+# OMP_NUM_THREADS=1, under load from other jobs: an idle machine is faster), Pendulum, 2026-12-16
+# (docs/2026-12-16-first-hour.md). Quick preset: its README pipeline. Paper preset: SAC's and DR-SAC's
+# 3-seed runs (training_time.json, per seed), the others short runs (docs). Keys as ``train_key`` with
+# the env left out; values in the key's unit: gradient steps/s of a one-seed model, behavior updates/s,
+# transitions/s collected, evaluation env steps/s per worker (a sweep's, process start included).
 REFERENCE_RATES = {
-    "train/paper/sac": 95.7, "train/paper/drsac": 8.4, "train/paper/drsac-accurate": 2.0,
-    "train/paper/fqi": 60.0, "train/paper/rfqi": 15.0, "train/paper/cql": 40.0, "train/paper/ddpg": 120.0,
-    "train/quick/sac": 160.0, "train/quick/drsac": 45.0, "train/quick/drsac-accurate": 10.0,
-    "train/quick/fqi": 60.0, "train/quick/rfqi": 15.0, "train/quick/cql": 40.0, "train/quick/ddpg": 120.0,
-    "behavior/td3": 74.0, "behavior/sac": 50.0,  # updates/s
-    "collect/authors": 1500.0, "collect/project": 5000.0,  # transitions/s
-    "eval": 8000.0,  # env steps/s per worker
+    "train/quick/sac": 85.0, "train/quick/drsac": 16.2,
+    "train/paper/sac": 95.7 * 3, "train/paper/drsac": 8.4 * 3,
+    "behavior/td3": 65.5, "collect/project": 22_400.0, "eval": 2_200.0,
 }
+# where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a d3rlpy
+# SAC behavior update, the authors' protocol's one-env collection
+FALLBACK_RATES = {"train": 30.0, "behavior": 65.5, "collect": 5_000.0}
 
 
 def rates_path() -> Path:
@@ -78,12 +80,12 @@ def eval_key(env: str) -> str:
 
 def _reference(key: str) -> float:
     parts = key.split("/")
-    if parts[0] == "train":  # train/<env>/<algo>/<preset>
-        return REFERENCE_RATES.get(f"train/{parts[3]}/{parts[2]}", 30.0)
+    if parts[0] == "train":  # train/<env>/<algo>/<preset>[/s<seeds>]
+        return REFERENCE_RATES.get(f"train/{parts[3]}/{parts[2]}", FALLBACK_RATES["train"])
     if parts[0] == "behavior":  # behavior/<env>/<behavior>/<protocol>
-        return REFERENCE_RATES.get(f"behavior/{parts[2]}", 60.0)
-    if parts[0] == "collect":
-        return REFERENCE_RATES.get(f"collect/{parts[2]}", 1500.0)
+        return REFERENCE_RATES.get(f"behavior/{parts[2]}", FALLBACK_RATES["behavior"])
+    if parts[0] == "collect":  # collect/<env>/<protocol>
+        return REFERENCE_RATES.get(f"collect/{parts[2]}", FALLBACK_RATES["collect"])
     return REFERENCE_RATES["eval"]
 
 

@@ -46,7 +46,7 @@ class Progress:
         rate = self.rate(done, now)
         eta = (self.total - done) / rate if rate > 0 else float("inf")
         shown = " ".join(f"{k.split('/')[-1]} {v:.4g}" for k, v in (metrics or {}).items())
-        speed = f"{rate:.1f} {self.unit}/s" if self._mark is not None and rate > 0 else "warm-up"
+        speed = f"{rate:.1f} {self.unit}/s" if self._mark is not None else "warm-up"
         line = (f"{self.label}: {done}/{self.total} {self.unit} | {speed} | "
                 f"{shown + ' | ' if shown else ''}elapsed {_fmt_time(elapsed)} ETA {_fmt_time(eta)}")
         if self._tty:

@@ -305,3 +305,20 @@ def test_corrupt_checkpoint_suggests_the_retrain_that_fixes_it(tiny_quick, tmp_p
     for res in _run_suggested([cmd]):
         assert res.exit_code == 0, res.output
     assert invoke(*sweep).exit_code == 0
+
+
+def test_reproduce_announces_the_whole_plan_runs_it_and_then_has_nothing_left(tiny_quick, tmp_path):
+    args = ["reproduce", "pendulum", "--preset", "quick", "--data-dir", tmp_path / "d", "--results-dir", tmp_path / "r",
+            "--no-progress"]
+    first = invoke(*args)
+    assert first.exit_code == 0, first.output
+    lines = first.stdout.splitlines()
+    assert lines[0].startswith("plan: reproduce pendulum, preset quick: ")
+    n_sweep_jobs = len(tiny_quick.algorithms) * sum(len(tiny_quick.sweep_levels[p]) for p in tiny_quick.figure_params)
+    assert f"sweep pendulum {tiny_quick.figure_params[0]}: " in lines[0]
+    assert lines[0].split(": ", 2)[2].startswith(f"{1 + len(tiny_quick.algorithms) + n_sweep_jobs} jobs")
+    for param in tiny_quick.figure_params:
+        assert (tmp_path / "r" / "sweeps" / "pendulum" / f"{param}.csv").is_file()
+    again = invoke(*args)
+    assert again.exit_code == 0, again.output
+    assert again.stdout.splitlines()[0].startswith("plan: reproduce pendulum, preset quick: 0 jobs (nothing left to do)")
