@@ -466,7 +466,8 @@ def train(
                     typer.echo(f"  {key}: {value}")
         for i, job in enumerate(jobs, 1):
             seeds_text = ",".join(str(cfg["seed"]) for _, cfg in job.runs)
-            typer.echo(f"job {i}/{len(jobs)}: {algo} {env} delta {job.runs[0][1]['delta']} seeds {seeds_text}"
+            d = job.runs[0][1]["delta"]
+            typer.echo(f"job {i}/{len(jobs)}: {algo} {env}{'' if d is None else f' delta {d:g}'} seeds {seeds_text}"
                        f"{' (one vectorized model)' if len(job.runs) > 1 else ''}: {n_steps + pretrain:,} gradient steps")
     what = f"{algo}, {len(seed_list)} seed{'s' if len(seed_list) > 1 else ''} x {len(deltas)} delta" \
         f"{'s' if len(deltas) > 1 else ''}, {n_steps + pretrain:,} gradient steps each"

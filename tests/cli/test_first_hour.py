@@ -307,7 +307,11 @@ def test_corrupt_checkpoint_suggests_the_retrain_that_fixes_it(tiny_quick, tmp_p
     assert invoke(*sweep).exit_code == 0
 
 
-def test_reproduce_announces_the_whole_plan_runs_it_and_then_has_nothing_left(tiny_quick, tmp_path):
+def test_reproduce_announces_the_whole_plan_runs_it_and_then_has_nothing_left(tiny_quick, tmp_path, monkeypatch):
+    tiny_quick = replace(tiny_quick, algorithms=("sac", "ddpg"), figure_params=("length",))
+    table = presets.PRESETS["quick"]
+    monkeypatch.setattr(presets, "PRESETS", MappingProxyType(
+        {**presets.PRESETS, "quick": MappingProxyType({**table, "pendulum": tiny_quick})}))
     args = ["reproduce", "pendulum", "--preset", "quick", "--data-dir", tmp_path / "d", "--results-dir", tmp_path / "r",
             "--no-progress"]
     first = invoke(*args)
