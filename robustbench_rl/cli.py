@@ -299,7 +299,7 @@ def gen_data(
         return
     t0 = time.perf_counter()
     path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol)
-    behavior_seconds = float(load_dataset(path).manifest["behavior"]["train_seconds"])
+    behavior_seconds = float(store.read_json(path / "manifest.json")["behavior"]["train_seconds"])
     collect_seconds = time.perf_counter() - t0 - behavior_seconds
     costs.record(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps)
                  / max(behavior_seconds, 1e-3), unit="updates/s")
