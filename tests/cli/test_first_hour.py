@@ -3,10 +3,10 @@ command an error suggests working as printed."""
 
 import json
 import os
+import resource
 import shlex
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 from types import MappingProxyType
@@ -231,12 +231,15 @@ def test_help_answers_fast_without_the_heavy_libraries(args):
             "try:\n    cli.main()\nexcept SystemExit:\n    pass\n"
             "heavy = [m for m in ('torch', 'd3rlpy', 'ray', 'matplotlib', 'gymnasium') if m in sys.modules]\n"
             "print('HEAVY', heavy)\n")
-    t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=env, timeout=60)
-    seconds = time.perf_counter() - t0
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    p = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=env, timeout=120)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     assert p.returncode == 0, p.stderr
     assert "Usage" in p.stdout and "HEAVY []" in p.stdout
-    assert seconds < 5.0, seconds
+    # CPU seconds, not wall clock: a shared machine's load stretches the one, not the other (importing
+    # torch costs about 2 CPU seconds here; the help about 0.2)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    assert cpu < 5.0, cpu
 
 
 # -- suggested commands work as printed ----------------------------------------------------------
