@@ -325,6 +325,33 @@ class TransitionVAE(nn.Module):
         return self.decoder[1:](h)  # [B, m, S]
 
 
+class TransitionVAEMeans(TransitionVAE):
+    """The same VAE with the loss and encoder of the DR-SAC authors' code.
+
+    Three differences from :class:`TransitionVAE`, nothing else: the reconstruction error and the KL
+    are means over their dimensions (``mse(s', s'_hat) + mean_k KL_k``), which weighs the KL by
+    ``obs_dim / latent_dim`` relative to the sums of eq. 28 (3/5 on Pendulum); the encoder has no
+    activation after its last hidden layer; log-variance is not clamped. The decoder, and so every
+    sample, is computed the same way.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, latent_dim: int, hidden: int, hidden_layers: int) -> None:
+        super().__init__(obs_dim, act_dim, latent_dim, hidden, hidden_layers)
+        layers = list(self.encoder)
+        del layers[-2]  # the ReLU between the last hidden layer and the (mu, logvar) heads
+        self.encoder = nn.Sequential(*layers)
+
+    def loss(self, batch: Batch, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``mean((s' - s'_hat)^2) + mean(KL_k)``: both averaged over the batch and their dimensions."""
+        s, a, s_next = batch.observations, batch.actions, batch.next_observations
+        mu, logvar = self.encoder(torch.cat([s, a, s_next], -1)).chunk(2, dim=-1)
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        z = mu + (0.5 * logvar).exp() * eps
+        recon = self.decoder(torch.cat([s, a, z], -1))
+        kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar)
+        return (recon - s_next).pow(2).mean() + kl.mean()
+
+
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- tau * source + (1 - tau) * target."""

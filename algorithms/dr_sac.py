@@ -228,7 +228,7 @@ class DRSACConfig(SACConfig):
     vae_hidden_layers: int = 2
     vae_pretrain_steps: int = 0  # VAE-only updates before the first policy update
     accurate: bool = False  # DR-SAC-Accurate: solve the dual per (s, a) instead of fitting g_eta
-    generative_model: str = "vae"  # vae | diffusion | flow (the ablations of Figures 9 and 10)
+    generative_model: str = "vae"  # vae | vae_means (the authors' VAE loss) | diffusion | flow (Figures 9, 10)
     # the B x m sample path (generative model + V target on the samples), the cost of DR-SAC:
     # "bfloat16": hidden layers in bf16 (AMX), V's output layer in fp32, within a tested tolerance of
     # "float32"; "auto" (the default) is bfloat16 where the CPU has native bf16, else float32, and

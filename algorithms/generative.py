@@ -24,7 +24,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from algorithms.common import Batch, TransitionVAE, mlp
+from algorithms.common import Batch, TransitionVAE, TransitionVAEMeans, mlp
 
 
 class ResidualNormalizer(nn.Module):
@@ -294,6 +294,7 @@ class TransitionFlow(nn.Module):
 
 GENERATIVE_MODELS: dict[str, type[nn.Module]] = {
     "vae": TransitionVAE,
+    "vae_means": TransitionVAEMeans,  # the authors' loss (means over dimensions) and encoder
     "diffusion": TransitionDiffusion,
     "flow": TransitionFlow,
 }

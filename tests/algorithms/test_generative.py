@@ -102,12 +102,12 @@ def test_normalizer_is_fitted_once_and_saved(cls):
 
 
 def test_registry_names_the_valid_kinds():
-    assert set(GENERATIVE_MODELS) == {"vae", "diffusion", "flow"}
-    with pytest.raises(ValueError, match="unknown generative model 'gan'.*vae, diffusion, flow"):
+    assert set(GENERATIVE_MODELS) == {"vae", "vae_means", "diffusion", "flow"}
+    with pytest.raises(ValueError, match="unknown generative model 'gan'.*vae, vae_means, diffusion, flow"):
         make_generative_model("gan", 3, 1, 5, 16, 1)
 
 
-@pytest.mark.parametrize("kind", ["diffusion", "flow"])
+@pytest.mark.parametrize("kind", ["vae_means", "diffusion", "flow"])
 def test_swaps_into_drsac(kind):
     config = DRSACConfig(hidden=16, hidden_layers=1, batch_size=32, n_next_samples=7, vae_hidden=16,
                          vae_hidden_layers=1, vae_lr=1e-3, generative_model=kind)
@@ -280,3 +280,43 @@ def test_flow_likelihood_reaches_the_true_entropy():
     with torch.no_grad():
         nll = flow.loss(gaussian_transitions(4096, torch.Generator().manual_seed(99))).item()
     assert abs(nll - math.log(2 * math.pi * math.e * 0.01)) < 0.1, nll
+
+
+# -- the VAE with the authors' loss: means over dimensions ---------------------------------------
+
+
+def test_vae_means_loss_against_its_formula_and_the_sums():
+    """mean((s'-s'_hat)^2) + mean(KL) written out from the layers, and its relation to eq. 28's sums."""
+    torch.manual_seed(3)
+    obs_dim, act_dim, latent = 3, 1, 5
+    model = make_generative_model("vae_means", obs_dim, act_dim, latent, hidden=16, hidden_layers=2)
+    linears = [m for m in model.encoder if isinstance(m, torch.nn.Linear)]
+    relus = [m for m in model.encoder if isinstance(m, torch.nn.ReLU)]
+    assert len(linears) == 3 and len(relus) == 1 and isinstance(model.encoder[1], torch.nn.ReLU)
+    batch = random_batch(obs_dim, act_dim, n=64)
+    s, a, s_next = batch.observations, batch.actions, batch.next_observations
+
+    h = torch.relu(torch.cat([s, a, s_next], -1) @ linears[0].weight.T + linears[0].bias)
+    h = h @ linears[1].weight.T + linears[1].bias  # no activation before the heads
+    out = h @ linears[2].weight.T + linears[2].bias
+    mu, logvar = out[:, :latent], out[:, latent:]
+    eps = torch.randn(mu.shape, generator=torch.Generator().manual_seed(7))
+    recon = model.decoder(torch.cat([s, a, mu + torch.exp(0.5 * logvar) * eps], -1))
+    recon_mean = ((recon - s_next) ** 2).sum() / (64 * obs_dim)
+    kl_mean = (-0.5 * (1 + logvar - mu**2 - logvar.exp())).sum() / (64 * latent)
+    loss = model.loss(batch, torch.Generator().manual_seed(7))
+    assert torch.allclose(loss, recon_mean + kl_mean, rtol=1e-5)
+    # the sums of eq. 28 weigh the same two terms by obs_dim and latent_dim
+    assert not torch.allclose(loss * obs_dim, recon_mean * obs_dim + kl_mean * latent, rtol=1e-3)
+
+
+def test_vae_means_samples_like_the_vae_from_the_same_decoder():
+    torch.manual_seed(0)
+    sums = make_generative_model("vae", 3, 1, 5, hidden=16, hidden_layers=2)
+    means = make_generative_model("vae_means", 3, 1, 5, hidden=16, hidden_layers=2)
+    means.decoder.load_state_dict(sums.decoder.state_dict())
+    batch = random_batch(3, 1, n=8)
+    with torch.no_grad():
+        x = sums.sample_next(batch.observations, batch.actions, 6, torch.Generator().manual_seed(4))
+        y = means.sample_next(batch.observations, batch.actions, 6, torch.Generator().manual_seed(4))
+    assert torch.equal(x, y)

@@ -8,7 +8,8 @@
 #              every 1000 steps and DR-SAC's diagnostics every 500, then the length sweep x1.0..x1.6
 #   sac-facts  SAC with none of the authors' settings, then with each one alone
 #   diagnosis  DR-SAC with SAC's target (oracle), with the VAE samples' mean (nominal_vae), at
-#              delta 0.01, and with each of the authors' settings switched off in turn
+#              delta 0.01, with the authors' VAE loss (vae_means), and with each of the authors'
+#              settings switched off in turn
 # Completed runs are skipped, so a rerun continues where a killed one stopped.
 set -euo pipefail
 DATA=$1; DS=$2; RES=$3; SEEDS=${4:-0,1,2}; WHAT=${5:-parity}
@@ -35,6 +36,7 @@ case $WHAT in
     train drsac "${DIAG[@]}" --option target=oracle
     train drsac "${DIAG[@]}" --option target=nominal_vae
     train drsac "${DIAG[@]}" --delta 0.01
+    train drsac "${DIAG[@]}" --option generative_model=vae_means
     train drsac "${DIAG[@]}" "${OFF_TIMEOUTS[@]}"
     train drsac "${DIAG[@]}" "${OFF_INIT[@]}"
     train drsac "${DIAG[@]}" "${OFF_ADAMW[@]}"
