@@ -70,3 +70,21 @@ def test_a_corrupt_checkpoint_is_refused_by_checksum(tmp_path):
     (run / "checkpoint.pt").write_bytes(bytes(raw))
     with pytest.raises(store.StoreError, match="checkpoint.pt: checksum mismatch"):
         store.verify_checkpoint(run)
+
+
+@pytest.mark.parametrize("mask, file_mode, dir_mode", [(0o022, 0o644, 0o755), (0o077, 0o600, 0o700), (0o002, 0o664, 0o775)])
+def test_written_files_and_directories_follow_the_umask(tmp_path, mask, file_mode, dir_mode):
+    old = os.umask(mask)
+    try:
+        store.atomic_write_text(tmp_path / "a.txt", "x")
+        store.atomic_write_json(tmp_path / "sub" / "b.json", {"k": 1})
+        with store.staging_dir(tmp_path / "run") as d:
+            (d / "inside.txt").write_text("y")
+        plain = tmp_path / "plain.txt"
+        plain.write_text("z")  # what an ordinary write gives under this umask
+    finally:
+        os.umask(old)
+    assert (plain.stat().st_mode & 0o777) == file_mode
+    for f in (tmp_path / "a.txt", tmp_path / "sub" / "b.json", tmp_path / "run" / "inside.txt"):
+        assert (f.stat().st_mode & 0o777) == file_mode, f
+    assert ((tmp_path / "run").stat().st_mode & 0o777) == dir_mode
