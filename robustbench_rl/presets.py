@@ -65,6 +65,9 @@ class EnvPreset:
     algorithms: tuple[str, ...] = ("sac", "drsac", "fqi", "rfqi", "cql", "ddpg")
     figure_params: tuple[str, ...] = ()
     algo_options: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    # the normalized score's references (robustbench_rl.references), {"random": R, "behavior": R} on the
+    # nominal env; None: measured by the suite on the dataset's behavior policy and a random policy
+    references: MappingProxyType | None = None
 
     def steps_for(self, algo: str) -> int:
         """Gradient steps of ``algo`` after any pre-training (DR-SAC's VAE steps come on top)."""

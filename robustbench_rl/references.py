@@ -1,0 +1,91 @@
+"""The two reference returns of the normalized score, per dataset: 0 = a uniform-random policy and
+100 = the dataset's behavior policy with epsilon 0 (its deterministic action), both on the nominal
+env and on the sweeps' episode seeds (``EVAL_SEED + i``, see :mod:`robustbench_rl.evaluation`).
+
+They are measured when a report first needs them and kept in
+``results/references/<env>/<dataset>.json`` (written atomically); a file made from another behavior
+policy or another number of episodes is measured again. A preset may instead fix them per env
+(``EnvPreset.references``), e.g. to normalize by published numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import envs
+from robustbench_rl import store
+from robustbench_rl.evaluation import EVAL_SEED, evaluate
+
+BEHAVIOR_FILE = "behavior_policy.d3"
+
+
+def references_path(results_dir: Path, env_key: str, dataset_name: str) -> Path:
+    return Path(results_dir) / "references" / env_key / f"{dataset_name}.json"
+
+
+def random_policy(env_key: str, seed: int = EVAL_SEED):
+    """Uniformly random actions over the env's action box, from a fixed random state."""
+    space = envs.make(env_key).action_space
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    rng = np.random.default_rng(seed)
+    return lambda obs: rng.uniform(low, high, size=(len(obs), low.size)).astype(space.dtype)
+
+
+def behavior_policy(dataset_dir: Path, manifest: dict):
+    """The dataset's behavior policy (d3rlpy's saved model) acting as it did at collection, without
+    the epsilon-random actions: the ``authors`` protocol passes its action to the env as it is, the
+    ``project`` protocol maps it from [-1, 1] to the env's action box."""
+    from algorithms.d3rlpy_algos import import_d3rlpy
+    from robustbench_rl.training import to_env_action
+
+    path = Path(dataset_dir) / BEHAVIOR_FILE
+    if not path.is_file():
+        raise store.StoreError(f"{path}: missing; the normalized score needs the behavior policy "
+                               f"(regenerate the dataset, or set the env's references in the preset)")
+    if store.sha256_file(path) != manifest["sha256"].get(BEHAVIOR_FILE):
+        raise store.StoreError(f"{path}: checksum mismatch with the dataset's manifest")
+    algo = import_d3rlpy().load_learnable(str(path), device="cpu:0")
+    if manifest["behavior"].get("protocol", "project") == "authors":
+        return lambda obs: np.asarray(algo.predict(np.asarray(obs, dtype=np.float32)))
+    low = np.asarray(manifest["action_low"], dtype=np.float32)
+    high = np.asarray(manifest["action_high"], dtype=np.float32)
+    return lambda obs: to_env_action(algo.predict(np.asarray(obs, dtype=np.float32)), low, high)
+
+
+def _summary(returns: np.ndarray) -> dict:
+    return {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "episodes": int(returns.size)}
+
+
+def measure(env_key: str, dataset_dir: Path, episodes: int) -> dict:
+    """Both references on the nominal env, episode i reset with seed ``EVAL_SEED + i``."""
+    manifest = store.read_json(Path(dataset_dir) / "manifest.json")
+    behavior = evaluate(behavior_policy(dataset_dir, manifest), env_key, None, episodes)
+    random = evaluate(random_policy(env_key), env_key, None, episodes)
+    return {"env": env_key, "dataset": Path(dataset_dir).name, "source": "measured", "eval_seed": EVAL_SEED,
+            "behavior_sha256": manifest["sha256"].get(BEHAVIOR_FILE), "epsilon": 0.0,
+            "random": _summary(random), "behavior": _summary(behavior)}
+
+
+def load_or_measure(results_dir: Path, env_key: str, dataset_dir: Path, episodes: int) -> dict:
+    """The stored references of the dataset, measured (and stored) when absent or made otherwise."""
+    path = references_path(results_dir, env_key, Path(dataset_dir).name)
+    manifest = store.read_json(Path(dataset_dir) / "manifest.json")
+    if path.is_file():
+        try:
+            ref = store.read_json(path)
+        except store.StoreError:
+            ref = {}
+        if (ref.get("behavior_sha256") == manifest["sha256"].get(BEHAVIOR_FILE)
+                and ref.get("behavior", {}).get("episodes") == episodes and ref.get("eval_seed") == EVAL_SEED):
+            return ref
+    ref = measure(env_key, dataset_dir, episodes)
+    store.atomic_write_json(path, ref)
+    return ref
+
+
+def from_preset(env_key: str, values) -> dict:
+    """References fixed by a preset: ``{"random": R_random, "behavior": R_behavior}``."""
+    return {"env": env_key, "dataset": "(preset)", "source": "preset",
+            "random": {"return_mean": float(values["random"])}, "behavior": {"return_mean": float(values["behavior"])}}
