@@ -439,7 +439,8 @@ def report(
     data_dir: Path = DATA_DIR,
     preset: str = PRESET,
 ):
-    """Figure-1-style plots per (env, param) and the training-time table from what is on disk."""
+    """Figure-1-style plots per (env, param), the robustness leaderboard, the training-time table and
+    results/index.html from what is on disk."""
     from robustbench_rl.report import write_report
 
     _choice(preset, PRESET_NAMES, "preset")
@@ -447,9 +448,10 @@ def report(
     has_sweeps = any((Path(results_dir) / "sweeps").glob("*/*.csv"))
     if not (has_runs or has_sweeps):
         fail(f"nothing to report under {results_dir}: no runs or sweeps; run: robustbench train sac, then robustbench sweep")
-    for path in write_report(results_dir):
+    command = f"robustbench report --results-dir {results_dir} --data-dir {data_dir} --preset {preset}"
+    for path in write_report(results_dir, data_dir, preset, command, log=lambda line: typer.echo(line, err=True)):
         typer.echo(str(path))
-    for name in ("training_time.md", "best_delta.md"):
+    for name in ("leaderboard.md", "training_time.md", "best_delta.md"):
         table = Path(results_dir) / "tables" / name
         if table.is_file():
             typer.echo(table.read_text(encoding="utf-8"))
@@ -551,6 +553,24 @@ def list_algos():
         defaults = {f.name: f.default for f in dataclasses.fields(spec.config_cls)}
         defaults.update(dict(spec.fixed))
         typer.echo("    " + ", ".join(f"{k}={v}" for k, v in defaults.items()))
+
+
+@command()
+def compare(
+    a: str = typer.Argument(..., help="A run label as the report shows it (e.g. drsac, sac[use_v_network=False]) or its display name."),
+    b: str = typer.Argument(..., help="The other run label."),
+    results_dir: Path = RESULTS_DIR,
+    data_dir: Path = DATA_DIR,
+    preset: str = PRESET,
+):
+    """Per task: A's area minus B's with its 95% bootstrap CI, and P(A > B)."""
+    from robustbench_rl.leaderboard import compare_text
+
+    _choice(preset, PRESET_NAMES, "preset")
+    try:
+        typer.echo(compare_text(results_dir, data_dir, preset, a, b), nl=False)
+    except ValueError as e:
+        fail(str(e))
 
 
 def main() -> None:

@@ -1,10 +1,12 @@
-"""Reports: Figure-1-style robustness plots per (env, param), learning curves (Figures 7 and 11),
-Table 1's training-time table, Tables 5 and 6, and the best delta of a grid.
+"""Reports: Figure-1-style robustness plots per (env, param), in raw and normalized returns, the
+robustness leaderboard and its aggregate figures, learning curves (Figures 7 and 11), Table 1's
+training-time table, Tables 5 and 6, the best delta of a grid, and ``results/index.html``.
 
-Two spreads are drawn, each labelled: the paper's band, +-0.5 std of the returns pooled over every
-episode of every seed; and, where a curve has several seeds, a bootstrap confidence interval of
-the mean across seeds (BOOTSTRAP_LEVEL, BOOTSTRAP_RESAMPLES resamples of the seeds, a fixed random
-state), drawn as error bars.
+One std convention everywhere: the population std (``ddof=0``, numpy's default), as the sweep CSV
+writes it. Two spreads are drawn, each labelled: the paper's band, +-0.5 std of the returns pooled
+over every episode of every seed; and, where a curve has several seeds, a bootstrap confidence
+interval of the mean across seeds (BOOTSTRAP_LEVEL, BOOTSTRAP_RESAMPLES resamples of the seeds, a
+fixed random state), drawn as error bars.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ import numpy as np
 import pandas as pd
 
 import envs
-from robustbench_rl import store
+from robustbench_rl import leaderboard, scores, store
 from robustbench_rl.evaluation import level_label
+from robustbench_rl.publish import Artifact, display_name, legend_outside, save_figure, sort_key, write_index, write_table
 
 
 def load_sweeps(results_dir: Path) -> list[tuple[str, str, pd.DataFrame, pd.DataFrame | None]]:
@@ -60,14 +63,16 @@ def bootstrap_ci(values, level: float = BOOTSTRAP_LEVEL, resamples: int = BOOTST
 
 def curve_table(summary: pd.DataFrame, episodes: pd.DataFrame | None) -> pd.DataFrame:
     """Per (algo, level): the mean return, the std over every episode of every seed (the paper's
-    band), the number of seeds and the bootstrap CI of the mean across seeds."""
+    band; population std), the number of seeds and the bootstrap CI of the mean across seeds."""
     if episodes is not None and len(episodes):
         g = episodes.groupby(["algo", "level"])["return"]
-        table = g.agg(return_mean="mean", return_std="std", episodes="count").reset_index().fillna({"return_std": 0.0})
-    else:
-        g = summary.groupby(["algo", "level"])
-        table = g.agg(return_mean=("return_mean", "mean"), return_std=("return_std", "mean"),
+        table = g.agg(return_mean="mean", return_std=lambda r: float(np.std(r)), episodes="count").reset_index()
+    else:  # the pooled std from each seed's mean and std (equal episodes per seed)
+        pooled = summary.assign(second=summary["return_std"] ** 2 + summary["return_mean"] ** 2)
+        g = pooled.groupby(["algo", "level"])
+        table = g.agg(return_mean=("return_mean", "mean"), second=("second", "mean"),
                       episodes=("episodes", "sum")).reset_index()
+        table.insert(3, "return_std", np.sqrt(np.maximum(table.pop("second") - table["return_mean"] ** 2, 0.0)))
     per_seed = summary.groupby(["algo", "level"])["return_mean"].apply(list)
     cis = [bootstrap_ci(per_seed[(a, lv)]) for a, lv in zip(table["algo"], table["level"])]
     table["seeds"] = [len(per_seed[(a, lv)]) for a, lv in zip(table["algo"], table["level"])]
@@ -77,50 +82,76 @@ def curve_table(summary: pd.DataFrame, episodes: pd.DataFrame | None) -> pd.Data
     return table
 
 
-def plot_sweep(env_key: str, param: str, summary: pd.DataFrame, episodes: pd.DataFrame | None, path: Path) -> Path:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _finish(fig, ax, path: Path, left_out: list[str]) -> list[Path]:
+    """Grid, the legend outside the data, a note naming the runs without finite results; PNG and PDF."""
+    ax.grid(alpha=0.3)
+    legend_outside(ax)
+    if left_out:
+        fig.text(0.0, -0.02, "no finite results (not drawn): " + ", ".join(left_out), fontsize=7, va="top")
+    return save_figure(fig, path)
+
+
+def plot_sweep(env_key: str, param: str, summary: pd.DataFrame, episodes: pd.DataFrame | None, path: Path,
+               normalized: pd.DataFrame | None = None) -> list[Path]:
+    """The robustness curve of every run label: raw returns with the paper's band and the seeds' CI;
+    with ``normalized`` (columns algo, seed, level, normalized), the normalized return instead, its
+    mean over seeds with the seeds' bootstrap CI."""
+    plt = _pyplot()
     spec = envs.get_spec(env_key)
     xlabel, is_factor = level_label(spec, param)
-    table = curve_table(summary, episodes)
-    fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
-    any_ci = False
-    for algo, g in table.groupby("algo", sort=True):
-        g = g.sort_values("level")
+    if normalized is None:
+        table = curve_table(summary, episodes)
+    else:
+        per = normalized.groupby(["algo", "level"])["normalized"]
+        table = per.agg(return_mean="mean", seeds="count").reset_index()
+        table["return_std"] = np.nan
+        cis = [bootstrap_ci(v) if np.isfinite(v).all() else (np.nan, np.nan) for v in per.apply(list)]
+        table["seed_mean"] = table["return_mean"]
+        table["ci_low"], table["ci_high"] = [c[0] for c in cis], [c[1] for c in cis]
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    any_ci, left_out = False, []
+    for algo in sorted(table["algo"].unique(), key=sort_key):
+        g = table[table["algo"] == algo].sort_values("level")
+        if not np.isfinite(g["return_mean"]).any():
+            left_out.append(display_name(algo))
+            continue
         x = (g["level"] - 1.0) * 100.0 if is_factor else g["level"]
-        mean, half = g["return_mean"].to_numpy(), 0.5 * g["return_std"].to_numpy()
-        line, = ax.plot(x, mean, marker="o", ms=3, label=f"{algo} ({_seeds(int(g['seeds'].max()))})")
-        ax.fill_between(x, mean - half, mean + half, alpha=0.2, color=line.get_color())
+        mean = g["return_mean"].to_numpy()
+        line, = ax.plot(x, mean, marker="o", ms=3, label=f"{display_name(algo)} ({_seeds(int(g['seeds'].max()))})")
+        if normalized is None:
+            half = 0.5 * g["return_std"].to_numpy()
+            ax.fill_between(x, mean - half, mean + half, alpha=0.2, color=line.get_color())
         if g["seeds"].max() > 1:
             any_ci = True
             err = np.vstack([g["seed_mean"] - g["ci_low"], g["ci_high"] - g["seed_mean"]])
             ax.errorbar(x, g["seed_mean"], yerr=err, fmt="none", capsize=2, lw=0.8, color=line.get_color())
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("average return")
     n_ep = int(summary["episodes"].max()) if len(summary) else 0
-    spread = "band ±0.5 std over episodes"
+    if normalized is None:
+        ax.set_ylabel("average return")
+        spread = "band ±0.5 std over episodes"
+    else:
+        ax.set_ylabel("normalized return (0 random, 100 behavior)")
+        spread = "mean over seeds"
+        ax.axhline(0.0, color="0.5", lw=0.6, ls=":")
+        ax.axhline(100.0, color="0.5", lw=0.6, ls="--")
     if any_ci:
         spread += f"; bars {BOOTSTRAP_LEVEL:.0%} bootstrap CI of the mean over seeds"
     ax.set_title(f"{env_key}: {param} ({n_ep} episodes/seed)\n{spread}", fontsize=8)
-    return _save(fig, ax, path)
+    return _finish(fig, ax, path, left_out)
 
 
 def _seeds(n: int) -> str:
     return f"{n} seed{'s' if n != 1 else ''}"
-
-
-def _save(fig, ax, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    store.atomic_write(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)
-    return path
 
 
 def training_times(results_dir: Path) -> pd.DataFrame:
@@ -155,17 +186,27 @@ def training_times(results_dir: Path) -> pd.DataFrame:
 
 
 def functional_vs_accurate_table(times: pd.DataFrame) -> pd.DataFrame:
-    """Table 5's layout: steps, minutes and unperturbed return of SAC, DR-SAC and DR-SAC-Accurate."""
-    sub = times[times["algo"].isin(["sac", "drsac", "drsac-accurate"]) & (times["options"] == "")]
-    return sub.groupby(["env", "algo"]).agg(steps=("gradient_steps", "mean"), minutes=("minutes", "mean"),
-                                            return_mean=("return_mean", "mean")).round(2)
+    """Table 5's layout: steps, minutes and unperturbed return of SAC, DR-SAC and DR-SAC-Accurate (one
+    row per run label); empty unless there are runs of both DR-SAC and DR-SAC-Accurate."""
+    sub = times[times["algo"].isin(["sac", "drsac", "drsac-accurate"])]
+    if not {"drsac", "drsac-accurate"} <= set(sub["algo"]):
+        return pd.DataFrame()
+    sub = sub.assign(algorithm=[display_name(label) for label in sub["label"]],
+                     order=[sort_key(label) for label in sub["label"]]).sort_values(["env", "order"])
+    return sub.groupby(["env", "algorithm"], sort=False).agg(
+        steps=("gradient_steps", "mean"), minutes=("minutes", "mean"), return_mean=("return_mean", "mean"),
+        seeds=("seed", "nunique")).round(2)
 
 
 def rfqi_dual_steps_table(times: pd.DataFrame) -> pd.DataFrame:
-    """Table 6's layout: RFQI's dual (GD) steps vs training time and unperturbed return."""
-    sub = times[times["algo"] == "rfqi"].astype({"dual_steps": int})
+    """Table 6's layout: RFQI's dual (GD) steps vs training time and unperturbed return; empty without RFQI runs."""
+    sub = times[times["algo"] == "rfqi"]
+    if sub.empty:
+        return pd.DataFrame()
+    sub = sub.astype({"dual_steps": int})
     return sub.groupby(["env", "dual_steps"]).agg(steps=("gradient_steps", "mean"), minutes=("minutes", "mean"),
-                                                  return_mean=("return_mean", "mean")).round(2)
+                                                  return_mean=("return_mean", "mean"),
+                                                  seeds=("seed", "nunique")).round(2)
 
 
 def training_time_table(times: pd.DataFrame) -> pd.DataFrame:
@@ -173,17 +214,6 @@ def training_time_table(times: pd.DataFrame) -> pd.DataFrame:
     if times.empty:
         return pd.DataFrame()
     return times.pivot_table(index="env", columns="label", values="minutes", aggfunc="mean").round(2)
-
-
-def to_markdown(table: pd.DataFrame, title: str) -> str:
-    names = [n or "" for n in table.index.names]
-    cols = names + [str(c) for c in table.columns]
-    lines = [f"# {title}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for idx, row in table.iterrows():
-        idx = idx if isinstance(idx, tuple) else (idx,)
-        cells = ["" if pd.isna(v) else f"{v:g}" for v in row.to_numpy()]
-        lines.append("| " + " | ".join([str(i) for i in idx] + cells) + " |")
-    return "\n".join(lines) + "\n"
 
 
 def learning_curves(results_dir: Path) -> pd.DataFrame:
@@ -207,26 +237,27 @@ def learning_curves(results_dir: Path) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 
 
-def plot_learning_curves(env_key: str, curves: pd.DataFrame, x: str, path: Path) -> Path:
+def plot_learning_curves(env_key: str, curves: pd.DataFrame, x: str, path: Path) -> list[Path]:
     """Return against gradient steps (x="step") or training wall-clock minutes (x="wall_time"),
-    one line per algorithm: the mean over seeds, band +-0.5 std across seeds."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
-    for label, g in curves.groupby("label", sort=True):
-        agg = g.groupby("step").agg(ret=("return_mean", "mean"), sd=("return_mean", "std"),
+    one line per algorithm: the mean over seeds, band +-0.5 std across seeds (population std)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    left_out = []
+    for label in sorted(curves["label"].unique(), key=sort_key):
+        g = curves[curves["label"] == label]
+        agg = g.groupby("step").agg(ret=("return_mean", "mean"), sd=("return_mean", lambda r: float(np.std(r))),
                                     wall=("wall_time", "mean"), seeds=("seed", "nunique")).reset_index()
+        if not np.isfinite(agg["ret"]).any():
+            left_out.append(display_name(label))
+            continue
         xs = agg["step"] if x == "step" else agg["wall"] / 60.0
-        line, = ax.plot(xs, agg["ret"], label=f"{label} ({_seeds(int(agg['seeds'].max()))})")
+        line, = ax.plot(xs, agg["ret"], label=f"{display_name(label)} ({_seeds(int(agg['seeds'].max()))})")
         sd = agg["sd"].fillna(0.0).to_numpy()
         ax.fill_between(xs, agg["ret"] - 0.5 * sd, agg["ret"] + 0.5 * sd, alpha=0.2, color=line.get_color())
     ax.set_xlabel("gradient steps" if x == "step" else "training wall-clock time (minutes)")
     ax.set_ylabel("average return (nominal env)")
     ax.set_title(f"{env_key}: learning curves (band ±0.5 std over seeds)", fontsize=8)
-    return _save(fig, ax, path)
+    return _finish(fig, ax, path, left_out)
 
 
 def best_delta_table(times: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:
@@ -256,36 +287,206 @@ def best_delta_table(times: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:
     return table.set_index(keys + ["delta"]).round(3)
 
 
-def write_report(results_dir: Path) -> list[Path]:
-    """Every figure and table; returns the paths written."""
+def plot_aggregates(agg: pd.DataFrame, path: Path) -> list[Path]:
+    """rliable's interval plot: per panel (aggregate of a score) each algorithm's point and 95% CI."""
+    plt = _pyplot()
+    panels = [(m, a) for m in ("area", "worst") for a in scores.AGGREGATES]
+    labels = sorted(agg["algo"].unique(), key=sort_key)
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 0.45 * len(labels) + 1.2), sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (metric, name) in zip(axes, panels):
+        rows = agg[(agg["metric"] == metric) & (agg["aggregate"] == name)]
+        lo, hi = rows["ci_low"].min(), rows["ci_high"].max()
+        pad = 0.05 * (hi - lo) if hi > lo else 1.0
+        for i, label in enumerate(labels):
+            r = rows[rows["algo"] == label]
+            if r.empty:
+                continue
+            r = r.iloc[0]
+            ax.barh(i, r.ci_high - r.ci_low, left=r.ci_low, height=0.6, color=colors[i % len(colors)], alpha=0.6)
+            ax.plot([r.value, r.value], [i - 0.3, i + 0.3], color="k", lw=1.5)
+        ax.set_xlim(lo - pad, hi + pad)
+        ax.set_title(f"{name} of {metric}", fontsize=9)
+        ax.set_xlabel("normalized score", fontsize=8)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(labels)), [display_name(label) for label in labels], fontsize=8)
+    axes[0].invert_yaxis()
+    fig.suptitle(f"Aggregates over tasks of the normalized scores: point (black) and {scores.CI_LEVEL:.0%} "
+                 "stratified bootstrap CI (bar)", fontsize=9, y=1.0)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_profiles(sc: leaderboard.Scores, path: Path) -> list[Path]:
+    """Performance profiles of the area: the fraction of runs (averaged over tasks) above each tau."""
+    plt = _pyplot()
+    values = sc.runs["area"].to_numpy()
+    taus = np.linspace(min(0.0, values.min()), max(100.0, values.max()), 201)
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    for label in sc.labels:
+        tasks = list(sc.task_values(label, "area").values())
+        prof, lo, hi = scores.performance_profile(tasks, taus)
+        line, = ax.plot(taus, prof, label=f"{display_name(label)} ({len(tasks)} tasks)")
+        ax.fill_between(taus, lo, hi, alpha=0.15, color=line.get_color())
+    ax.set_xlabel(r"normalized area $\tau$")
+    ax.set_ylabel(r"fraction of runs with area > $\tau$")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"Performance profiles (bands: {scores.CI_LEVEL:.0%} stratified bootstrap CI)", fontsize=8)
+    return _finish(fig, ax, path, [])
+
+
+def plot_improvement(poi: pd.DataFrame, labels: list[str], path: Path) -> list[Path]:
+    """P(row > column) of the area for every ordered pair (ties count a half, so P(Y > X) = 1 - P(X > Y))."""
+    plt = _pyplot()
+    n = len(labels)
+    matrix = np.full((n, n), np.nan)
+    for r in poi.itertuples():
+        i, j = labels.index(r.x), labels.index(r.y)
+        matrix[i, j], matrix[j, i] = r.p_x_better, 1.0 - r.p_x_better
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * n, 0.8 + 0.7 * n))
+    im = ax.imshow(matrix, vmin=0.0, vmax=1.0, cmap="RdBu")
+    for i in range(n):
+        for j in range(n):
+            if np.isfinite(matrix[i, j]):
+                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                        color="white" if abs(matrix[i, j] - 0.5) > 0.3 else "black")
+    names = [display_name(label) for label in labels]
+    ax.set_xticks(range(n), names, rotation=30, ha="right", fontsize=8)
+    ax.set_yticks(range(n), names, fontsize=8)
+    ax.set_xlabel("Y")
+    ax.set_ylabel("X")
+    ax.set_title("P(X > Y) of the area, over the tasks both have", fontsize=8)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    return save_figure(fig, path)
+
+
+def _sweep_command(results_dir: Path, env_key: str, param: str, summary: pd.DataFrame) -> str:
+    levels = ",".join(store.fmt_number(v) for v in sorted(summary["level"].unique()))
+    return (f"robustbench sweep --env {env_key} --param {param} --levels {levels} "
+            f"--episodes {int(summary['episodes'].max())} --results-dir {results_dir}")
+
+
+STD_NOTE = "std: population std (ddof=0) everywhere."
+CI_NOTE = (f"Cells: mean over seeds [{scores.CI_LEVEL:.0%} percentile bootstrap CI over seeds] (n = seeds); "
+           f"{leaderboard.ONE_SEED} one seed (its CI is degenerate).")
+
+
+def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = "paper", command: str | None = None,
+                 log=None) -> list[Path]:
+    """Every figure and table, and results/index.html; returns the paths written. ``log`` gets one
+    line per note (a run left out, a figure that cannot be drawn and the command that draws it)."""
     results_dir = Path(results_dir)
-    written = []
-    tables = results_dir / "tables"
-    for env_key, param, summary, episodes in load_sweeps(results_dir):
-        written.append(plot_sweep(env_key, param, summary, episodes, results_dir / "figures" / f"{env_key}_{param}.png"))
-        stats = tables / f"{env_key}_{param}_curve.csv"  # the plotted numbers, CI included
-        store.atomic_write_text(stats, curve_table(summary, episodes).to_csv(index=False))
-        written.append(stats)
+    tables, figures = results_dir / "tables", results_dir / "figures"
+    report_cmd = command or f"robustbench report --results-dir {results_dir}"
+    artifacts: list[Artifact] = []
+    sweeps = load_sweeps(results_dir)
+    sc = leaderboard.compute(results_dir, data_dir, lambda env: leaderboard.preset_references(preset, env))
+    notes = list(sc.notes)
+    for env_key, param, summary, episodes in sweeps:
+        made_by = [_sweep_command(results_dir, env_key, param, summary), report_cmd]
+        files = plot_sweep(env_key, param, summary, episodes, figures / f"{env_key}_{param}.png")
+        artifacts.append(Artifact("figure", f"{env_key} {param}: average return", files, made_by))
+        artifacts.append(write_table(tables, f"{env_key}_{param}_curve", curve_table(summary, episodes),
+                                     f"{env_key} {param}: the plotted numbers", made_by, STD_NOTE, index=False))
+        norm = sc.curves[(sc.curves["env"] == env_key) & (sc.curves["param"] == param)]
+        if np.isfinite(norm["normalized"]).any():
+            files = plot_sweep(env_key, param, summary, episodes, figures / f"{env_key}_{param}_normalized.png", norm)
+            artifacts.append(Artifact("figure", f"{env_key} {param}: normalized return", files, made_by))
+    if not sweeps:
+        env_key = next((p.name for p in sorted((results_dir / "runs").glob("*")) if p.is_dir()), "pendulum")
+        param = (_preset_figure_param(preset, env_key) or "<param>")
+        notes.append(f"no sweeps under {results_dir / 'sweeps'}, so no robustness figures or leaderboard; "
+                     f"run: robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
+    if not sc.runs.empty:
+        artifacts += _score_artifacts(sc, tables, figures, [report_cmd])
     curves = learning_curves(results_dir)
     for env_key, g in curves.groupby("env"):
         for x, name in (("step", "steps"), ("wall_time", "wallclock")):
-            written.append(plot_learning_curves(env_key, g, x, results_dir / "figures" / f"{env_key}_learning_{name}.png"))
+            files = plot_learning_curves(env_key, g, x, figures / f"{env_key}_learning_{name}.png")
+            artifacts.append(Artifact("figure", f"{env_key}: learning curves ({name})", files,
+                                      ["robustbench train <algo> --env " + env_key + " --eval-every N", report_cmd]))
+    data_files = []
     if len(curves):
         store.atomic_write_text(tables / "learning_curves.csv", curves.to_csv(index=False))
-        written.append(tables / "learning_curves.csv")
+        data_files.append(tables / "learning_curves.csv")
+        best = leaderboard.learning_best(sc, curves)
+        if len(best):
+            artifacts.append(write_table(
+                tables, "learning_best", best, "Final vs best normalized return during training (nominal env)",
+                [report_cmd], "The headline is the final policy. The best point of the learning curve is chosen "
+                "with hindsight on its own evaluation episodes, so it is optimistic. " + CI_NOTE))
     times = training_times(results_dir)
     table = training_time_table(times)
-    store.atomic_write_text(tables / "training_time.csv", table.to_csv())
-    store.atomic_write_text(tables / "training_time.md", to_markdown(table, "Training time (minutes)"))
     store.atomic_write_text(tables / "training_runs.csv", times.to_csv(index=False))
-    written += [tables / "training_time.csv", tables / "training_time.md", tables / "training_runs.csv"]
+    data_files.append(tables / "training_runs.csv")
+    if len(table):
+        shown = table.rename(columns={c: display_name(c) for c in table.columns})
+        artifacts.append(write_table(tables, "training_time", shown, "Training time (minutes)", [report_cmd],
+                                     "Mean over seeds.", csv=table.reset_index()))
     for name, title, fn in (("functional_vs_accurate", "DR-SAC functional vs accurate (Table 5)", functional_vs_accurate_table),
                             ("rfqi_dual_steps", "RFQI dual steps (Table 6)", rfqi_dual_steps_table),
                             ("best_delta", "Best delta of each grid (unperturbed return at the end of training)",
                              lambda t: best_delta_table(t, curves))):
         t = fn(times) if not times.empty else pd.DataFrame()
         if len(t):
-            store.atomic_write_text(tables / f"{name}.csv", t.to_csv())
-            store.atomic_write_text(tables / f"{name}.md", to_markdown(t, title))
-            written += [tables / f"{name}.csv", tables / f"{name}.md"]
-    return written
+            artifacts.append(write_table(tables, name, t, title, [report_cmd]))
+        else:  # a table of an earlier report that no longer has its rows
+            for ext in ("csv", "md", "tex"):
+                (tables / f"{name}.{ext}").unlink(missing_ok=True)
+    for note in notes:
+        if log is not None:
+            log(f"note: {note}")
+    index = write_index(results_dir, artifacts, notes, report_cmd)
+    written = [p for a in artifacts for p in a.files] + data_files
+    if not sc.runs.empty:
+        written.append(tables / "scores.csv")
+    return written + [index]
+
+
+def _preset_figure_param(preset: str, env_key: str) -> str | None:
+    from robustbench_rl.presets import get_preset
+
+    try:
+        params = get_preset(preset, env_key).figure_params
+    except ValueError:
+        return None
+    return params[0] if params else None
+
+
+def _score_artifacts(sc: leaderboard.Scores, tables: Path, figures: Path, made_by: list[str]) -> list[Artifact]:
+    """The leaderboard, the aggregates, the probabilities of improvement and the references, with
+    their figures; ``scores.csv`` holds every run's scores."""
+    store.atomic_write_text(tables / "scores.csv", sc.runs.to_csv(index=False))
+    summary = leaderboard.task_summary(sc)
+    agg = leaderboard.aggregates(sc)
+    poi = leaderboard.improvement(sc)
+    cells, numbers = leaderboard.leaderboard(sc, summary, agg)
+    norm_note = "Normalized return: 0 = a uniform-random policy, 100 = the dataset's behavior policy (epsilon 0), nominal env."
+    out = [write_table(tables, "leaderboard", cells, "Robustness leaderboard (final policies, normalized return)",
+                       made_by, f"{norm_note} Area: mean normalized return over the grid (trapezoid); worst: the "
+                       f"minimum over levels; drop: nominal minus worst. IQM and mean of the area over every run of "
+                       f"every task, stratified bootstrap CI. {CI_NOTE}", csv=numbers)]
+    shown = agg.assign(algorithm=[display_name(a) for a in agg["algo"]],
+                       value=[leaderboard.fmt_ci(r.value, r.ci_low, r.ci_high) for r in agg.itertuples()])
+    shown = shown.set_index(["algorithm", "metric", "aggregate"])[["value", "tasks", "runs"]]
+    out.append(write_table(tables, "aggregates", shown, "Aggregates over tasks (IQM and mean, stratified bootstrap CI)",
+                           made_by, norm_note, csv=agg))
+    if len(poi):
+        shown = pd.DataFrame({"X": [display_name(x) for x in poi["x"]], "Y": [display_name(y) for y in poi["y"]],
+                              "P(X > Y)": [leaderboard.fmt_ci(r.p_x_better, r.ci_low, r.ci_high, digits=2)
+                                           for r in poi.itertuples()], "tasks": poi["tasks"]}).set_index(["X", "Y"])
+        out.append(write_table(tables, "probability_of_improvement", shown,
+                               "Probability of improvement of the area, P(X > Y)", made_by,
+                               "Per task the probability that a run of X has a larger area than a run of Y (ties "
+                               "count a half), averaged over the tasks both have; stratified bootstrap CI.", csv=poi))
+    refs = sc.references.rename(columns={"random": "random (0)", "behavior": "behavior (100)"}).set_index(["env", "dataset"])
+    out.append(write_table(tables, "references", refs.round(2), "References of the normalized return", made_by,
+                           "Mean return on the nominal env over the sweeps' episode seeds; source 'preset': "
+                           "fixed in the preset.", csv=sc.references))
+    out.append(Artifact("figure", "Aggregates over tasks", plot_aggregates(agg, figures / "aggregates.png"), made_by))
+    out.append(Artifact("figure", "Performance profiles of the area", plot_profiles(sc, figures / "performance_profile.png"),
+                        made_by))
+    if len(poi):
+        out.append(Artifact("figure", "Probability of improvement", plot_improvement(
+            poi, sc.labels, figures / "probability_of_improvement.png"), made_by))
+    return out
