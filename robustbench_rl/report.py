@@ -191,8 +191,10 @@ def functional_vs_accurate_table(times: pd.DataFrame) -> pd.DataFrame:
     sub = times[times["algo"].isin(["sac", "drsac", "drsac-accurate"])]
     if not {"drsac", "drsac-accurate"} <= set(sub["algo"]):
         return pd.DataFrame()
+    table_order = ("sac", "drsac", "drsac-accurate")
     sub = sub.assign(algorithm=[display_name(label) for label in sub["label"]],
-                     order=[sort_key(label) for label in sub["label"]]).sort_values(["env", "order"])
+                     order=[(table_order.index(a), sort_key(label)) for a, label in zip(sub["algo"], sub["label"])])
+    sub = sub.sort_values(["env", "order"])
     return sub.groupby(["env", "algorithm"], sort=False).agg(
         steps=("gradient_steps", "mean"), minutes=("minutes", "mean"), return_mean=("return_mean", "mean"),
         seeds=("seed", "nunique")).round(2)

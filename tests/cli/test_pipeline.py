@@ -291,3 +291,41 @@ def test_corrupt_checkpoint_stops_a_sweep_with_checksum_and_writes_nothing(workd
                             "--results-dir", str(results), "--preset", "quick"])
     assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "checksum" in r.stderr and str(ckpt) in r.stderr
     assert not (results / "sweeps").exists()
+
+
+def test_report_measures_the_references_once_per_dataset_on_the_sweeps_episodes(workdir):
+    results = workdir / "results"
+    (ds,) = list((workdir / "datasets" / "pendulum").iterdir())
+    path = results / "references" / "pendulum" / f"{ds.name}.json"
+    ref = json.loads(path.read_text())
+    manifest = json.loads((ds / "manifest.json").read_text())
+    assert ref["source"] == "measured" and ref["behavior_sha256"] == manifest["sha256"]["behavior_policy.d3"]
+    assert ref["random"]["episodes"] == ref["behavior"]["episodes"] == 3  # the sweep's episodes
+    assert ref["random"]["return_mean"] < 0 and ref["behavior"]["return_mean"] < 0  # Pendulum's returns
+    before = path.stat().st_mtime_ns
+    r = invoke("report", "--results-dir", results, "--data-dir", workdir / "datasets", "--preset", "quick")
+    assert r.exit_code == 0 and path.stat().st_mtime_ns == before  # kept, not measured again
+    sweep = pd.read_csv(results / "sweeps" / "pendulum" / "length.csv")
+    scores = pd.read_csv(results / "tables" / "scores.csv")
+    nominal = sweep[(sweep["algo"] == "sac") & (sweep["level"] == 1.0)]["return_mean"].item()
+    normalized = 100 * (nominal - ref["random"]["return_mean"]) / (ref["behavior"]["return_mean"] - ref["random"]["return_mean"])
+    sac = scores[scores["algo"] == "sac"].iloc[0]
+    assert sac["drop"] == pytest.approx(normalized - sac["worst"])
+    board = pd.read_csv(results / "tables" / "leaderboard.csv")
+    assert list(board["label"]) == ["drsac", "sac"] and list(board["algorithm"]) == ["DR-SAC", "SAC"]
+    assert (results / "index.html").is_file() and (results / "figures" / "pendulum_length_normalized.pdf").is_file()
+    assert not (results / "tables" / "functional_vs_accurate.csv").exists()  # no DR-SAC-Accurate run
+    assert not (results / "tables" / "rfqi_dual_steps.csv").exists()
+
+
+def test_report_with_runs_but_no_sweep_says_why_there_are_no_figures(workdir, tmp_path):
+    import shutil
+
+    results = tmp_path / "results"
+    shutil.copytree(workdir / "results" / "runs", results / "runs")
+    r = invoke("report", "--results-dir", results, "--preset", "quick")
+    assert r.exit_code == 0
+    notes = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(notes) == 1 and "no sweeps" in notes[0] and "robustbench sweep --env pendulum --param length" in notes[0]
+    assert not (results / "figures").exists() and (results / "tables" / "training_time.tex").is_file()
+    assert (results / "index.html").is_file()
