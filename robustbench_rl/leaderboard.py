@@ -242,26 +242,28 @@ def leaderboard(sc: Scores, summary: pd.DataFrame, agg: pd.DataFrame) -> tuple[p
     return pd.DataFrame(cells).set_index("algorithm"), pd.DataFrame(numbers)
 
 
-def learning_best(sc: Scores, curves: pd.DataFrame) -> pd.DataFrame:
+def learning_best(sc: Scores, curves: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """From the learning curves (nominal env, ``train --eval-every``): per (env, label) the final and
-    the best normalized return over training, the mean over seeds. The best is selected with hindsight
-    on the evaluation episodes; the headline stays the final policy."""
-    if curves.empty or sc.references.empty:
-        return pd.DataFrame()
-    refs = {}
-    for r in sc.references.itertuples():
-        refs.setdefault(r.env, (r.random, r.behavior))
-    rows = []
+    the best normalized return over training, the mean over seeds with its CI. The best is selected
+    with hindsight on the curve's own evaluation episodes; the headline stays the final policy.
+    Returns (formatted cells, the numbers apart); empty where the env has no single references."""
+    rows, numbers = [], []
     for (env_key, label), g in curves.groupby(["env", "label"]):
-        if env_key not in refs or len(sc.references[sc.references["env"] == env_key]) != 1:
-            continue  # one env's runs on several datasets: no single normalization for the curves
-        rand, beh = refs[env_key]
+        refs = sc.references[sc.references["env"] == env_key]
+        if len(refs) != 1:
+            continue  # no sweep (no references yet), or the env's runs on several datasets
+        rand, beh = refs["random"].item(), refs["behavior"].item()
         per_seed = g.sort_values("step").groupby("seed")["return_mean"]
         final = scores.normalize(per_seed.last().to_numpy(), rand, beh)
         best = scores.normalize(per_seed.max().to_numpy(), rand, beh)
-        rows.append({"env": env_key, "algorithm": display_name(label), "final point": fmt_ci(*scores.mean_ci(final), final.size),
-                     "best point (hindsight; not the headline)": fmt_ci(*scores.mean_ci(best), best.size)})
-    return pd.DataFrame(rows).set_index(["env", "algorithm"]) if rows else pd.DataFrame()
+        (f, flo, fhi), (b, blo, bhi) = scores.mean_ci(final), scores.mean_ci(best)
+        rows.append({"env": env_key, "algorithm": display_name(label), "final point": fmt_ci(f, flo, fhi, final.size),
+                     "best point (hindsight; not the headline)": fmt_ci(b, blo, bhi, best.size)})
+        numbers.append({"env": env_key, "label": label, "final": f, "final_ci_low": flo, "final_ci_high": fhi,
+                        "best": b, "best_ci_low": blo, "best_ci_high": bhi, "seeds": int(final.size)})
+    if not rows:
+        return pd.DataFrame(), pd.DataFrame()
+    return pd.DataFrame(rows).set_index(["env", "algorithm"]), pd.DataFrame(numbers)
 
 
 def preset_references(preset: str, env_key: str):

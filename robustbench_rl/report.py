@@ -411,12 +411,12 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
     if len(curves):
         store.atomic_write_text(tables / "learning_curves.csv", curves.to_csv(index=False))
         data_files.append(tables / "learning_curves.csv")
-        best = leaderboard.learning_best(sc, curves)
+        best, best_numbers = leaderboard.learning_best(sc, curves)
         if len(best):
             artifacts.append(write_table(
                 tables, "learning_best", best, "Final vs best normalized return during training (nominal env)",
                 [report_cmd], "The headline is the final policy. The best point of the learning curve is chosen "
-                "with hindsight on its own evaluation episodes, so it is optimistic. " + CI_NOTE))
+                "with hindsight on its own evaluation episodes, so it is optimistic. " + CI_NOTE, csv=best_numbers))
     times = training_times(results_dir)
     table = training_time_table(times)
     store.atomic_write_text(tables / "training_runs.csv", times.to_csv(index=False))

@@ -62,6 +62,22 @@ def test_report_draws_learning_curves_and_lists_their_points(grid):
     assert len(curves[curves["label"] == "sac"]) == 2 * 3  # two seeds, three points each
 
 
+def test_best_point_of_training_is_reported_apart_from_the_final_policy(grid):
+    root, _ = grid
+    best = pd.read_csv(root / "r" / "tables" / "learning_best.csv")
+    curves = pd.read_csv(root / "r" / "tables" / "learning_curves.csv")
+    ref = pd.read_csv(root / "r" / "tables" / "references.csv").iloc[0]
+    assert set(best["label"]) == set(curves["label"]) and set(best["seeds"]) == {2}
+    for row in best.itertuples():
+        g = curves[curves["label"] == row.label].sort_values("step").groupby("seed")["return_mean"]
+        norm = lambda r: 100 * (r - ref["random"]) / (ref["behavior"] - ref["random"])  # noqa: E731
+        assert row.final == pytest.approx(norm(g.last()).mean()) and row.best == pytest.approx(norm(g.max()).mean())
+        assert row.best >= row.final
+    md = (root / "r" / "tables" / "learning_best.md").read_text()
+    assert "best point (hindsight; not the headline)" in md and "The headline is the final policy" in md
+    assert "DR-SAC (δ=0.1; n_next_samples=8, vae_pretrain_steps=0)" in md
+
+
 def test_best_delta_is_the_grid_point_with_the_best_final_return(grid):
     root, output = grid
     table = pd.read_csv(root / "r" / "tables" / "best_delta.csv")
