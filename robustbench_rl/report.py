@@ -368,6 +368,34 @@ def _sweep_command(results_dir: Path, env_key: str, param: str, summary: pd.Data
             f"--episodes {int(summary['episodes'].max())} --results-dir {results_dir}")
 
 
+def train_commands(results_dir: Path, env_key: str | None = None, learning: bool = False) -> list[str]:
+    """The ``robustbench train`` commands that made the complete runs (of one env; with ``learning``,
+    only those with ``--eval-every``), one per (env, algo, delta, options, steps), seeds joined."""
+    groups: dict[tuple, list[int]] = {}
+    base = Path(results_dir) / "runs"
+    for run in sorted(base.glob(f"{env_key or '*'}/*")):
+        if not store.is_complete(run):
+            continue
+        cfg = store.read_run_config(run)
+        if learning and not cfg.get("eval_every"):
+            continue
+        options = dict(cfg.get("options") or {})
+        timeouts = options.pop("timeouts_as_terminals", None)
+        flags = f" --delta {store.fmt_number(cfg['delta'])}" if cfg.get("delta") is not None else ""
+        flags += "".join(f" --option {k}={options[k]}" for k in sorted(options))
+        if timeouts is not None:
+            flags += " --timeouts-as-terminals" if timeouts else " --timeouts-apart"
+        if cfg.get("eval_every"):
+            flags += f" --eval-every {cfg['eval_every']}"
+        if cfg.get("dataset", {}).get("path"):
+            flags += f" --data-dir {Path(cfg['dataset']['path']).parent.parent}"
+        key = (cfg["env"], cfg["algo"], flags, cfg.get("steps"), cfg.get("preset"))
+        groups.setdefault(key, []).append(int(cfg["seed"]))
+    return [f"robustbench train {algo} --env {env} --preset {preset} --steps {steps} "
+            f"--seeds {','.join(map(str, sorted(seeds)))}{flags} --results-dir {results_dir}"
+            for (env, algo, flags, steps, preset), seeds in groups.items()]
+
+
 STD_NOTE = "std: population std (ddof=0) everywhere."
 CI_NOTE = (f"Cells: mean over seeds [{scores.CI_LEVEL:.0%} percentile bootstrap CI over seeds] (n = seeds); "
            f"{leaderboard.ONE_SEED} one seed (its CI is degenerate).")
@@ -399,14 +427,15 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
         param = (_preset_figure_param(preset, env_key) or "<param>")
         notes.append(f"no sweeps under {results_dir / 'sweeps'}, so no robustness figures or leaderboard; "
                      f"run: robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
+    sweep_cmds = [_sweep_command(results_dir, e, p, summary) for e, p, summary, _ in sweeps]
     if not sc.runs.empty:
-        artifacts += _score_artifacts(sc, tables, figures, [report_cmd])
+        artifacts += _score_artifacts(sc, tables, figures, train_commands(results_dir) + sweep_cmds + [report_cmd])
     curves = learning_curves(results_dir)
     for env_key, g in curves.groupby("env"):
         for x, name in (("step", "steps"), ("wall_time", "wallclock")):
             files = plot_learning_curves(env_key, g, x, figures / f"{env_key}_learning_{name}.png")
             artifacts.append(Artifact("figure", f"{env_key}: learning curves ({name})", files,
-                                      ["robustbench train <algo> --env " + env_key + " --eval-every N", report_cmd]))
+                                      train_commands(results_dir, env_key, learning=True) + [report_cmd]))
     data_files = []
     if len(curves):
         store.atomic_write_text(tables / "learning_curves.csv", curves.to_csv(index=False))
@@ -415,15 +444,16 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
         if len(best):
             artifacts.append(write_table(
                 tables, "learning_best", best, "Final vs best normalized return during training (nominal env)",
-                [report_cmd], "The headline is the final policy. The best point of the learning curve is chosen "
+                train_commands(results_dir, learning=True) + sweep_cmds + [report_cmd], "The headline is the final policy. The best point of the learning curve is chosen "
                 "with hindsight on its own evaluation episodes, so it is optimistic. " + CI_NOTE, csv=best_numbers))
     times = training_times(results_dir)
+    train_cmds = train_commands(results_dir) + [report_cmd]
     table = training_time_table(times)
     store.atomic_write_text(tables / "training_runs.csv", times.to_csv(index=False))
     data_files.append(tables / "training_runs.csv")
     if len(table):
         shown = table.rename(columns={c: display_name(c) for c in table.columns})
-        artifacts.append(write_table(tables, "training_time", shown, "Training time (minutes)", [report_cmd],
+        artifacts.append(write_table(tables, "training_time", shown, "Training time (minutes)", train_cmds,
                                      "Mean over seeds.", csv=table.reset_index()))
     for name, title, fn in (("functional_vs_accurate", "DR-SAC functional vs accurate (Table 5)", functional_vs_accurate_table),
                             ("rfqi_dual_steps", "RFQI dual steps (Table 6)", rfqi_dual_steps_table),
@@ -431,18 +461,20 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
                              lambda t: best_delta_table(t, curves))):
         t = fn(times) if not times.empty else pd.DataFrame()
         if len(t):
-            artifacts.append(write_table(tables, name, t, title, [report_cmd]))
+            artifacts.append(write_table(tables, name, t, title, train_cmds))
         else:  # a table of an earlier report that no longer has its rows
             for ext in ("csv", "md", "tex"):
                 (tables / f"{name}.{ext}").unlink(missing_ok=True)
     for note in notes:
         if log is not None:
             log(f"note: {note}")
-    index = write_index(results_dir, artifacts, notes, report_cmd)
-    written = [p for a in artifacts for p in a.files] + data_files
     if not sc.runs.empty:
-        written.append(tables / "scores.csv")
-    return written + [index]
+        data_files.insert(0, tables / "scores.csv")
+    artifacts.append(Artifact("data", "Data files (CSV)", data_files, [report_cmd],
+                              "scores.csv: every run's area, worst and drop; learning_curves.csv: every --eval-every "
+                              "point; training_runs.csv: one row per complete run."))
+    index = write_index(results_dir, artifacts, notes, report_cmd)
+    return [p for a in artifacts for p in a.files] + [index]
 
 
 def _preset_figure_param(preset: str, env_key: str) -> str | None:

@@ -6,8 +6,10 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
     results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
                                                           training_time.json, COMPLETE
     results/sweeps/<env>/<param>.csv, <param>_episodes.csv
-    results/figures/<env>_<param>.png
-    results/tables/training_time.csv, training_time.md
+    results/references/<env>/<dataset>.json            the normalized score's references (robustbench_rl.references)
+    results/figures/<name>.png, <name>.pdf             written by robustbench_rl.report
+    results/tables/<name>.csv, <name>.md, <name>.tex   written by robustbench_rl.report
+    results/index.html                                 every figure and table on one page
 
 Every file is written to a temporary name in the same directory, fsynced and renamed into place;
 a run's ``COMPLETE`` marker is written last, so a half-written run is never taken as done.
