@@ -85,6 +85,11 @@ def _env_references(results_dir, data_dir, env_key, sweeps, preset_refs, notes) 
             except store.StoreError as e:
                 notes.append(f"{env_key}: no references ({e}); its runs have no normalized score")
                 by_dataset[ds] = None
+            ref = by_dataset[ds]
+            if ref is not None and not ref["behavior"]["return_mean"] != ref["random"]["return_mean"]:
+                notes.append(f"{env_key}: the behavior policy's return equals the random policy's "
+                             f"({ref['random']['return_mean']:g}); no normalized score for its runs")
+                by_dataset[ds] = None
         if by_dataset[ds] is not None:
             out[key] = by_dataset[ds]
     return out
