@@ -121,6 +121,10 @@ def test_agreement_with_rliable():
     poi = metrics.probability_of_improvement(score_dict["a"], score_dict["b"])
     tasks = lambda m: [m[:, t] for t in range(m.shape[1])]  # noqa: E731
     assert scores.probability_of_improvement(tasks(score_dict["a"]), tasks(score_dict["b"]))[0] == pytest.approx(poi)
+    taus = np.linspace(0.0, 100.0, 21)
+    profiles, _ = rl.create_performance_profile(score_dict, taus)
+    for name, matrix in score_dict.items():
+        np.testing.assert_allclose(scores.performance_profile(tasks(matrix), taus)[0], profiles[name])
     assert rly is not None
 
 
