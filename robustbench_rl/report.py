@@ -412,8 +412,9 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
     sweeps = load_sweeps(results_dir)
     sc = leaderboard.compute(results_dir, data_dir, lambda env: leaderboard.preset_references(preset, env))
     notes = list(sc.notes)
-    for env_key, param, summary, episodes in sweeps:
-        made_by = [_sweep_command(results_dir, env_key, param, summary), report_cmd]
+    sweep_cmds = [_sweep_command(results_dir, e, p, summary) for e, p, summary, _ in sweeps]
+    for (env_key, param, summary, episodes), sweep_cmd in zip(sweeps, sweep_cmds):
+        made_by = [sweep_cmd, report_cmd]
         files = plot_sweep(env_key, param, summary, episodes, figures / f"{env_key}_{param}.png")
         artifacts.append(Artifact("figure", f"{env_key} {param}: average return", files, made_by))
         artifacts.append(write_table(tables, f"{env_key}_{param}_curve", curve_table(summary, episodes),
@@ -427,7 +428,6 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
         param = (_preset_figure_param(preset, env_key) or "<param>")
         notes.append(f"no sweeps under {results_dir / 'sweeps'}, so no robustness figures or leaderboard; "
                      f"run: robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
-    sweep_cmds = [_sweep_command(results_dir, e, p, summary) for e, p, summary, _ in sweeps]
     if not sc.runs.empty:
         artifacts += _score_artifacts(sc, tables, figures, train_commands(results_dir) + sweep_cmds + [report_cmd])
     curves = learning_curves(results_dir)
@@ -442,10 +442,11 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
         data_files.append(tables / "learning_curves.csv")
         best, best_numbers = leaderboard.learning_best(sc, curves)
         if len(best):
+            note = ("The headline is the final policy. The best point of the learning curve is chosen with "
+                    "hindsight on its own evaluation episodes, so it is optimistic. " + CI_NOTE)
             artifacts.append(write_table(
                 tables, "learning_best", best, "Final vs best normalized return during training (nominal env)",
-                train_commands(results_dir, learning=True) + sweep_cmds + [report_cmd], "The headline is the final policy. The best point of the learning curve is chosen "
-                "with hindsight on its own evaluation episodes, so it is optimistic. " + CI_NOTE, csv=best_numbers))
+                train_commands(results_dir, learning=True) + sweep_cmds + [report_cmd], note, csv=best_numbers))
     times = training_times(results_dir)
     train_cmds = train_commands(results_dir) + [report_cmd]
     table = training_time_table(times)
@@ -465,9 +466,8 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
         else:  # a table of an earlier report that no longer has its rows
             for ext in ("csv", "md", "tex"):
                 (tables / f"{name}.{ext}").unlink(missing_ok=True)
-    for note in notes:
-        if log is not None:
-            log(f"note: {note}")
+    for note in notes if log is not None else []:
+        log(f"note: {note}")
     if not sc.runs.empty:
         data_files.insert(0, tables / "scores.csv")
     artifacts.append(Artifact("data", "Data files (CSV)", data_files, [report_cmd],
