@@ -144,6 +144,10 @@ def test_ablation_options_get_their_own_run_and_label(workdir, tmp_path):
     assert "sac[use_v_network=False]" in table.columns
     runs = pd.read_csv(results / "tables" / "training_runs.csv")
     assert runs["return_mean"].notna().all()  # every run evaluated on the nominal env after training
+    # two option sets of one algorithm, compared by their labels
+    r = invoke("compare", "sac", "sac[use_v_network=False]", "--results-dir", results, "--preset", "quick")
+    assert r.exit_code == 0 and "B = SAC (use_v_network=False) (sac[use_v_network=False])" in r.output
+    assert "| pendulum | mass |" in r.output
 
 
 def test_existing_dataset_is_verified_and_skipped(workdir):
