@@ -323,7 +323,8 @@ def plot_profiles(sc: leaderboard.Scores, path: Path) -> list[Path]:
     """Performance profiles of the area: the fraction of runs (averaged over tasks) above each tau."""
     plt = _pyplot()
     values = sc.runs["area"].to_numpy()
-    taus = np.linspace(min(0.0, values.min()), max(100.0, values.max()), 201)
+    lo, hi = min(0.0, values.min()), max(100.0, values.max())
+    taus = np.linspace(lo - 0.02 * (hi - lo), hi + 0.02 * (hi - lo), 201)  # from below every run: the profile starts at 1
     fig, ax = plt.subplots(figsize=(5.0, 3.4))
     for label in sc.labels:
         tasks = list(sc.task_values(label, "area").values())
