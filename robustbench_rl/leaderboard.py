@@ -302,8 +302,10 @@ def compare_text(results_dir: Path, data_dir: Path | None, preset: str, a: str, 
              f"(0 random, 100 behavior); {scores.CI_LEVEL:.0%} bootstrap CIs over seeds",
              "", "| env | param | area A | area B | A - B [CI] | P(A > B) [CI] | seeds A | seeds B |",
              "|---|---|---|---|---|---|---|---|"]
+    def mark(n: int) -> str:
+        return f"{n}{ONE_SEED if n == 1 else ''}"
+
     for r in table.itertuples():
-        mark = lambda n: f"{n}{ONE_SEED if n == 1 else ''}"  # noqa: E731
         lines.append(f"| {r.env} | {r.param} | {r.area_a:.1f} | {r.area_b:.1f} | "
                      f"{fmt_ci(r.difference, r.diff_ci_low, r.diff_ci_high)} | "
                      f"{fmt_ci(r.p_a_better, r.p_ci_low, r.p_ci_high, digits=2)} | {mark(r.seeds_a)} | {mark(r.seeds_b)} |")
