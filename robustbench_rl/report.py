@@ -347,8 +347,7 @@ def plot_improvement(poi: pd.DataFrame, labels: list[str], path: Path) -> list[P
         i, j = labels.index(r.x), labels.index(r.y)
         matrix[i, j], matrix[j, i] = r.p_x_better, 1.0 - r.p_x_better
     fig, ax = plt.subplots(figsize=(1.0 + 0.9 * n, 0.8 + 0.7 * n))
-    cmap = plt.get_cmap("RdBu").copy()
-    cmap.set_bad("0.85")  # the diagonal, and pairs with no task in common
+    cmap = plt.get_cmap("RdBu").with_extremes(bad="0.85")  # the diagonal, and pairs with no task in common
     im = ax.imshow(np.ma.masked_invalid(matrix), vmin=0.0, vmax=1.0, cmap=cmap)
     for i in range(n):
         for j in range(n):
