@@ -651,7 +651,8 @@ def report(
     data_dir: Path = DATA_DIR,
     preset: str = PRESET,
 ):
-    """Figure-1-style plots per (env, param) and the training-time table from what is on disk."""
+    """Figure-1-style plots per (env, param), the robustness leaderboard, the training-time table and
+    results/index.html from what is on disk."""
     from robustbench_rl.report import write_report
 
     _choice(preset, PRESET_NAMES, "preset")
@@ -664,9 +665,9 @@ def report(
              f"{_train_first(env, 'sac', preset, data_dir, results_dir)} && "
              f"{_cmd('sweep', '--env', env, '--param', param, preset=preset, results_dir=results_dir)} && "
              f"{_this_command()}")
-    for path in write_report(results_dir):
+    for path in write_report(results_dir, data_dir, preset, _this_command(), log=lambda line: typer.echo(line, err=True)):
         typer.echo(str(path))
-    for name in ("training_time.md", "best_delta.md"):
+    for name in ("leaderboard.md", "training_time.md", "best_delta.md"):
         table = Path(results_dir) / "tables" / name
         if table.is_file():
             typer.echo(table.read_text(encoding="utf-8"))
@@ -858,6 +859,24 @@ def status(
     st = collect_status(data_dir, results_dir)
     for line in format_status(st, lambda *w, **kw: _cmd(*w, **kw), data_dir, results_dir):
         typer.echo(line)
+
+
+@command()
+def compare(
+    a: str = typer.Argument(..., help="A run label as the report shows it (e.g. drsac, sac[use_v_network=False]) or its display name."),
+    b: str = typer.Argument(..., help="The other run label."),
+    results_dir: Path = RESULTS_DIR,
+    data_dir: Path = DATA_DIR,
+    preset: str = PRESET,
+):
+    """Per task: A's area minus B's with its 95% bootstrap CI, and P(A > B)."""
+    from robustbench_rl.leaderboard import compare_text
+
+    _choice(preset, PRESET_NAMES, "preset")
+    try:
+        typer.echo(compare_text(results_dir, data_dir, preset, a, b), nl=False)
+    except ValueError as e:
+        fail(str(e))
 
 
 def main() -> None:
