@@ -34,7 +34,7 @@ import envs
 from algorithms.common import Batch
 from robustbench_rl.presets import get_preset
 
-# each ratio the issue sets as a target: (entry, reference, at least)
+# the speed targets, as ratios to a reference measured in the same run: (entry, reference, at least)
 TARGETS = (("sac", "d3rlpy-sac", 2.5), ("drsac", "d3rlpy-sac", 0.2), ("sac-5seeds", "sac", 0.4),
            ("eval-env-steps", "raw-env-steps", 0.5))
 
