@@ -6,6 +6,8 @@ nothing written.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import difflib
 import functools
 import math
@@ -16,6 +18,7 @@ from typing import Optional
 import typer
 
 from robustbench_rl import store
+from robustbench_rl.options import MAX_EPISODES
 from robustbench_rl.presets import PRESET_NAMES, get_preset
 
 # torch, gymnasium and d3rlpy load inside the commands that use them, so that --help answers at once
@@ -79,6 +82,14 @@ def fail(message: str) -> None:
     raise BadInput(message)
 
 
+_HOLDING: contextvars.ContextVar[contextlib.ExitStack] = contextvars.ContextVar("holding")
+
+
+def _hold(resource):
+    """Enter ``resource`` (a context manager, e.g. a lock) until the running command ends."""
+    return _HOLDING.get().enter_context(resource)
+
+
 def command(name: str | None = None):
     """``app.command`` whose bad input and bad files end in one line on stderr and exit code 2."""
 
@@ -89,9 +100,19 @@ def command(name: str | None = None):
 
             tune_process()
             try:
-                return fn(*args, **kwargs)
+                with contextlib.ExitStack() as stack:  # what the command holds (locks) until it ends
+                    token = _HOLDING.set(stack)
+                    try:
+                        return fn(*args, **kwargs)
+                    finally:
+                        _HOLDING.reset(token)
             except (BadInput, store.StoreError) as e:
                 typer.echo(f"Error: {e}", err=True)
+                raise typer.Exit(2) from None
+            except OSError as e:  # a write that failed past the checks (a disk filled meanwhile): one line
+                where = f" ({e.filename})" if e.filename else ""
+                typer.echo(f"Error: {e.strerror or e}{where}; what was complete before is kept; rerun the same "
+                           f"command once it is fixed", err=True)
                 raise typer.Exit(2) from None
             except KeyboardInterrupt:
                 typer.echo("interrupted; rerun the same command to redo what was not finished", err=True)
@@ -125,28 +146,40 @@ def _preset(preset: str, env: str):
 
 
 def _floats(text: str, what: str) -> list[float]:
+    from robustbench_rl.options import OptionError, parse_floats
+
     try:
-        values = [float(x) for x in text.split(",") if x.strip() != ""]
-    except ValueError:
-        fail(f"malformed {what} '{text}': expected comma-separated numbers, e.g. 1.0,1.2,1.4")
-    if not values or not all(math.isfinite(v) for v in values):
-        fail(f"malformed {what} '{text}': expected finite comma-separated numbers, e.g. 1.0,1.2,1.4")
-    return values
+        return parse_floats(text, what)
+    except OptionError as e:
+        fail(str(e))
 
 
 def _ints(text: str, what: str) -> list[int]:
+    from robustbench_rl.options import OptionError, parse_ints
+
     try:
-        values = [int(x) for x in text.split(",") if x.strip() != ""]
-    except ValueError:
-        fail(f"malformed {what} '{text}': expected comma-separated integers, e.g. 0,1,2")
-    if not values or any(v < 0 for v in values):
-        fail(f"malformed {what} '{text}': expected non-negative integers, e.g. 0,1,2")
-    return values
+        return parse_ints(text, what)
+    except OptionError as e:
+        fail(str(e))
 
 
-def _positive(value: Optional[int], what: str) -> None:
-    if value is not None and value < 1:
-        fail(f"{what} must be >= 1, got {value}")
+def _deltas(text: str) -> list[float]:
+    from robustbench_rl.options import OptionError, parse_deltas
+
+    try:
+        return parse_deltas(text)
+    except OptionError as e:
+        fail(str(e))
+
+
+def _positive(value: Optional[int], what: str, high: int | None = None) -> None:
+    """A count in [1, high] (default: the steps' bound)."""
+    from robustbench_rl.options import MAX_STEPS, OptionError, check_count
+
+    try:
+        check_count(value, what, MAX_STEPS if high is None else high)
+    except OptionError as e:
+        fail(str(e))
 
 
 def _cmd(*words, preset: str | None = None, data_dir: Path | None = None, results_dir: Path | None = None) -> str:
@@ -275,13 +308,17 @@ def gen_data(
     protocol = _choice(protocol or p.data_protocol, PROTOCOLS, "data protocol")
     _positive(behavior_steps, "--behavior-steps")
     _positive(samples, "--samples")
-    if seed < 0:
-        fail(f"--seed must be >= 0, got {seed}")
+    _ints(str(seed), "--seed")
     eps = p.epsilon if epsilon is None else epsilon
     if not (0.0 <= eps <= 1.0):
         fail(f"--epsilon must be in [0, 1], got {eps}")
     steps, n = behavior_steps or p.behavior_steps, samples or p.samples
     existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed, protocol))
+    if not dry_run:  # before any work: the output directory and its space, then the dataset's lock
+        spec = _envs().get_spec(env)  # the arrays (float32 states, actions, rewards; bool flags), twice while staged
+        need = 2 * n * (4 * (2 * spec.obs_dim + spec.act_dim + 1) + 2) + 64 * 2**20
+        store.check_output_dir(existing.parent, need, "--data-dir")
+        _hold(store.locked(existing, "dataset"))
     exists = existing.is_dir() and not force
     what = f"{behavior}, {steps:,} behavior steps, {protocol} protocol, {n:,} transitions at epsilon {eps:g}"
     if dry_run:
@@ -307,16 +344,14 @@ def gen_data(
     typer.echo(f"dataset: {path}")
 
 
-def _parse_options(options: list[str]) -> dict:
-    import yaml
+def _parse_options(options: list[str], spec) -> dict:
+    """``--option key=value`` items typed by the field of ``spec``'s config (one line on bad input)."""
+    from robustbench_rl.options import OptionError, parse_options
 
-    out = {}
-    for item in options:
-        if "=" not in item:
-            fail(f"malformed --option '{item}': expected key=value, e.g. --option use_v_network=false")
-        k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
+    try:
+        return parse_options(options, spec.config_cls, spec.name)
+    except OptionError as e:
+        fail(str(e))
 
 
 def _train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,
@@ -385,24 +420,21 @@ def train(
     _positive(workers, "--workers")
     executor = _choice(executor, EXECUTORS, "executor")
     _need_ray(executor)
-    if eval_episodes is not None and eval_episodes < 0:
-        fail(f"--eval-episodes must be >= 0, got {eval_episodes}")
+    if eval_episodes is not None and not 0 <= eval_episodes <= MAX_EPISODES:
+        fail(f"--eval-episodes must be in [0, {MAX_EPISODES:,}], got {eval_episodes}")
     if seeds is not None and seed is not None:
         fail("give either --seeds or --seed, not both")
-    seed_list = list(dict.fromkeys(_ints(seeds, "--seeds"))) if seeds is not None else [seed if seed is not None else 0]
-    if seed_list and min(seed_list) < 0:
-        fail("seeds must be >= 0")
+    if seed is not None:
+        _ints(str(seed), "--seed")
+    seed_list = _ints(seeds, "--seeds") if seeds is not None else [seed if seed is not None else 0]
     if spec.robust:
-        deltas = _floats(delta, "--delta") if delta is not None else [p.delta]
-        for d in deltas:
-            if not d > 0:
-                fail(f"--delta must be > 0, got {d:g}")
+        deltas = _deltas(delta) if delta is not None else [p.delta]
     else:
         if delta is not None:
-            _floats(delta, "--delta")
+            _deltas(delta)
             typer.echo(f"note: {algo} is not robust; --delta is ignored", err=True)
         deltas = [None]
-    overrides = _parse_options(option)
+    overrides = _parse_options(option, spec)
     try:
         for d in deltas:
             build_config(spec, p, d, overrides)
@@ -422,6 +454,12 @@ def train(
     if timeouts_as_terminals is not None and timeouts_as_terminals != p.timeouts_as_terminals:
         name_options["timeouts_as_terminals"] = timeouts_as_terminals
     timeouts = p.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
+    if not dry_run:  # before any work: the output directory, its space; then a lock per run, held till the end
+        need = len(seed_list) * len(deltas) * _run_bytes(spec, build_config(spec, p, deltas[0], overrides), ds, n_steps)
+        store.check_output_dir(store.runs_dir(results_dir, env), need, "--results-dir")
+        for d in deltas:
+            for s in seed_list:
+                _hold(store.locked(store.run_dir(results_dir, env, algo, d, s, name_options), "run"))
     jobs = []
     for d in deltas:
         todo = []
@@ -431,10 +469,20 @@ def train(
                 # a foreign, old-format or corrupt run is refused, not overwritten
                 store.read_run_config(run_path)
                 store.verify_checkpoint(run_path)
-            if store.is_complete(run_path) and not force and ds is not None and _same_run(
-                    run_path, n_steps, ds, build_config(spec, p, d, overrides), eval_every, timeouts):
-                typer.echo(f"skip (complete): {run_path}")
-                continue
+                if ds is not None:
+                    differs = _run_differences(run_path, n_steps, ds, build_config(spec, p, d, overrides),
+                                               eval_every, timeouts)
+                    if not differs:
+                        typer.echo(f"skip (complete): {run_path}")
+                        continue
+                    # a complete run is never replaced by other settings without --force
+                    if dry_run:
+                        typer.echo(f"run {run_path}: complete with other settings ({'; '.join(differs)}); "
+                                   f"refused without --force")
+                        continue
+                    fail(f"{run_path} is a complete run with other settings ({'; '.join(differs)}); "
+                         f"--force replaces it once the new run is complete, or choose another "
+                         f"--results-dir: {_this_command(force=True)}")
             todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
                                     "options": name_options, "eval_every": eval_every}))
         # the seeds of one (algo, delta) are one job (one vectorized model) where the algorithm has a
@@ -485,6 +533,29 @@ def train(
             typer.echo(f"run: {run_path}")
 
 
+def _run_bytes(spec, config, ds, steps: int) -> int:
+    """About what one run writes: its checkpoint (a fresh model's state), as much again for the
+    resume checkpoint's optimizer state, twice for the staging copy, and its metrics rows."""
+    import torch
+
+    obs_dim = int(ds.observations.shape[1]) if ds is not None else 64
+    act_dim = int(ds.actions.shape[1]) if ds is not None else 8
+    state = spec.cls(obs_dim, act_dim, config, seed=0).state_dict()
+
+    def size(x) -> int:
+        if isinstance(x, torch.Tensor):
+            return x.numel() * x.element_size()
+        if isinstance(x, (bytes, bytearray)):
+            return len(x)
+        if isinstance(x, dict):
+            return sum(size(v) for v in x.values())
+        if isinstance(x, (list, tuple)):
+            return sum(size(v) for v in x)
+        return 64
+
+    return 4 * size(state) + (steps // 100 + 1) * 2048 + 2**20
+
+
 def _need_ray(executor: str) -> None:
     if executor == "ray":
         try:
@@ -493,20 +564,28 @@ def _need_ray(executor: str) -> None:
             fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
 
 
-def _same_run(run_path: Path, steps: int, ds, config, eval_every: int | None = None,
-              timeouts_as_terminals: bool | None = None) -> bool:
+def _run_differences(run_path: Path, steps: int, ds, config, eval_every: int | None = None,
+                     timeouts_as_terminals: bool | None = None) -> list[str]:
+    """What differs between the complete run at ``run_path`` and the one these settings would train:
+    'steps 2000 -> 50', 'algo_config.compile_step True -> False', ...; empty when they are the same."""
     import dataclasses
+    import json
 
     try:
         cfg = store.read_json(run_path / "config.json")
     except store.StoreError:
-        return False
-    import json
-
+        return ["config.json unreadable"]
     as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
-    return (cfg.get("steps") == steps and cfg.get("dataset", {}).get("sha256") == ds.manifest["sha256"]
-            and cfg.get("algo_config") == as_json and cfg.get("eval_every") == eval_every
-            and cfg.get("timeouts_as_terminals") == timeouts_as_terminals)
+    out = [f"{what} {old} -> {new}" for what, old, new in (
+        ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
+        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals)) if old != new]
+    if cfg.get("dataset", {}).get("sha256") != ds.manifest["sha256"]:
+        out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {ds.path.name} (another sha256)")
+    old_algo = cfg.get("algo_config") or {}
+    for k in sorted(set(old_algo) | set(as_json)):
+        if old_algo.get(k) != as_json.get(k):
+            out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
+    return out
 
 
 def run_labels(configs: list[dict]) -> list[str]:
@@ -580,7 +659,7 @@ def sweep(
     import time
 
     from robustbench_rl import costs
-    from robustbench_rl.evaluation import EvalJob, job_path, load_job_result, sweep_runs
+    from robustbench_rl.evaluation import EvalJob, KnownRun, job_path, load_job_result, sweep_runs
     from robustbench_rl.executors import EXECUTORS, default_workers
 
     envs = _envs()
@@ -600,7 +679,7 @@ def sweep(
             spec.validate(envs.Perturbation.single(param, lv))
         except ValueError as e:
             fail(f"bad level {lv:g} for {param}: {e}")
-    _positive(episodes, "--episodes")
+    _positive(episodes, "--episodes", MAX_EPISODES)
     _positive(workers, "--workers")
     executor = _choice(executor, EXECUTORS, "executor")
     _need_ray(executor)
@@ -610,9 +689,12 @@ def sweep(
         for a in wanted:
             _choice(a, _algorithms(), "algorithm")
     run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
-    configs = [(r, store.read_run_config(r)) for r in run_paths]
-    if wanted is not None:
-        configs = [(r, c) for r, c in configs if c["algo"] in wanted]
+    every = [(r, store.read_run_config(r)) for r in run_paths]
+    # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
+    labels = dict(zip((r for r, _ in every), run_labels([c for _, c in every])))
+    known = {r.name: KnownRun(labels[r], int(c["seed"]),
+                              store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
+    configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
     for r, _ in configs:  # before any job starts: a corrupt checkpoint stops the sweep in one line
         store.verify_checkpoint(r)
     if not configs:
@@ -621,9 +703,10 @@ def sweep(
              f"{_train_first(env, (wanted or ['sac'])[0], preset, data_dir, results_dir)} && {_this_command()}")
     n_episodes = episodes or p.episodes
     jobs = []
-    for (r, c), label in zip(configs, run_labels([c for _, c in configs])):
-        sha = store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")
-        jobs += [EvalJob(str(r), label, int(c["seed"]), env, param, float(lv), n_episodes, sha) for lv in level_list]
+    for r, c in configs:
+        k = known[r.name]
+        jobs += [EvalJob(str(r), k.label, k.seed, env, param, float(lv), n_episodes, k.checkpoint_sha256)
+                 for lv in level_list]
     todo = [j for j in jobs if load_job_result(job_path(results_dir, j), j) is None]
     n_workers = min(workers or default_workers(), max(1, len(todo))) if executor == "local" else (workers or default_workers())
     what = (f"{len(configs)} run{'s' if len(configs) != 1 else ''} x {len(level_list)} levels of {param}, "
@@ -635,8 +718,11 @@ def sweep(
         for r, c in configs:
             typer.echo(f"  run {r}: levels {', '.join(store.fmt_number(lv) for lv in level_list)}")
         return
+    summary_path = store.sweep_paths(results_dir, env, param)[0]
+    store.check_output_dir(summary_path.parent, 2 * len(jobs) * (n_episodes * 64 + 512) + 2**20, "--results-dir")
+    _hold(store.locked(summary_path, "sweep"))
     t0 = time.perf_counter()
-    summary, ep_path = sweep_runs(jobs, results_dir, executor, workers, address, progress)
+    summary, ep_path = sweep_runs(jobs, results_dir, executor, workers, address, progress, known)
     if todo:
         seconds = time.perf_counter() - t0
         costs.record(costs.eval_key(env), len(todo) * n_episodes * spec.max_episode_steps / (seconds * n_workers),
@@ -665,6 +751,7 @@ def report(
              f"{_train_first(env, 'sac', preset, data_dir, results_dir)} && "
              f"{_cmd('sweep', '--env', env, '--param', param, preset=preset, results_dir=results_dir)} && "
              f"{_this_command()}")
+    store.check_output_dir(results_dir, 32 * 2**20, "--results-dir")  # figures, tables, index.html
     for path in write_report(results_dir, data_dir, preset, _this_command(), log=lambda line: typer.echo(line, err=True)):
         typer.echo(str(path))
     for name in ("leaderboard.md", "training_time.md", "best_delta.md"):

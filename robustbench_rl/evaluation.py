@@ -21,6 +21,7 @@ from robustbench_rl.progress import Progress
 
 EVAL_SEED = 100_000
 SWEEP_COLUMNS = ("env", "algo", "seed", "param", "level", "return_mean", "return_std", "episodes")
+EPISODE_COLUMNS = ("env", "algo", "seed", "param", "level", "episode", "return")
 
 
 def evaluate(
@@ -83,7 +84,8 @@ def run_eval_job(job: EvalJob) -> dict:
     from robustbench_rl.training import Policy
 
     returns = evaluate(Policy(Path(job.run_path)), job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
-    return {"checkpoint_sha256": job.checkpoint_sha256, "returns": [float(r) for r in returns]}
+    return {"checkpoint_sha256": job.checkpoint_sha256, "run": Path(job.run_path).name, "level": float(job.level),
+            "episodes": job.episodes, "returns": [float(r) for r in returns]}
 
 
 def job_path(results_dir: Path, job: EvalJob) -> Path:
@@ -101,6 +103,51 @@ def load_job_result(path: Path, job: EvalJob) -> dict | None:
     return result
 
 
+@dataclass(frozen=True)
+class KnownRun:
+    """A complete run of the env as the sweep sees it now: its label, seed and checkpoint hash."""
+
+    label: str
+    seed: int
+    checkpoint_sha256: str
+
+
+def _parse_job_name(name: str, param: str) -> tuple[str, float, int] | None:
+    """(run name, level, episodes) of a job file name ``<run>__<param>=<level>__ep<N>.json``."""
+    try:
+        run, lv, ep = name[: -len(".json")].rsplit("__", 2)
+        key, level = lv.split("=", 1)
+        if key != param or not ep.startswith("ep"):
+            return None
+        return run, float(level), int(ep[2:])
+    except ValueError:
+        return None
+
+
+def earlier_results(results_dir: Path, env_key: str, param: str, known: dict[str, KnownRun]) -> dict:
+    """The finished jobs on disk of (env, param) whose run is still complete with the same checkpoint:
+    ``{(run name, level): (episodes, result)}``; of two for one (run, level), the newer file."""
+    found: dict[tuple[str, float], tuple[float, int, dict]] = {}
+    folder = Path(results_dir) / "sweeps" / env_key / ".jobs" / param
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        parsed = _parse_job_name(path.name, param)
+        if parsed is None or parsed[0] not in known:
+            continue
+        run, level, episodes = parsed
+        try:
+            result = store.read_json(path)
+        except store.StoreError:
+            continue
+        returns = result.get("returns", [])
+        if (result.get("checkpoint_sha256") != known[run].checkpoint_sha256 or len(returns) != episodes
+                or not np.all(np.isfinite(returns))):
+            continue
+        mtime = path.stat().st_mtime
+        if (run, level) not in found or mtime > found[(run, level)][0]:
+            found[(run, level)] = (mtime, episodes, result)
+    return {k: (ep, r) for k, (_, ep, r) in found.items()}
+
+
 def sweep_runs(
     jobs: Sequence[EvalJob],
     results_dir: Path,
@@ -108,11 +155,19 @@ def sweep_runs(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    known: dict[str, KnownRun] | None = None,
 ) -> tuple[Path, Path]:
     """Run every evaluation job not already done, then write the tidy CSV and the episode file.
 
     Each finished job is saved on its own (atomically) before the next is collected, so a killed
     sweep, rerun, redoes only the jobs that had not finished and gives the same rows.
+
+    The summary is merged, never narrowed: with ``known`` (every complete run of the env, by name),
+    it holds this sweep's jobs and every earlier finished job of the same (env, param) whose run is
+    still complete with the same checkpoint: other algorithms, other levels, other episode counts
+    (for a (run, level) of this sweep, this sweep's job replaces them). A policy that returns a
+    non-finite value is an error (StoreError, after the other jobs are saved and the summary
+    written without it), never a row.
     """
     from robustbench_rl.executors import execute
 
@@ -120,28 +175,42 @@ def sweep_runs(
     todo = []
     for job in jobs:
         done = load_job_result(job_path(results_dir, job), job)
-        if done is None:
+        if done is None or not np.all(np.isfinite(done["returns"])):
             todo.append(job)
         else:
             results[job.key] = done
     env_key, param = jobs[0].env, jobs[0].param
     bar = Progress(len(jobs), f"sweep {env_key} {param}", enabled=progress, unit="evals")
     bar.update(len(results), force=True)
+    broken = []
     for job, result in execute(run_eval_job, todo, executor, workers, address):
+        if not np.all(np.isfinite(result["returns"])):
+            bad = next(r for r in result["returns"] if not np.isfinite(r))
+            broken.append(f"{Path(job.run_path).name} at {param}={store.fmt_number(job.level)} returned {bad}")
+            continue
         store.atomic_write_json(job_path(results_dir, job), result)
         results[job.key] = result
         bar.update(len(results), {"return": float(np.mean(result["returns"]))})
     bar.close()
+    entries = [(job.level, job.label, job.seed, job.episodes, results[job.key]) for job in jobs if job.key in results]
+    if known:
+        here = {(Path(job.run_path).name, float(job.level)) for job in jobs}
+        for (run, level), (episodes, result) in earlier_results(results_dir, env_key, param, known).items():
+            if (run, level) not in here:
+                entries.append((level, known[run].label, known[run].seed, episodes, result))
     rows, episode_rows = [], []
-    for job in sorted(jobs, key=lambda j: (j.level, j.label, j.seed)):
-        returns = np.asarray(results[job.key]["returns"])
-        base = {"env": job.env, "algo": job.label, "seed": job.seed, "param": job.param, "level": float(job.level)}
+    for level, label, seed, episodes, result in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
+        returns = np.asarray(result["returns"])
+        base = {"env": env_key, "algo": label, "seed": seed, "param": param, "level": float(level)}
         rows.append({**base, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                     "episodes": job.episodes})
+                     "episodes": episodes})
         episode_rows += [{**base, "episode": i, "return": float(r)} for i, r in enumerate(returns)]
     summary, episodes_path = store.sweep_paths(results_dir, env_key, param)
     store.atomic_write_text(summary, _csv(rows, SWEEP_COLUMNS))
-    store.atomic_write_text(episodes_path, _csv(episode_rows, ("env", "algo", "seed", "param", "level", "episode", "return")))
+    store.atomic_write_text(episodes_path, _csv(episode_rows, EPISODE_COLUMNS))
+    if broken:
+        raise store.StoreError(f"non-finite returns, left out of {summary}: {'; '.join(broken)}; a diverged "
+                               f"policy: retrain it (robustbench status lists it)")
     return summary, episodes_path
 
 

@@ -11,6 +11,7 @@ fixed random state), drawn as error bars.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ import pandas as pd
 
 import envs
 from robustbench_rl import leaderboard, scores, store
-from robustbench_rl.evaluation import level_label
+from robustbench_rl.evaluation import EPISODE_COLUMNS, SWEEP_COLUMNS, level_label
 from robustbench_rl.publish import Artifact, display_name, legend_outside, save_figure, sort_key, write_index, write_table
 
 
@@ -34,10 +35,33 @@ def load_sweeps(results_dir: Path) -> list[tuple[str, str, pd.DataFrame, pd.Data
                 continue
             param = summary.stem
             episodes_path = summary.with_name(f"{param}_episodes.csv")
-            df = pd.read_csv(summary)
-            ep = pd.read_csv(episodes_path) if episodes_path.is_file() else None
+            df = _read_ours(summary, SWEEP_COLUMNS)
+            if df is None:
+                continue
+            ep = _read_ours(episodes_path, EPISODE_COLUMNS) if episodes_path.is_file() else None
             out.append((env_dir.name, param, df, ep))
     return out
+
+
+_WARNED: set[Path] = set()
+
+
+def _read_ours(path: Path, columns) -> pd.DataFrame | None:
+    """A CSV that ``robustbench sweep`` wrote, or None with one warning line on stderr (once per file)
+    for one it did not: another tool's file, unreadable, or without the sweep's columns."""
+    try:
+        df = pd.read_csv(path)
+        missing = [c for c in columns if c not in df.columns]
+    except (OSError, ValueError, pd.errors.ParserError) as e:
+        df, missing, why = None, [], f"unreadable ({type(e).__name__})"
+    else:
+        why = f"no column {', '.join(missing)}" if missing else ""
+    if df is not None and not missing:
+        return df
+    if path not in _WARNED:
+        _WARNED.add(path)
+        print(f"warning: skipped {path}: not a file robustbench sweep wrote ({why})", file=sys.stderr)
+    return None
 
 
 BOOTSTRAP_LEVEL = 0.95

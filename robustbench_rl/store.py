@@ -35,6 +35,10 @@ class StoreError(Exception):
     """A file on disk is missing, corrupt or foreign; the message names the file and the reason."""
 
 
+class LockedError(StoreError):
+    """Another live process holds the lock of a run, a dataset or a sweep."""
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -132,6 +136,76 @@ def _rmtree(path: Path) -> None:
     shutil.rmtree(path, ignore_errors=True)
 
 
+# -- checks before work ----------------------------------------------------------------------------
+def check_output_dir(path: Path, need_bytes: int, what: str) -> Path:
+    """Make sure ``path`` is (or can be made) a directory this process can write, with at least
+    ``need_bytes`` free, before any work that would write there: StoreError naming the path and
+    the reason otherwise (a file in the way, no permission, a read-only or full filesystem)."""
+    import errno
+    import shutil
+
+    path = Path(path)
+    for part in [path, *path.parents]:
+        if part.exists() or part.is_symlink():
+            if not part.is_dir():
+                raise StoreError(f"{what} {path}: {part} is a file, not a directory; choose another {what}")
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-check.", dir=path)
+        try:
+            os.write(fd, b"0")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as e:
+        reason = {errno.EACCES: "no permission to write there", errno.EPERM: "no permission to write there",
+                  errno.EROFS: "a read-only filesystem", errno.ENOSPC: "no space left"}.get(e.errno, e.strerror)
+        raise StoreError(f"{what} {path}: cannot write there ({reason}); choose another {what}") from None
+    free = shutil.disk_usage(path).free
+    if free < need_bytes:
+        raise StoreError(f"{what} {path}: {free / 2**20:,.0f} MiB free, this needs about {need_bytes / 2**20:,.0f} "
+                         f"MiB; free some space or choose another {what}")
+    return path
+
+
+# -- locks -----------------------------------------------------------------------------------------
+def lock_path(target: Path) -> Path:
+    """The lock file of a run directory, a dataset directory or a sweep file: ``.<name>.lock`` beside it."""
+    target = Path(target)
+    return target.with_name(f".{target.name}.lock")
+
+
+@contextmanager
+def locked(target: Path, what: str):
+    """Hold the lock of ``target`` for the block, or raise LockedError naming the holder's PID.
+
+    An advisory ``flock`` on ``.<name>.lock``, which holds the holder's PID and start time. The
+    kernel releases it when its process ends, however it ends, so a lock left by a killed process
+    is taken over by the next one (its file's stale PID is overwritten).
+    """
+    import fcntl
+    import time
+
+    path = lock_path(target)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+            pid = holder[0] if holder else "?"
+            raise LockedError(f"{what} {target} is in use by process {pid} (lock {path}); wait for it to end "
+                              f"or stop it (kill {pid}), then rerun") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()} {time.strftime('%Y-%m-%dT%H:%M:%S')}\n".encode(), 0)
+        yield path
+    finally:
+        os.close(fd)  # releases the flock
+
+
 # -- keys and paths -------------------------------------------------------------------------------
 def fmt_number(x: float) -> str:
     """A stable short text for a number in a key: 0.5 -> '0.5', 50000 -> '50000', 1e-05 -> '1e-05'."""
@@ -151,8 +225,12 @@ def dataset_dir(data_dir: Path, env: str, name: str) -> Path:
 
 
 def options_tag(options: dict | None) -> str:
-    """Non-default algorithm options as text for names and labels: 'latent_dim=20,use_v_network=False'."""
-    return ",".join(f"{k}={options[k]}" for k in sorted(options or {}))
+    """Non-default algorithm options as text for names and labels: 'latent_dim=20,use_v_network=False'
+    (numbers as ``fmt_number`` writes them: -5.0 and -5 are one name)."""
+    def text(v) -> str:
+        return fmt_number(v) if isinstance(v, float) else str(v)
+
+    return ",".join(f"{k}={text(options[k])}" for k in sorted(options or {}))
 
 
 def run_name(algo: str, delta: float | None, seed: int, options: dict | None = None) -> str:
