@@ -873,6 +873,9 @@ def bench(
     repeats: int = typer.Option(5, help="Timed repeats per entry (the median is reported)."),
     threads: Optional[int] = typer.Option(None, help="torch threads (default: torch's, the machine's cores)."),
     tiny: bool = typer.Option(False, help="Tiny sizes: checks that every entry runs (figures meaningless)."),
+    contention: bool = typer.Option(False, "--contention", help="Instead: the SAC throughput each of two "
+                                    "processes at once keeps against one alone, under torch's defaults and the suite's settings."),
+    seconds: float = typer.Option(10.0, help="With --contention: the timed window of each measurement."),
     progress: bool = PROGRESS,
 ):
     """Gradient steps/s of each algorithm and env steps/s of evaluation, side by side in one run."""
@@ -889,6 +892,18 @@ def bench(
         if threads < 1:
             fail(f"--threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
+    if contention:
+        from robustbench_rl.contention import format_contention, run_contention
+
+        if not 0 < seconds <= 600:
+            fail(f"--seconds must be in (0, 600], got {seconds:g}")
+        report = run_contention(env, seconds, warmup=2 if tiny else 20, repeats=repeats, tiny=tiny,
+                                log=(lambda line: typer.echo(line, err=True)) if progress else None)
+        typer.echo(format_contention(report))
+        if json_path is not None:
+            store.atomic_write_json(Path(json_path), report)
+            typer.echo(str(json_path))
+        return
     size = dataclasses.replace(TINY if tiny else BenchSize(), repeats=repeats)
     report = run_bench(env, size, log=(lambda line: typer.echo(line, err=True)) if progress else None)
     typer.echo(format_table(report))

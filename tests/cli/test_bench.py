@@ -31,3 +31,29 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
     assert r.exit_code == 2 and r.output.count("\n") == 1 and "pendulum" in r.output
     r = CliRunner().invoke(app, ["bench", "--repeats", "0", "--tiny"])
     assert r.exit_code == 2 and "--repeats" in r.output
+
+
+def test_bench_contention_tiny_measures_both_policies_alone_and_two_at_once(tmp_path):
+    out = tmp_path / "contention.json"
+    r = CliRunner().invoke(app, ["bench", "--contention", "--tiny", "--repeats", "1", "--seconds", "0.5",
+                                 "--json", str(out), "--no-progress"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(out.read_text())
+    assert [e["policy"] for e in report["results"]] == ["torch-default", "suite"]
+    for e in report["results"]:
+        assert e["alone_steps_per_s"] > 0 and len(e["each_of_two"]) == 2
+        assert e["ratio"] == e["each_of_two_steps_per_s"] / e["alone_steps_per_s"]
+    assert "| suite |" in r.stdout
+
+
+def test_every_robustbench_process_waits_passively_unless_told_otherwise():
+    import os
+    import subprocess
+    import sys
+
+    show = "import os, robustbench_rl; print(os.environ.get('OMP_WAIT_POLICY'))"
+    base = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "ROBUSTBENCH_OMP_WAIT")}
+    run = lambda env: subprocess.run([sys.executable, "-c", show], env=env, capture_output=True, text=True).stdout.strip()  # noqa: E731
+    assert run(base) == "PASSIVE"
+    assert run({**base, "OMP_WAIT_POLICY": "ACTIVE"}) == "ACTIVE"
+    assert run({**base, "ROBUSTBENCH_OMP_WAIT": "default"}) == "None"
