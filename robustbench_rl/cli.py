@@ -318,7 +318,7 @@ def gen_data(
         spec = _envs().get_spec(env)  # the arrays (float32 states, actions, rewards; bool flags), twice while staged
         need = 2 * n * (4 * (2 * spec.obs_dim + spec.act_dim + 1) + 2) + 64 * 2**20
         store.check_output_dir(existing.parent, need, "--data-dir")
-        _hold(store.locked(existing, "dataset"))
+        _hold(store.locked(existing, data_dir, "dataset"))
     exists = existing.is_dir() and not force
     what = f"{behavior}, {steps:,} behavior steps, {protocol} protocol, {n:,} transitions at epsilon {eps:g}"
     if dry_run:
@@ -454,12 +454,9 @@ def train(
     if timeouts_as_terminals is not None and timeouts_as_terminals != p.timeouts_as_terminals:
         name_options["timeouts_as_terminals"] = timeouts_as_terminals
     timeouts = p.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
-    if not dry_run:  # before any work: the output directory, its space; then a lock per run, held till the end
+    if not dry_run:  # before any work: the output directory and its space
         need = len(seed_list) * len(deltas) * _run_bytes(spec, build_config(spec, p, deltas[0], overrides), ds, n_steps)
         store.check_output_dir(store.runs_dir(results_dir, env), need, "--results-dir")
-        for d in deltas:
-            for s in seed_list:
-                _hold(store.locked(store.run_dir(results_dir, env, algo, d, s, name_options), "run"))
     jobs = []
     for d in deltas:
         todo = []
@@ -489,6 +486,17 @@ def train(
         # seed axis; otherwise each seed is a job of its own
         groups = [todo] if spec.seed_vectorized else [[run] for run in todo]
         jobs += [[(str(path), cfg) for path, cfg in group] for group in groups if group]
+    if not dry_run:  # a lock per run to train, held until this command ends
+        planned_complete = {path for group in jobs for path, _ in group if store.is_complete(Path(path))}  # --force
+        for group in jobs:
+            for path, _ in group:
+                _hold(store.locked(Path(path), results_dir, "run"))
+        # a run that another process completed while this one planned is done
+        done = [path for group in jobs for path, _ in group
+                if path not in planned_complete and store.is_complete(Path(path))]
+        for path in done:
+            typer.echo(f"skip (completed meanwhile by another process): {path}")
+        jobs = [kept for kept in ([(path, cfg) for path, cfg in group if path not in done] for group in jobs) if kept]
     parallel = executor == "ray" or (workers or 1) > 1
     dataset_text = str(ds_path) if ds_path is not None else (
         f"{_preset_dataset(data_dir, env, p, dataset_seed)} (not there yet: "
@@ -720,7 +728,7 @@ def sweep(
         return
     summary_path = store.sweep_paths(results_dir, env, param)[0]
     store.check_output_dir(summary_path.parent, 2 * len(jobs) * (n_episodes * 64 + 512) + 2**20, "--results-dir")
-    _hold(store.locked(summary_path, "sweep"))
+    _hold(store.locked(summary_path, results_dir, "sweep"))
     t0 = time.perf_counter()
     summary, ep_path = sweep_runs(jobs, results_dir, executor, workers, address, progress, known)
     if todo:

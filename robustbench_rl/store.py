@@ -10,6 +10,7 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
     results/figures/<name>.png, <name>.pdf             written by robustbench_rl.report
     results/tables/<name>.csv, <name>.md, <name>.tex   written by robustbench_rl.report
     results/index.html                                 every figure and table on one page
+    results/.locks/, datasets/.locks/                  a lock file per run, sweep and dataset (store.locked)
 
 Every file is written to a temporary name in the same directory, fsynced and renamed into place;
 a run's ``COMPLETE`` marker is written last, so a half-written run is never taken as done.
@@ -171,24 +172,29 @@ def check_output_dir(path: Path, need_bytes: int, what: str) -> Path:
 
 
 # -- locks -----------------------------------------------------------------------------------------
-def lock_path(target: Path) -> Path:
-    """The lock file of a run directory, a dataset directory or a sweep file: ``.<name>.lock`` beside it."""
-    target = Path(target)
-    return target.with_name(f".{target.name}.lock")
+def lock_path(target: Path, root: Path) -> Path:
+    """The lock file of ``target`` (a run directory, a dataset directory, a sweep file) under ``root``
+    (its ``--results-dir`` or ``--data-dir``): ``<root>/.locks/<target's path under root>.lock``."""
+    target, root = Path(target), Path(root)
+    try:
+        rel = target.relative_to(root)
+    except ValueError:
+        rel = Path(target.name)
+    return root / ".locks" / rel.parent / f"{rel.name}.lock"
 
 
 @contextmanager
-def locked(target: Path, what: str):
+def locked(target: Path, root: Path, what: str):
     """Hold the lock of ``target`` for the block, or raise LockedError naming the holder's PID.
 
-    An advisory ``flock`` on ``.<name>.lock``, which holds the holder's PID and start time. The
-    kernel releases it when its process ends, however it ends, so a lock left by a killed process
-    is taken over by the next one (its file's stale PID is overwritten).
+    An advisory ``flock`` on its lock file (``lock_path``), which holds the holder's PID and start
+    time. The kernel releases it when its process ends, however it ends, so a lock left by a killed
+    process is taken over by the next one (its file's stale PID is overwritten).
     """
     import fcntl
     import time
 
-    path = lock_path(target)
+    path = lock_path(target, root)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:

@@ -277,13 +277,14 @@ def test_options_are_stored_with_their_types(trained, tmp_path):
 
 
 # -- 7. a lock per run ---------------------------------------------------------------------------------
-HOLD = "import sys, time; from robustbench_rl import store\nwith store.locked(sys.argv[1], 'run'):\n    print('held', flush=True); time.sleep(60)"
+HOLD = ("import sys, time; from robustbench_rl import store\nwith store.locked(sys.argv[1], sys.argv[2], 'run'):\n"
+        "    print('held', flush=True); time.sleep(60)")
 
 
 def test_a_second_process_on_the_same_run_exits_2_naming_the_holder_then_takes_over_a_dead_lock(trained, tmp_path):
     d, r = trained / "d", tmp_path / "r"
     run = store.run_dir(r, "pendulum", "sac", None, 0)
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(run)], stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(run), str(r)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
         line = one_error_line(invoke("train", "sac", "--steps", "5", "--eval-episodes", "0", "--data-dir", d,
@@ -292,7 +293,8 @@ def test_a_second_process_on_the_same_run_exits_2_naming_the_holder_then_takes_o
     finally:
         holder.send_signal(signal.SIGKILL)
         holder.wait()
-    assert store.lock_path(run).read_text().split()[0] == str(holder.pid)  # left behind by the killed holder
+    assert store.lock_path(run, r) == r / ".locks" / "runs" / "pendulum" / "sac_seed0.lock"
+    assert store.lock_path(run, r).read_text().split()[0] == str(holder.pid)  # left behind by the killed holder
     out = invoke("train", "sac", "--steps", "5", "--eval-episodes", "0", "--data-dir", d, "--results-dir", r, *QUICK)
     assert out.exit_code == 0, out.output
     assert store.is_complete(run)
@@ -313,5 +315,5 @@ def test_two_identical_trainings_at_once_train_once(trained, tmp_path):
     if codes == [0, 2]:
         assert "in use by process" in refused[0]
     else:
-        assert sum("skip (complete)" in out for out, _, _ in outs) == 1
+        assert sum("skip (complete" in out for out, _, _ in outs) == 1
     assert store.is_complete(store.run_dir(r, "pendulum", "sac", None, 0))
