@@ -5,6 +5,9 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
     datasets/<env>/<behavior><steps>_eps<epsilon>_n<samples>_seed<seed>/  arrays *.npy + manifest.json
     results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
                                                           training_time.json, COMPLETE
+                                                          (a diverged run: config.json, metrics.csv, DIVERGED)
+    results/runs/<env>/.resume-<hash of the job's run names>.pt   a training job's resume checkpoint, deleted
+                                                          once its run directories are complete
     results/sweeps/<env>/<param>.csv, <param>_episodes.csv
     results/references/<env>/<dataset>.json            the normalized score's references (robustbench_rl.references)
     results/figures/<name>.png, <name>.pdf             written by robustbench_rl.report
@@ -12,7 +15,9 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
     results/index.html                                 every figure and table on one page
 
 Every file is written to a temporary name in the same directory, fsynced and renamed into place;
-a run's ``COMPLETE`` marker is written last, so a half-written run is never taken as done.
+a run's ``COMPLETE`` marker is written last, so a half-written run is never taken as done. A run
+that stopped on a non-finite loss or parameter has a ``DIVERGED`` marker (the step, the offending
+values) and never a ``COMPLETE`` one.
 """
 
 from __future__ import annotations
@@ -29,10 +34,16 @@ from pathlib import Path
 DATASET_FORMAT_VERSION = 1  # dataset directories (manifest.json)
 RUN_FORMAT_VERSION = 2  # run directories; 2: checkpoints with a seed axis
 COMPLETE = "COMPLETE"
+DIVERGED = "DIVERGED"
 
 
 class StoreError(Exception):
     """A file on disk is missing, corrupt or foreign; the message names the file and the reason."""
+
+
+class Diverged(StoreError):
+    """A run stopped on a non-finite loss or parameter; its directory holds a ``DIVERGED`` marker.
+    A StoreError, so that the CLI reports it as one line on stderr and exit code 2."""
 
 
 def sha256_file(path: Path) -> str:
@@ -90,6 +101,26 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 def atomic_write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def atomic_write_checked(path: Path, data: bytes) -> None:
+    """``data`` behind a header of its SHA-256, written atomically: :func:`read_checked` refuses a
+    truncated or altered copy."""
+    digest = hashlib.sha256(data).hexdigest().encode("ascii")
+    atomic_write(path, lambda p: p.write_bytes(digest + b"\n" + data))
+
+
+def read_checked(path: Path) -> bytes:
+    """The data of a file written by :func:`atomic_write_checked`; StoreError naming the file when it
+    is missing or its SHA-256 does not match."""
+    try:
+        raw = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise StoreError(f"{path}: missing") from None
+    digest, data = raw[:64], raw[65:]
+    if raw[64:65] != b"\n" or hashlib.sha256(data).hexdigest().encode("ascii") != digest:
+        raise StoreError(f"{path}: checksum mismatch (truncated or corrupt)")
+    return data
 
 
 def read_json(path: Path) -> dict:
@@ -177,6 +208,13 @@ def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:
 
 def is_complete(run: Path) -> bool:
     return (Path(run) / COMPLETE).is_file()
+
+
+def resume_path(runs: list[Path]) -> Path:
+    """The resume checkpoint of the training job of ``runs`` (run directories of one env):
+    ``runs/<env>/.resume-<hash of their names>.pt``."""
+    key = ",".join(Path(r).name for r in runs)
+    return Path(runs[0]).parent / f".resume-{hashlib.sha256(key.encode()).hexdigest()[:20]}.pt"
 
 
 def retrain_command(run: Path, cfg: dict | None = None) -> str:
