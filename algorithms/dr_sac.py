@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -274,6 +275,11 @@ class DRSAC(SAC):
     # support, for the diagnostics (set by the trainer from the dataset and the env)
     support = None
 
+    def __init__(self, obs_dim: int, act_dim: int, config: DRSACConfig, seed: int | Sequence[int] = 0) -> None:
+        super().__init__(obs_dim, act_dim, config, seed)
+        # the diagnostics' samples come from generators of their own: training's random numbers are unchanged
+        self.diag_generators = [torch.Generator().manual_seed(10_009 * s + 7) for s in self.seeds]
+
     def _networks(self, n_seeds: int) -> dict:
         c = self.config
         return {**super()._networks(n_seeds),
@@ -402,15 +408,14 @@ class DRSAC(SAC):
           training samples, batch mean (<= 0 up to the exact solver's tolerance);
         - ``diag/beta_q10``, ``_q50``, ``_q90``: quantiles of g*(s, a) over the batch.
 
-        The samples come from a generator of their own, so training's random numbers are unchanged.
+        The samples come from generators of their own (``diag_generators``), so training's random
+        numbers are unchanged.
         """
-        if not hasattr(self, "_diag_generators"):
-            self._diag_generators = [torch.Generator().manual_seed(10_009 * s + 7) for s in self.seeds]
         c = self.config
         m = c.n_next_samples
         v_data = self.next_state_value(batch.next_observations)  # [S, B, 1]
         bias, off = [], []
-        for i, (vae, g) in enumerate(zip(self.vae, self._diag_generators)):
+        for i, (vae, g) in enumerate(zip(self.vae, self.diag_generators)):
             samples = vae.sample_next(batch.observations[i], batch.actions[i], m, g)  # [B, m, D]
             v = self.next_state_value(samples.reshape(1, -1, samples.shape[-1]), seed=i).reshape(-1, m)
             bias.append(v.mean(-1) - v_data[i, :, 0])
@@ -435,6 +440,11 @@ class DRSAC(SAC):
         metrics["train/vae_loss"] = vae_loss
         return metrics
 
+    def member(self, i: int) -> DRSAC:
+        single = super().member(i)
+        single.diag_generators[0].set_state(self.diag_generators[i].get_state())
+        return single
+
     def _copy_counters(self, single: SAC) -> None:
         super()._copy_counters(single)
         single.vae_steps = self.vae_steps
@@ -443,8 +453,11 @@ class DRSAC(SAC):
         return {**super()._modules(), "vae_opt": self.vae_opt, "dual_opt": self.dual_opt}
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "vae_steps": self.vae_steps}
+        return {**super().state_dict(), "vae_steps": self.vae_steps,
+                "diag_generators": [g.get_state() for g in self.diag_generators]}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.vae_steps = int(state["vae_steps"])
+        for g, s in zip(self.diag_generators, state.get("diag_generators", [])):  # none in older checkpoints
+            g.set_state(s)
