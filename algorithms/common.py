@@ -7,6 +7,7 @@ Everything here sees shapes and tensors only: no env, no file layout. Shapes are
 from __future__ import annotations
 
 import math
+import sys
 from typing import NamedTuple
 
 import torch
@@ -366,3 +367,20 @@ def frozen_copy(module: nn.Module) -> nn.Module:
     for p in target.parameters():
         p.requires_grad_(False)
     return target
+
+
+def save_state(state, f) -> None:
+    """``torch.save(state, f)`` such that equal states give equal bytes: strings interned and
+    containers rebuilt first (pickle stores an object met twice once, by identity, and a loaded
+    state's strings are other objects than the code's own), tensors as they are."""
+    torch.save(_canonical(state), f)
+
+
+def _canonical(x):
+    if isinstance(x, str):
+        return sys.intern(x)
+    if isinstance(x, dict):
+        return {_canonical(k): _canonical(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)) and type(x) in (list, tuple):
+        return type(x)(_canonical(v) for v in x)
+    return x
