@@ -363,6 +363,7 @@ def train(
     workers: Optional[int] = typer.Option(None, help="Training jobs at once (default 1 locally: one job uses every core)."),
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print every run's resolved config, the jobs and the estimate; train nothing, write nothing."),
+    checkpoint_every: int = typer.Option(1000, help="Write a resume checkpoint every N gradient steps (and every 5 minutes): a rerun continues from it."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -383,6 +384,7 @@ def train(
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
     _positive(workers, "--workers")
+    _positive(checkpoint_every, "--checkpoint-every")
     executor = _choice(executor, EXECUTORS, "executor")
     _need_ray(executor)
     if eval_episodes is not None and eval_episodes < 0:
@@ -446,7 +448,7 @@ def train(
         f"{_preset_dataset(data_dir, env, p, dataset_seed)} (not there yet: "
         f"{_gen_data_cmd(env, preset, data_dir, dataset_seed)} makes it)")
     jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
-                     progress and not parallel, timeouts) for runs in jobs]
+                     progress and not parallel, timeouts, checkpoint_every) for runs in jobs]
     n_eval = p.episodes if eval_episodes is None else eval_episodes
     pretrain = int(getattr(build_config(spec, p, deltas[0], overrides), "vae_pretrain_steps", 0))
     curve_points = -(-(n_steps + pretrain) // eval_every) if eval_every else 0

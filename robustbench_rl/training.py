@@ -4,15 +4,22 @@ The seeds of one (env, algo, delta) train together, as one vectorized model wher
 has a seed axis. Each run directory is assembled in a staging directory and renamed into place
 when complete, so a killed run leaves no half-written run behind. It holds ``config.json`` (the full resolved config),
 ``metrics.csv`` (step, wall time, losses), ``checkpoint.pt``, ``training_time.json`` and the
-``COMPLETE`` marker, written last.
+``COMPLETE`` marker, written last. Meanwhile a resume checkpoint lets a killed job continue where
+it was (:func:`train_seeds`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import glob
 import io
+import json
 import math
+import random
+import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +28,7 @@ import numpy as np
 import torch
 
 from algorithms import ALGORITHMS, AlgoSpec
-from algorithms.common import Batch
+from algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
 from robustbench_rl.presets import EnvPreset
@@ -122,6 +129,8 @@ def train_seeds(
     eval_episodes: int | None = None,
     eval_every: int | None = None,
     timeouts_as_terminals: bool | None = None,
+    checkpoint_every: int = 1000,
+    checkpoint_seconds: float = 300.0,
 ) -> list[Path]:
     """Train runs that differ only in their seed for ``steps`` gradient steps, one run directory each.
 
@@ -140,12 +149,32 @@ def train_seeds(
     ``eval_every`` N: every N gradient steps (and at the end) each seed's policy is evaluated on the
     nominal env (``eval_episodes`` or the preset's episodes, batched) into ``eval/return_mean`` and
     ``eval/return_std`` of metrics.csv: the learning curve. ``wall_time`` counts training only, the
-    time spent evaluating excluded, so that curves against wall-clock time show training cost.
+    time spent evaluating and checkpointing excluded, so that curves against wall-clock time show
+    training cost.
+
+    Resuming: every ``checkpoint_every`` gradient steps or ``checkpoint_seconds`` seconds, whichever
+    comes first, and after the last step, the job writes a resume checkpoint (``store.resume_path``):
+    the model's whole state (parameters, optimizer states, the algorithm's random generators), the
+    samplers' generators, the global RNGs, the metrics so far and the training time. Trained again
+    with the same settings, the job continues from there, bit for bit: the same metrics.csv (but
+    ``wall_time``), checkpoint.pt and evaluation.json as an uninterrupted run, with the same number
+    of threads. A checkpoint of other settings (see :func:`_fingerprint`) or an unreadable one is not
+    used: training starts from step 0 and replaces it. It is deleted once the run directories are complete.
+
+    Divergence: a step with a non-finite ``train/*`` metric, or a non-finite tensor in the model's
+    state (checked at the logging steps only; a d3rlpy model's state is its own checkpoint bytes,
+    seen through its losses), stops the whole job. Each diverged seed's run directory gets
+    config.json, metrics.csv up to that step and a ``DIVERGED`` marker, never ``COMPLETE``; the other
+    seeds of a vectorized model are not written, and the job trains again as a whole. Raises
+    store.Diverged.
     """
     spec = ALGORITHMS[runs[0][1]["algo"]]
     if len(runs) > 1 and not spec.seed_vectorized:
         return [train_seeds([run], dataset, preset, steps, overrides, log_every, progress, eval_episodes,
-                            eval_every, timeouts_as_terminals)[0] for run in runs]
+                            eval_every, timeouts_as_terminals, checkpoint_every, checkpoint_seconds)[0]
+                for run in runs]
+    if checkpoint_every < 1 or not checkpoint_seconds > 0:
+        raise ValueError("checkpoint_every must be >= 1 and checkpoint_seconds > 0")
     seeds = [int(rc["seed"]) for _, rc in runs]
     config = build_config(spec, preset, runs[0][1].get("delta"), overrides)
     if timeouts_as_terminals is None:
@@ -160,12 +189,6 @@ def train_seeds(
     samplers = [BatchSampler(data, batch_size, s) for s in seeds]
     pretrain = int(getattr(config, "vae_pretrain_steps", 0))
     total = steps + pretrain
-
-    rows: list[list[dict]] = [[] for _ in seeds]
-    keys: list[str] = []
-    # the rate leaves out the VAE pre-training and the first step (a compiled step compiles there)
-    bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
-                   enabled=progress, warmup=pretrain + 1)
     low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
     high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
     curve_episodes = eval_episodes or preset.episodes
@@ -186,9 +209,35 @@ def train_seeds(
         from robustbench_rl.datasets import to_mdp_dataset
 
         draw = algo.minibatches(to_mdp_dataset(dataset, preset.reward_transform, timeouts_as_terminals))
-    t0 = time.perf_counter()
-    eval_seconds = 0.0
-    for i in range(1, total + 1):
+
+    job = ",".join(path.name for path, _ in runs)
+    for path, _ in runs:
+        _note_diverged(path)
+    resume = store.resume_path([path for path, _ in runs])
+    _remove_leftovers([path for path, _ in runs], resume)
+    fingerprint = _fingerprint(runs, steps, config, dataset, preset, log_every, eval_episodes, eval_every,
+                               timeouts_as_terminals)
+    rows: list[list[dict]] = [[] for _ in seeds]
+    keys: list[str] = []
+    start, seconds = 0, 0.0
+    state = _read_resume(resume, fingerprint, job)
+    if state is not None:
+        algo.load_state_dict(state["algo"])
+        for sampler, g in zip(samplers, state["samplers"]):
+            sampler.generator.set_state(g)
+        rows, keys, start, seconds = state["rows"], state["keys"], state["step"], state["seconds"]
+        _set_global_rngs(state["rngs"])
+        sys.stderr.write(f"resume: {job} from step {start} of {total}\n")
+        sys.stderr.flush()
+    # the rate leaves out the VAE pre-training, the first step (a compiled step compiles there) and
+    # the steps of an earlier process
+    bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
+                   enabled=progress, warmup=max(pretrain, start) + 1)
+
+    t0 = time.perf_counter() - seconds
+    paused = 0.0  # evaluating and checkpointing, left out of the training time
+    last_save = time.perf_counter()
+    for i in range(start + 1, total + 1):
         if vectorized:
             idx = torch.stack([s.indices() for s in samplers])  # [S, B]: each seed its own minibatch
             per_seed = algo.update(Batch(*(x[idx] for x in data)))
@@ -196,42 +245,65 @@ def train_seeds(
             per_seed = [algo.update(draw())]
         else:
             per_seed = [algo.update(samplers[0].sample())]
+        bad = [{k: v for k, v in m.items() if k.startswith("train/") and not math.isfinite(v)} for m in per_seed]
         at_eval = bool(eval_every) and (i % eval_every == 0 or i == total)
-        if i % log_every == 0 or i == total or at_eval:
-            wall = round(time.perf_counter() - t0 - eval_seconds, 4)
-            if at_eval:
+        if i % log_every == 0 or i == total or at_eval or any(bad):
+            wall = round(time.perf_counter() - t0 - paused, 4)
+            if at_eval and not any(bad):
                 te = time.perf_counter()
                 per_seed = [{**m, **pt} for m, pt in zip(per_seed, curve_point())]
-                eval_seconds += time.perf_counter() - te
+                paused += time.perf_counter() - te
             for k, metrics in enumerate(per_seed):
                 row = {"step": i, "wall_time": wall, **metrics}
                 keys.extend(key for key in row if key not in keys)
                 rows[k].append(row)
             bar.update(i, {k: v for k, v in per_seed[0].items()
                            if k in ("train/q_loss", "train/vae_loss", "eval/return_mean")})
-    seconds = time.perf_counter() - t0 - eval_seconds
+            if not any(bad):
+                bad = _nonfinite_parameters(algo, len(seeds))
+        if any(bad):
+            bar.close()
+            _write_diverged(runs, bad, i, rows, keys, config, total, dataset, preset, steps, timeouts_as_terminals,
+                            obs_dim, act_dim)
+            resume.unlink(missing_ok=True)
+            raise store.Diverged(_diverged_message(runs, bad, i))
+        if i % checkpoint_every == 0 or i == total or time.perf_counter() - last_save >= checkpoint_seconds:
+            ts = time.perf_counter()
+            _write_resume(resume, {
+                "fingerprint": fingerprint, "step": i, "seconds": ts - t0 - paused, "algo": algo.state_dict(),
+                "samplers": [s.generator.get_state() for s in samplers], "rngs": _global_rngs(),
+                "rows": rows, "keys": keys})
+            last_save = time.perf_counter()
+            paused += last_save - ts
+    seconds = time.perf_counter() - t0 - paused
     bar.close()
     models = [algo.member(k) for k in range(len(seeds))] if vectorized else [algo]
-    for (run_path, run_config), model, seed_rows in zip(runs, models, rows):
-        _write_run(run_path, {**run_config, "timeouts_as_terminals": timeouts_as_terminals}, model, config,
-                   seed_rows, keys, seconds, total, len(seeds), dataset, preset, steps, eval_episodes, obs_dim,
-                   act_dim)
+    evaluations = [_evaluate(model, runs[0][1]["env"], preset, eval_episodes, low, high) for model in models]
+    # every run directory staged first, then all renamed into place at once: a kill while they are
+    # written leaves none of them
+    with contextlib.ExitStack() as stack:
+        for (run_path, run_config), model, seed_rows, evaluation in zip(runs, models, rows, evaluations):
+            full_config = _full_config({**run_config, "timeouts_as_terminals": timeouts_as_terminals}, config,
+                                       total, dataset, preset, steps, obs_dim, act_dim)
+            _write_run(stack.enter_context(store.staging_dir(run_path)), full_config, model, seed_rows, keys,
+                       seconds, total, len(seeds), evaluation)
+    resume.unlink(missing_ok=True)
     return [run_path for run_path, _ in runs]
 
 
-def _write_run(run_path, run_config, algo, config, rows, keys, seconds, total, seeds_in_model, dataset, preset,
-               steps, eval_episodes, obs_dim, act_dim) -> None:
-    low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
-    high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
+def _evaluate(algo, env: str, preset: EnvPreset, eval_episodes: int | None, low, high) -> dict | None:
     n_eval = preset.episodes if eval_episodes is None else eval_episodes
-    evaluation = None
-    if n_eval > 0:
-        from robustbench_rl.evaluation import evaluate
+    if n_eval <= 0:
+        return None
+    from robustbench_rl.evaluation import evaluate
 
-        returns = evaluate(lambda obs: to_env_action(algo.act(obs), low, high), run_config["env"], None, n_eval)
-        evaluation = {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "episodes": n_eval}
+    returns = evaluate(lambda obs: to_env_action(algo.act(obs), low, high), env, None, n_eval)
+    return {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "episodes": n_eval}
 
-    full_config = {
+
+def _full_config(run_config, config, total, dataset, preset, steps, obs_dim, act_dim) -> dict:
+    """A run's config.json: its run config, steps, the resolved algorithm config, the dataset and versions."""
+    return {
         **run_config,
         "steps": steps,
         "gradient_steps": total,
@@ -246,25 +318,148 @@ def _write_run(run_path, run_config, algo, config, rows, keys, seconds, total, s
         "versions": library_versions(),
         "format_version": store.RUN_FORMAT_VERSION,
     }
-    with store.staging_dir(run_path) as tmp:
-        store.atomic_write_json(tmp / "config.json", full_config)
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=keys, restval="")
-        writer.writeheader()
-        writer.writerows(rows)
-        store.atomic_write_text(tmp / "metrics.csv", buf.getvalue())
-        store.atomic_write(tmp / "checkpoint.pt", lambda p: torch.save(algo.state_dict(), p))
-        ckpt_hash = store.sha256_file(tmp / "checkpoint.pt")
-        # seeds trained as one model share its wall-clock time
-        store.atomic_write_json(
-            tmp / "training_time.json",
-            {"seconds": round(seconds, 3), "minutes": round(seconds / 60, 4), "gradient_steps": total,
-             "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf,
-             "seeds_in_model": seeds_in_model},
-        )
-        if evaluation is not None:
-            store.atomic_write_json(tmp / "evaluation.json", evaluation)
-        store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": ckpt_hash})
+
+
+def _metrics_csv(rows: list[dict], keys: list[str]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys, restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_in_model, evaluation) -> None:
+    store.atomic_write_json(tmp / "config.json", full_config)
+    store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(rows, keys))
+    # through a buffer: torch.save names the archive inside a file after the file (here a random
+    # temporary name); this way the same state gives the same bytes
+    buf = io.BytesIO()
+    save_state(algo.state_dict(), buf)
+    store.atomic_write(tmp / "checkpoint.pt", lambda p: p.write_bytes(buf.getvalue()))
+    ckpt_hash = store.sha256_file(tmp / "checkpoint.pt")
+    # seeds trained as one model share its wall-clock time
+    store.atomic_write_json(
+        tmp / "training_time.json",
+        {"seconds": round(seconds, 3), "minutes": round(seconds / 60, 4), "gradient_steps": total,
+         "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf,
+         "seeds_in_model": seeds_in_model},
+    )
+    if evaluation is not None:
+        store.atomic_write_json(tmp / "evaluation.json", evaluation)
+    store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": ckpt_hash})
+
+
+# -- resuming ---------------------------------------------------------------------------------------
+RESUME_FORMAT_VERSION = 1
+
+
+def _fingerprint(runs, steps, config, dataset, preset, log_every, eval_episodes, eval_every, timeouts) -> dict:
+    """What a resume checkpoint continues (as JSON): the runs and their configs, the steps, the
+    resolved algorithm config, the dataset's hashes, the preset, the logging and evaluation
+    settings, the time-out convention and the library versions."""
+    return json.loads(json.dumps({
+        "format": RESUME_FORMAT_VERSION, "runs": [[Path(path).name, cfg] for path, cfg in runs], "steps": steps,
+        "algo_config": dataclasses.asdict(config), "dataset_sha256": dataset.manifest["sha256"],
+        "preset": repr(preset), "log_every": log_every, "eval_episodes": eval_episodes, "eval_every": eval_every,
+        "timeouts_as_terminals": timeouts, "versions": library_versions(),
+    }, sort_keys=True, default=str))
+
+
+def _write_resume(path: Path, state: dict) -> None:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    store.atomic_write_checked(path, buf.getvalue())
+
+
+def _read_resume(path: Path, fingerprint: dict, job: str) -> dict | None:
+    """The resume checkpoint at ``path`` if it is intact and of these settings; else None, with one
+    line on stderr where there was one."""
+    if not path.is_file():
+        return None
+    try:
+        state = torch.load(io.BytesIO(store.read_checked(path)), weights_only=False)
+        if state["fingerprint"] == fingerprint:
+            return state
+        why = f"{path}: a resume checkpoint of other settings"
+    except Exception as e:  # a checkpoint that does not load is not trusted, whatever the reason
+        why = str(e) if isinstance(e, store.StoreError) else f"{path}: unreadable ({type(e).__name__}: {e})"
+    sys.stderr.write(f"warning: {why}; training {job} from step 0\n")
+    sys.stderr.flush()
+    return None
+
+
+def _remove_leftovers(run_paths: list[Path], resume: Path) -> None:
+    """What a killed process of this job left: temporary copies of its resume checkpoint, staging
+    directories of its runs (see store.atomic_write, store.staging_dir)."""
+    for tmp in resume.parent.glob(f".{glob.escape(resume.name)}.*.tmp"):
+        tmp.unlink(missing_ok=True)
+    for run in run_paths:
+        for tmp in run.parent.glob(f".{glob.escape(run.name)}.*.tmp"):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _global_rngs() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_global_rngs(rngs: dict) -> None:
+    torch.set_rng_state(rngs["torch"])
+    np.random.set_state(rngs["numpy"])
+    random.setstate(rngs["python"])
+
+
+# -- divergence -------------------------------------------------------------------------------------
+def _nonfinite_tensors(state, prefix: str = "") -> list[str]:
+    """The names of the floating-point tensors of a nested state dict that hold a NaN or an infinity."""
+    if isinstance(state, torch.Tensor):
+        return [prefix] if state.is_floating_point() and not bool(torch.isfinite(state).all()) else []
+    items = state.items() if isinstance(state, dict) else enumerate(state) if isinstance(state, (list, tuple)) else ()
+    return [name for k, v in items for name in _nonfinite_tensors(v, f"{prefix}.{k}" if prefix else str(k))]
+
+
+def _nonfinite_parameters(algo, n_seeds: int) -> list[dict]:
+    """Per seed, ``{tensor name: "non-finite"}`` for the non-finite tensors of the model's state (a
+    vectorized model's seeds told apart through ``member``)."""
+    names = _nonfinite_tensors(algo.state_dict())
+    if not names:
+        return [{} for _ in range(n_seeds)]
+    per_seed = [_nonfinite_tensors(algo.member(k).state_dict()) for k in range(n_seeds)] if n_seeds > 1 else [names]
+    if not any(per_seed):
+        per_seed = [names] * n_seeds
+    return [{name: "non-finite" for name in seed_names} for seed_names in per_seed]
+
+
+def _write_diverged(runs, bad, step, rows, keys, config, total, dataset, preset, steps, timeouts, obs_dim,
+                    act_dim) -> None:
+    for (run_path, run_config), seed_bad, seed_rows in zip(runs, bad, rows):
+        if not seed_bad:
+            continue
+        full_config = _full_config({**run_config, "timeouts_as_terminals": timeouts}, config, total, dataset,
+                                   preset, steps, obs_dim, act_dim)
+        with store.staging_dir(run_path) as tmp:
+            store.atomic_write_json(tmp / "config.json", full_config)
+            store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(seed_rows, keys))
+            store.atomic_write_json(tmp / store.DIVERGED, {"step": step, "values": {
+                k: v if isinstance(v, str) else f"{v:g}" for k, v in seed_bad.items()}})
+
+
+def _diverged_message(runs, bad, step: int) -> str:
+    (first, what), *others = [(path, seed_bad) for (path, _), seed_bad in zip(runs, bad) if seed_bad]
+    shown = ", ".join(f"{k}={v:g}" if not isinstance(v, str) else f"{k} {v}" for k, v in list(what.items())[:3])
+    also = f" (and {', '.join(p.name for p, _ in others)})" if others else ""
+    return (f"{first} diverged at step {step} ({shown}){also}; its metrics.csv and a {store.DIVERGED} marker "
+            f"are there and no run of this job is complete: train it again with other settings")
+
+
+def _note_diverged(run_path: Path) -> None:
+    """One line on stderr where the run diverged when last trained: it trains again, from step 0."""
+    marker = Path(run_path) / store.DIVERGED
+    if marker.is_file() and not store.is_complete(run_path):
+        try:
+            step = store.read_json(marker).get("step", "?")
+        except store.StoreError:
+            step = "?"
+        sys.stderr.write(f"note: {run_path} diverged at step {step} when last trained; training it again\n")
 
 
 def config_from_dict(cls, values: dict):
@@ -314,6 +509,8 @@ class TrainJob:
     eval_every: int | None
     progress: bool
     timeouts_as_terminals: bool | None = None
+    checkpoint_every: int = 1000  # resume checkpoints: every N gradient steps or T seconds, whichever first
+    checkpoint_seconds: float = 300.0
 
     @property
     def key(self) -> str:
@@ -334,5 +531,6 @@ def run_train_job(job: TrainJob) -> list[str]:
     runs = [(Path(path), cfg) for path, cfg in job.runs]
     paths = train_seeds(runs, dataset, preset, job.steps, job.overrides, progress=job.progress,
                         eval_episodes=job.eval_episodes, eval_every=job.eval_every,
-                        timeouts_as_terminals=job.timeouts_as_terminals)
+                        timeouts_as_terminals=job.timeouts_as_terminals, checkpoint_every=job.checkpoint_every,
+                        checkpoint_seconds=job.checkpoint_seconds)
     return [str(p) for p in paths]
