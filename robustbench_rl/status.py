@@ -1,8 +1,8 @@
 """What a data and a results directory hold, and the commands that make what is missing.
 
 Read only: datasets (complete, or a staging directory an interrupted gen-data left), runs (complete,
-diverged: a non-finite loss or return; partial: no ``COMPLETE`` marker, with the last logged step
-where its metrics were written), and sweeps with their coverage (which runs x levels have a finished
+diverged: a ``DIVERGED`` marker, or a non-finite loss or return; partial: no ``COMPLETE`` marker, with
+the last logged step where its metrics were written), and sweeps with their coverage (which runs x levels have a finished
 evaluation job).
 """
 
@@ -37,6 +37,7 @@ class RunStatus:
     step: int | None = None  # last logged gradient step
     return_mean: float | None = None
     path: Path | None = None  # where the complete run is (or will be)
+    diverged: dict | None = None  # a DIVERGED marker's non-finite values, by name
 
 
 @dataclass
@@ -127,6 +128,13 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                     ret = None
                 diverged = not finite or (ret is not None and not math.isfinite(ret))
                 runs.append(RunStatus(env_dir.name, d.name, "diverged" if diverged else "complete", cfg, step, ret, d))
+            elif staged is None and (d / store.DIVERGED).is_file():
+                try:
+                    marker = store.read_json(d / store.DIVERGED)
+                except store.StoreError:
+                    marker = {}
+                runs.append(RunStatus(env_dir.name, d.name, "diverged", cfg, marker.get("step", step), None, d,
+                                      marker.get("values") or {}))
             else:
                 runs.append(RunStatus(env_dir.name, staged or d.name, "partial", cfg, step, None,
                                       env_dir / (staged or d.name)))
@@ -221,6 +229,10 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
         if r.state == "partial":
             at = f" at step {r.step:,}" + (f" of {total:,}" if total else "") if r.step is not None else ""
             lines.append(f"  {r.env}  {r.name}  partial{at}: no COMPLETE marker")
+            continue
+        if r.diverged is not None:
+            values = ", ".join(f"{k}={v}" for k, v in list(r.diverged.items())[:3])
+            lines.append(f"  {r.env}  {r.name}  diverged at step {r.step} ({values}): stopped, no COMPLETE marker")
             continue
         parts = [f"{total:,} steps" if total else None, f"preset {cfg['preset']}" if cfg.get("preset") else None,
                  f"return {r.return_mean:.0f} at nominal" if r.return_mean is not None else None]
