@@ -1,0 +1,223 @@
+"""Training resumes from its checkpoint bit for bit after a kill, and stops on divergence."""
+
+import csv
+import io
+import json
+import multiprocessing
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from algorithms.d3rlpy_algos import D3RLPyAlgorithm
+from algorithms.sac import SAC
+from robustbench_rl import store
+from robustbench_rl.cli import app
+
+runner = CliRunner()
+TINY = ["--option", "hidden=32", "--option", "batch_size=32"]
+TINY_DR = [*TINY, "--option", "vae_hidden=32", "--option", "n_next_samples=8"]
+# (algo, its arguments, the steps after which a run is interrupted, one interruption per run)
+CASES = {
+    "sac": (["sac", "--seeds", "0,1", "--steps", "100", *TINY], [33, 71]),
+    # a kill inside the VAE pre-training (30 steps), another after it; diagnostics draw from generators of their own
+    "drsac": (["drsac", "--seeds", "0,1", "--steps", "50", *TINY_DR, "--option", "vae_pretrain_steps=30",
+               "--option", "diagnose_every=20"], [17, 45]),
+    "ddpg": (["ddpg", "--steps", "100", *TINY], [45]),
+}
+UPDATE = {"sac": SAC, "drsac": SAC, "ddpg": D3RLPyAlgorithm}  # the class whose update a kill interrupts
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    r = runner.invoke(app, ["gen-data", "pendulum", "--behavior-steps", "200", "--samples", "800", "--data-dir",
+                            str(root), "--preset", "quick", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    return root
+
+
+def train_args(data, results, args, checkpoint_every=10):
+    return ["train", *args, "--eval-episodes", "1", "--eval-every", "25", "--checkpoint-every", str(checkpoint_every),
+            "--data-dir", str(data), "--results-dir", str(results), "--preset", "quick", "--no-progress"]
+
+
+def train(data, results, args, **kw):
+    return runner.invoke(app, train_args(data, results, args, **kw))
+
+
+@pytest.fixture(scope="module")
+def reference(data, tmp_path_factory):
+    """Each case trained once, uninterrupted."""
+    done = {}
+
+    def get(name):
+        if name not in done:
+            results = tmp_path_factory.mktemp(f"reference-{name}")
+            r = train(data, results, CASES[name][0])
+            assert r.exit_code == 0, r.output
+            done[name] = results
+        return done[name]
+
+    return get
+
+
+def interrupted_after(monkeypatch, cls, step):
+    """``cls.update`` raising KeyboardInterrupt (a Ctrl-C) once the model has taken ``step`` steps."""
+    original = cls.update
+
+    def update(self, batch):
+        if self.step == step:
+            raise KeyboardInterrupt
+        return original(self, batch)
+
+    monkeypatch.setattr(cls, "update", update)
+
+
+def assert_same_runs(a, b):
+    """The same run directories: every file equal, metrics.csv but its wall_time, training_time.json aside."""
+    runs_a, runs_b = store.runs_dir(a, "pendulum"), store.runs_dir(b, "pendulum")
+    names = sorted(p.name for p in runs_a.iterdir())
+    assert names == sorted(p.name for p in runs_b.iterdir())  # no resume checkpoint left behind either
+    for name in names:
+        files = sorted(p.name for p in (runs_a / name).iterdir())
+        assert files == sorted(p.name for p in (runs_b / name).iterdir())
+        for f in files:
+            if f == "metrics.csv":
+                rows = [[{k: v for k, v in row.items() if k != "wall_time"}
+                         for row in csv.DictReader(open(run / name / f, newline=""))] for run in (runs_a, runs_b)]
+                assert rows[0] == rows[1], name
+            elif f != "training_time.json":  # checkpoint.pt too: the same bytes
+                assert (runs_a / name / f).read_bytes() == (runs_b / name / f).read_bytes(), f"{name}/{f}"
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_interrupted_training_resumes_to_the_uninterrupted_files(name, data, reference, tmp_path, monkeypatch):
+    args, kills = CASES[name]
+    results = tmp_path / "results"
+    for step in kills:
+        with monkeypatch.context() as m:
+            interrupted_after(m, UPDATE[name], step)
+            r = train(data, results, args)
+        assert r.exit_code == 130, r.output
+        assert list(store.runs_dir(results, "pendulum").glob(".resume-*.pt"))
+    r = train(data, results, args)
+    assert r.exit_code == 0, r.output
+    last = kills[-1] - kills[-1] % 10  # the last checkpoint before the last kill
+    assert f"from step {last} of" in r.stderr
+    assert_same_runs(reference(name), results)
+
+
+def cli_in_child(argv, stderr_path):
+    """The CLI in a forked process (this one's imports already made), stderr to a file."""
+    fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    os.dup2(fd, 2)
+    sys.stderr = open(2, "w", buffering=1, closefd=False)
+    code = 1
+    try:
+        app(argv, prog_name="robustbench")
+    except SystemExit as e:
+        code = e.code or 0
+    os._exit(code)
+
+
+def checkpoint_step(runs) -> int | None:
+    """The step of the resume checkpoint under ``runs`` (None: none, or it went while being read)."""
+    for path in runs.glob(".resume-*.pt"):
+        try:
+            return torch.load(io.BytesIO(store.read_checked(path)), weights_only=False)["step"]
+        except store.StoreError:
+            return None
+    return None
+
+
+def test_sigkill_at_random_points_then_rerun_gives_the_uninterrupted_files(data, tmp_path):
+    """``robustbench train`` killed with SIGKILL at 10 random points, rerun after each: each kill a
+    random delay after the checkpoint of a random step (the last after the last step, in the final
+    evaluation and writing). The killed processes are forks of this one, its imports made; the
+    last run, which completes, is a fresh ``python -m robustbench_rl.cli``."""
+    args = ["sac", "--seeds", "0,1", "--steps", "300", *TINY]
+    reference = tmp_path / "reference"
+    assert train(data, reference, args).exit_code == 0
+    results = tmp_path / "results"
+    runs = store.runs_dir(results, "pendulum")
+    argv = train_args(data, results, args)
+    rng = random.Random(0)
+    targets = sorted(rng.sample(range(10, 300, 10), 9)) + [300]
+    fork = multiprocessing.get_context("fork")
+    kills = resumed = 0
+    for attempt, target in enumerate(targets):
+        err = tmp_path / f"stderr{attempt}"
+        proc = fork.Process(target=cli_in_child, args=(argv, err))
+        proc.start()
+        deadline, signature = time.time() + 60, None
+        while proc.is_alive() and time.time() < deadline:
+            stats = [(p.stat().st_ino, p.stat().st_mtime_ns) for p in runs.glob(".resume-*.pt")]
+            if stats != signature:
+                signature = stats
+                if (checkpoint_step(runs) or 0) >= target:
+                    break
+            time.sleep(0.002)
+        time.sleep(rng.uniform(0.0, 0.02 if target == 300 else 0.05))
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join()
+        resumed += "resume:" in err.read_text()
+        kills += proc.exitcode == -signal.SIGKILL
+    final = subprocess.run([sys.executable, "-m", "robustbench_rl.cli", *argv], capture_output=True, text=True,
+                           env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert final.returncode == 0, final.stderr
+    assert kills == 10 and resumed == 9 and "from step 300 of 300" in final.stderr, (kills, resumed, final.stderr)
+    assert_same_runs(reference, results)
+
+
+def test_a_corrupt_or_foreign_resume_checkpoint_is_not_used(data, reference, tmp_path, monkeypatch):
+    args = CASES["ddpg"][0]
+    results = tmp_path / "results"
+    with monkeypatch.context() as m:
+        interrupted_after(m, D3RLPyAlgorithm, 45)
+        assert train(data, results, args).exit_code == 130
+    (ckpt,) = store.runs_dir(results, "pendulum").glob(".resume-*.pt")
+    intact = ckpt.read_bytes()
+    ckpt.write_bytes(intact[: len(intact) // 2])  # truncated
+    r = train(data, results, args)
+    assert r.exit_code == 0 and "resume:" not in r.stderr
+    assert r.stderr.count("warning:") == 1 and "checksum mismatch" in r.stderr and "from step 0" in r.stderr
+    assert_same_runs(reference("ddpg"), results)
+    # the same job with other settings (here more steps) does not take it up: it starts again and replaces it
+    ckpt.write_bytes(intact)
+    r = train(data, results, ["ddpg", "--steps", "120", *TINY], checkpoint_every=10_000)
+    assert r.exit_code == 0 and "resume:" not in r.stderr and "of other settings" in r.stderr
+    assert not ckpt.exists()
+    metrics = list(csv.DictReader(open(store.runs_dir(results, "pendulum") / "ddpg_batch_size=32,hidden=32_seed0"
+                                       / "metrics.csv")))
+    assert metrics[-1]["step"] == "120"
+
+
+def test_divergence_stops_the_run_with_a_marker_and_no_complete_run(data, tmp_path):
+    # a KL radius of 1e308 overflows the dual objective at the first policy step
+    args = ["drsac", "--delta", "1e308", "--steps", "20", *TINY_DR, "--option", "vae_pretrain_steps=5"]
+    results = tmp_path / "results"
+    r = train(data, results, args)
+    assert r.exit_code == 2
+    (run,) = [p for p in store.runs_dir(results, "pendulum").iterdir()]
+    line = r.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"Error: {run} diverged at step 6 (") and "train/q_loss=nan" in line
+    marker = json.loads((run / store.DIVERGED).read_text())
+    assert marker["step"] == 6 and marker["values"]["train/q_loss"] == "nan"
+    assert sorted(p.name for p in run.iterdir()) == ["DIVERGED", "config.json", "metrics.csv"]
+    metrics = list(csv.DictReader(open(run / "metrics.csv")))
+    assert metrics[-1]["step"] == "6" and metrics[-1]["train/q_loss"] == "nan"
+    # the status names it diverged; a sweep has no complete run to evaluate; a rerun trains it again, and says so
+    r = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)])
+    assert r.exit_code == 0 and f"{run.name}  diverged at step 6" in r.output
+    r = runner.invoke(app, ["sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", "1",
+                            "--results-dir", str(results), "--preset", "quick", "--no-progress"])
+    assert r.exit_code == 2 and "no trained runs" in r.stderr
+    r = train(data, results, args)
+    assert r.exit_code == 2 and f"note: {run} diverged at step 6 when last trained; training it again" in r.stderr
