@@ -127,6 +127,18 @@ def cli_in_child(argv, stderr_path):
     os._exit(code)
 
 
+def checkpoint_files(runs) -> list[tuple[int, int]]:
+    """(inode, modification time) of the resume checkpoints under ``runs``: a new one replaces the file."""
+    found = []
+    for path in runs.glob(".resume-*.pt"):
+        try:
+            st = path.stat()
+        except FileNotFoundError:  # deleted at the end
+            continue
+        found.append((st.st_ino, st.st_mtime_ns))
+    return found
+
+
 def checkpoint_step(runs) -> int | None:
     """The step of the resume checkpoint under ``runs`` (None: none, or it went while being read)."""
     for path in runs.glob(".resume-*.pt"):
@@ -154,13 +166,13 @@ def test_sigkill_at_random_points_then_rerun_gives_the_uninterrupted_files(data,
     kills = resumed = 0
     for attempt, target in enumerate(targets):
         err = tmp_path / f"stderr{attempt}"
+        signature = checkpoint_files(runs)
         proc = fork.Process(target=cli_in_child, args=(argv, err))
         proc.start()
-        deadline, signature = time.time() + 60, None
-        while proc.is_alive() and time.time() < deadline:
-            stats = [(p.stat().st_ino, p.stat().st_mtime_ns) for p in runs.glob(".resume-*.pt")]
-            if stats != signature:
-                signature = stats
+        deadline = time.time() + 60
+        while proc.is_alive() and time.time() < deadline:  # a checkpoint of this process's, at the target or later
+            if checkpoint_files(runs) != signature:
+                signature = checkpoint_files(runs)
                 if (checkpoint_step(runs) or 0) >= target:
                     break
             time.sleep(0.002)
@@ -221,3 +233,26 @@ def test_divergence_stops_the_run_with_a_marker_and_no_complete_run(data, tmp_pa
     assert r.exit_code == 2 and "no trained runs" in r.stderr
     r = train(data, results, args)
     assert r.exit_code == 2 and f"note: {run} diverged at step 6 when last trained; training it again" in r.stderr
+
+
+def test_a_checkpoint_after_checkpoint_seconds_whatever_the_steps(data, tmp_path, monkeypatch, capsys):
+    from robustbench_rl.training import TrainJob, run_train_job
+
+    (dataset,) = (data / "pendulum").iterdir()
+    run = store.run_dir(tmp_path, "pendulum", "ddpg", None, 0)
+    config = {"env": "pendulum", "algo": "ddpg", "delta": None, "seed": 0, "preset": "quick", "options": {},
+              "eval_every": None}
+    job = TrainJob(((str(run), config),), str(dataset), "quick", 60, {"hidden": 32, "batch_size": 32}, 0, None,
+                   False, checkpoint_every=10_000, checkpoint_seconds=1e-9)  # in effect after every step
+    with monkeypatch.context() as m:
+        interrupted_after(m, D3RLPyAlgorithm, 37)
+        with pytest.raises(KeyboardInterrupt):
+            run_train_job(job)
+    capsys.readouterr()
+    assert run_train_job(job) == [str(run)] and store.is_complete(run)
+    assert "resume: ddpg_seed0 from step 37 of 60" in capsys.readouterr().err
+
+
+def test_checkpoint_every_must_be_positive(data, tmp_path):
+    r = train(data, tmp_path, ["sac", "--steps", "10"], checkpoint_every=0)
+    assert r.exit_code == 2 and "--checkpoint-every must be >= 1, got 0" in r.stderr
