@@ -760,7 +760,7 @@ def reproduce(
               dataset=str(ds_path) if not dry_run else None, dataset_seed=0, option=[], force=False,
               eval_episodes=None, eval_every=None, timeouts_as_terminals=None, executor="local", workers=None,
               address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,
-              progress=progress)
+              progress=progress, checkpoint_every=1000)
     if dry_run:
         for param in p.figure_params:
             typer.echo(f"sweep {env} {param}: levels {', '.join(store.fmt_number(v) for v in p.sweep_levels[param])}, "
