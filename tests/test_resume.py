@@ -256,3 +256,28 @@ def test_a_checkpoint_after_checkpoint_seconds_whatever_the_steps(data, tmp_path
 def test_checkpoint_every_must_be_positive(data, tmp_path):
     r = train(data, tmp_path, ["sac", "--steps", "10"], checkpoint_every=0)
     assert r.exit_code == 2 and "--checkpoint-every must be >= 1, got 0" in r.stderr
+
+
+@pytest.mark.parametrize("where", ["loss", "parameter"])
+def test_one_diverged_seed_of_a_vectorized_model_stops_the_job(where, data, tmp_path, monkeypatch):
+    """Seed 1 of two: a NaN loss at step 7, or a NaN parameter after step 100 (a logging step, where
+    parameters are checked); only its run directory is written, with the marker."""
+    original = SAC.update
+
+    def update(self, batch):
+        metrics = original(self, batch)
+        if where == "loss" and self.step == 7:
+            metrics[1]["train/q_loss"] = float("nan")
+        if where == "parameter" and self.step == 100:
+            self.log_alpha.data[1] = float("nan")
+        return metrics
+
+    monkeypatch.setattr(SAC, "update", update)
+    r = train(data, tmp_path, CASES["sac"][0])
+    runs = store.runs_dir(tmp_path, "pendulum")
+    (run,) = runs.iterdir()
+    assert run.name == "sac_batch_size=32,hidden=32_seed1" and r.exit_code == 2
+    step, values = (7, {"train/q_loss": "nan"}) if where == "loss" else (100, {"log_alpha": "non-finite"})
+    assert json.loads((run / store.DIVERGED).read_text()) == {"step": step, "values": values}
+    what = "train/q_loss=nan" if where == "loss" else "log_alpha non-finite"
+    assert r.stderr.strip().splitlines()[-1].startswith(f"Error: {run} diverged at step {step} ({what});")
