@@ -2,8 +2,8 @@
 
 Read only: datasets (complete, or a staging directory an interrupted gen-data left), runs (complete,
 diverged: a ``DIVERGED`` marker, or a non-finite loss or return; partial: no ``COMPLETE`` marker, with
-the last logged step where its metrics were written), and sweeps with their coverage (which runs x levels have a finished
-evaluation job).
+the last logged step where its metrics were written), and sweeps with their coverage (which runs x
+levels have a finished evaluation job).
 """
 
 from __future__ import annotations
