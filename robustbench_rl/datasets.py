@@ -1,8 +1,9 @@
 """Offline datasets: a behavior policy trained online with d3rlpy, then epsilon-greedy collection.
 
 A dataset is a directory of ``.npy`` arrays and a ``manifest.json`` holding the env, the behavior
-algorithm and its steps, epsilon, seed, counts, library versions and the SHA-256 of every array
-file; :func:`load_dataset` verifies every hash. Actions are stored in the env's own action space;
+algorithm and its steps, epsilon, seed, counts, library versions, what its bits depend on
+(:func:`determinism`) and the SHA-256 of every array file; :func:`load_dataset` verifies every hash.
+The same settings and seed give the same bits on the same machine and thread count. Actions are stored in the env's own action space;
 ``terminated`` and ``truncated`` are kept apart (a time-out is not a terminal state).
 """
 
@@ -69,6 +70,33 @@ def library_versions() -> dict[str, str]:
     }
 
 
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def determinism() -> dict:
+    """What a generation's bits depend on besides its settings and seed: the same settings and seed
+    give identical arrays on the same CPU, thread count and library versions. The float sums of
+    torch's CPU kernels are split across its threads, so another thread count gives other weights."""
+    import torch
+
+    d3rlpy = import_d3rlpy()
+    return {
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "d3rlpy": d3rlpy.__version__,
+        "numpy": np.__version__,
+        "cpu": _cpu_name(),
+        "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
+    }
+
+
 def _normalized_env(env: gym.Env) -> gym.Env:
     """The env with actions rescaled to [-1, 1], the space d3rlpy's tanh policies act in."""
     shape = env.action_space.shape
@@ -100,6 +128,7 @@ def train_behavior_policy(
     env = envs.make(env_key, seed=seed)
     if protocol == "project":
         env = _normalized_env(env)
+        env.action_space.seed(seed)  # the rescaled space is a new one, with a generator of its own
     env.reset(seed=seed)
     if behavior == "td3":
         algo = d3rlpy.algos.TD3Config(batch_size=256).create(device="cpu:0")
@@ -261,6 +290,7 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
             "action_high": space.high.tolist(),
             "mean_reward": float(arrays["rewards"].mean()),
             "versions": library_versions(),
+            "determinism": determinism(),
             "sha256": hashes,
         }
         store.atomic_write_json(tmp / "manifest.json", manifest)

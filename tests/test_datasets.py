@@ -73,3 +73,17 @@ def test_d3rlpy_conversion_keeps_terminals_and_timeouts_apart(dataset):
                                rtol=1e-6)
     acts = np.concatenate([ep.actions for ep in mdp.episodes])
     assert acts.min() >= -1.0 and acts.max() <= 1.0
+
+
+@pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "authors")])
+def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
+    from robustbench_rl.datasets import generate_dataset
+
+    def manifest(root, seed):
+        path = generate_dataset(tmp_path / root, "pendulum", behavior, 300, 400, 0.5, seed, False, protocol)
+        return load_dataset(path).manifest
+
+    a, b, c = manifest("a", 0), manifest("b", 0), manifest("c", 1)
+    assert a["sha256"] == b["sha256"]  # every array and the behavior policy's file
+    assert a["sha256"]["actions.npy"] != c["sha256"]["actions.npy"]
+    assert a["determinism"]["torch_threads"] >= 1 and a["determinism"]["d3rlpy"] == a["versions"]["d3rlpy"]
