@@ -259,13 +259,14 @@ def gen_data(
     seed: int = typer.Option(0, help="Seed."),
     force: bool = typer.Option(False, help="Regenerate a dataset that already exists."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the dataset's settings and the estimate; write nothing."),
+    checkpoint_every: Optional[int] = typer.Option(
+        None, help="Checkpoint the behavior training and the collection every this many env steps (default "
+        "50,000; and every 5 minutes): a rerun of an interrupted command resumes there."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     progress: bool = PROGRESS,
 ):
     """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
-    import time
-
     from robustbench_rl import costs
     from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS, generate_dataset, load_dataset
 
@@ -275,6 +276,7 @@ def gen_data(
     protocol = _choice(protocol or p.data_protocol, PROTOCOLS, "data protocol")
     _positive(behavior_steps, "--behavior-steps")
     _positive(samples, "--samples")
+    _positive(checkpoint_every, "--checkpoint-every")
     if seed < 0:
         fail(f"--seed must be >= 0, got {seed}")
     eps = p.epsilon if epsilon is None else epsilon
@@ -297,10 +299,10 @@ def gen_data(
     _announce(costs.plan_line(f"gen-data {env}", preset, 1, what, _gen_data_estimate(env, behavior, steps, n, protocol)))
     if dry_run:
         return
-    t0 = time.perf_counter()
-    path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol)
-    behavior_seconds = float(store.read_json(path / "manifest.json")["behavior"]["train_seconds"])
-    collect_seconds = time.perf_counter() - t0 - behavior_seconds
+    path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol,
+                            checkpoint_every=checkpoint_every)
+    timing = store.read_json(path / "manifest.json")["behavior"]
+    behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
     costs.record(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps)
                  / max(behavior_seconds, 1e-3), unit="updates/s")
     costs.record(costs.collect_key(env, protocol), n / max(collect_seconds, 1e-3), unit="transitions/s")

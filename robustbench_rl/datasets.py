@@ -3,14 +3,19 @@
 A dataset is a directory of ``.npy`` arrays and a ``manifest.json`` holding the env, the behavior
 algorithm and its steps, epsilon, seed, counts, library versions, what its bits depend on
 (:func:`determinism`) and the SHA-256 of every array file; :func:`load_dataset` verifies every hash.
-The same settings and seed give the same bits on the same machine and thread count. Actions are stored in the env's own action space;
-``terminated`` and ``truncated`` are kept apart (a time-out is not a terminal state).
+Actions are stored in the env's own action space; ``terminated`` and ``truncated`` are kept apart (a
+time-out is not a terminal state).
+
+The same settings and seed give the same bits on the same machine and thread count, and so does a
+generation interrupted (Ctrl-C, SIGKILL, a crash) and resumed by the same command: both stages
+checkpoint their whole state (robustbench_rl.resume).
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import platform
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +26,16 @@ import envs
 from algorithms.d3rlpy_algos import import_d3rlpy
 from robustbench_rl import store
 from robustbench_rl.progress import Progress
+from robustbench_rl.resume import (
+    CHECKPOINT_STEPS,
+    Checkpoints,
+    Replayable,
+    Stage,
+    global_rng_state,
+    set_global_rng_state,
+    set_space_state,
+    space_state,
+)
 
 ARRAYS = ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")
 BEHAVIORS = ("td3", "sac")
@@ -117,11 +132,39 @@ def fit_online_settings(protocol: str, steps: int) -> dict:
     return {"update_interval": 1, "n_updates": 1, "update_start_step": warmup, "random_steps": warmup}
 
 
-def train_behavior_policy(
-    env_key: str, behavior: str, steps: int, seed: int, progress: bool = True, protocol: str = "project"
-):
-    """Train TD3 or SAC online with d3rlpy on the nominal env; returns the d3rlpy algorithm."""
+def _behavior_algo(behavior: str, protocol: str):
+    """The d3rlpy algorithm of a behavior policy and its explorer (None: the policy's own sampling)."""
     d3rlpy = import_d3rlpy()
+
+    if behavior == "td3":
+        algo = d3rlpy.algos.TD3Config(batch_size=256).create(device="cpu:0")
+        return algo, d3rlpy.algos.NormalNoise(std=0.1) if protocol == "project" else None
+    if behavior == "sac":
+        return d3rlpy.algos.SACConfig(batch_size=256).create(device="cpu:0"), None
+    raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
+
+
+def _model_bytes(algo) -> bytes:
+    """The algorithm's networks and optimizer states, as d3rlpy's ``save_model`` writes them."""
+    f = io.BytesIO()
+    algo.impl.save_model(f)
+    return f.getvalue()
+
+
+def train_behavior_policy(
+    env_key: str, behavior: str, steps: int, seed: int, progress: bool = True, protocol: str = "project",
+    checkpoint: Stage | None = None,
+):
+    """Train TD3 or SAC online with d3rlpy on the nominal env; returns the d3rlpy algorithm.
+
+    The loop is d3rlpy's ``fit_online`` step for step (the same draws from the same generators, the
+    same updates), written out so that it can stop and go on: with ``checkpoint`` it saves its state
+    (networks, optimizers, update count, replay buffer, env, every generator) when due, and the
+    trained policy at the end, and starts from the last one saved, which gives the weights an
+    uninterrupted run gives.
+    """
+    d3rlpy = import_d3rlpy()
+    from d3rlpy.algos.utility import assert_action_space_with_env, build_scalers_with_env
 
     schedule = fit_online_settings(protocol, steps)
     d3rlpy.seed(seed)
@@ -129,129 +172,220 @@ def train_behavior_policy(
     if protocol == "project":
         env = _normalized_env(env)
         env.action_space.seed(seed)  # the rescaled space is a new one, with a generator of its own
+    env = Replayable(env)
     env.reset(seed=seed)
-    if behavior == "td3":
-        algo = d3rlpy.algos.TD3Config(batch_size=256).create(device="cpu:0")
-        explorer = d3rlpy.algos.NormalNoise(std=0.1) if protocol == "project" else None
-    elif behavior == "sac":
-        algo = d3rlpy.algos.SACConfig(batch_size=256).create(device="cpu:0")
-        explorer = None
-    else:
-        raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
+    algo, explorer = _behavior_algo(behavior, protocol)
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is not None and saved["step"] == steps:
+        algo.build_with_env(env)
+        algo.impl.load_model(io.BytesIO(saved["model"]))
+        return algo
+    buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=max(steps, 1_000), env=env)
+    assert_action_space_with_env(algo, env)
+    build_scalers_with_env(algo, env)
+    algo.build_with_env(env)
+    observation, _ = env.reset()
+    first = 1
+    if saved is not None:
+        observation = checkpoint.replay(env, saved["env"])
+        algo.impl.load_model(io.BytesIO(saved["model"]))
+        algo._grad_step = saved["grad_step"]  # TD3 updates its actor every other update: counted from here
+        buffer = saved["buffer"]
+        set_space_state(env.action_space, saved["action_space"])
+        set_global_rng_state(saved["rng"])
+        first = saved["step"] + 1
+        print(f"resume: behavior training from step {saved['step']}", flush=True)
     # the rate leaves out the steps before the first update, which cost a fraction of one after it
     bar = Progress(steps, f"behavior {behavior}", enabled=progress, warmup=schedule["update_start_step"])
-
-    def callback(algo, epoch, total_step):
-        bar.update(total_step)
-
-    buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=max(steps, 1_000), env=env)
-    algo.fit_online(
-        env, buffer, explorer, n_steps=steps, n_steps_per_epoch=max(steps, 1), **schedule,
-        logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False, callback=callback,
-        save_interval=10**9,
-    )
+    for step in range(first, steps + 1):
+        if step < schedule["random_steps"]:
+            action = env.action_space.sample()
+        elif explorer is not None:
+            action = explorer.sample(algo, observation[np.newaxis], step)[0]
+        else:
+            action = algo.sample_action(observation[np.newaxis])[0]
+        next_observation, reward, terminated, truncated, _ = env.step(action)
+        buffer.append(observation, action, float(reward))
+        if terminated or truncated:
+            buffer.clip_episode(terminated)
+            observation, _ = env.reset()
+        else:
+            observation = next_observation
+        if step > schedule["update_start_step"] and buffer.transition_count > algo.batch_size:
+            if step % schedule["update_interval"] == 0:
+                for _ in range(schedule["n_updates"]):
+                    algo.update(buffer.sample_transition_batch(algo.batch_size))
+        bar.update(step)
+        if checkpoint is not None and step < steps and checkpoint.due(step):
+            checkpoint.save(step, {"step": step, "model": _model_bytes(algo), "grad_step": algo.grad_step,
+                                   "buffer": buffer, "env": env.snapshot(), "rng": global_rng_state(),
+                                   "action_space": space_state(env.action_space)})
+    buffer.clip_episode(False)
     bar.close()
+    if checkpoint is not None:
+        checkpoint.save(steps, {"step": steps, "model": _model_bytes(algo)})
     return algo
 
 
+def _arrays(env: gym.Env, n: int, *lead: int) -> dict[str, np.ndarray]:
+    """Empty arrays for ``n`` transitions of ``env`` (each shaped ``[*lead, n, ...]``), in their stored dtypes."""
+    obs, act = env.observation_space.shape, env.action_space.shape
+    shapes = {"observations": obs, "actions": act, "rewards": (), "next_observations": obs,
+              "terminated": (), "truncated": ()}
+    return {k: np.zeros((*lead, n, *shapes[k]), dtype=bool if k in ("terminated", "truncated") else np.float32)
+            for k in ARRAYS}
+
+
 def collect_episodes(
-    env_key: str, policy, samples: int, epsilon: float, seed: int, progress: bool = True
+    env_key: str, policy, samples: int, epsilon: float, seed: int, progress: bool = True,
+    checkpoint: Stage | None = None,
 ) -> dict[str, np.ndarray]:
     """The authors' epsilon-greedy collection: one env, episode k reset with seed ``seed + k``; with
     probability epsilon (numpy's legacy generator seeded with ``seed``) ``action_space.sample()``
     (the space seeded with ``seed``), else ``policy(obs [1, S])[0]``, passed to the env as it is.
-    Stops after ``samples`` transitions; a last episode cut short is marked truncated.
+    Stops after ``samples`` transitions; a last episode cut short is marked truncated. With
+    ``checkpoint`` it saves its state when due and starts from the last one saved.
     """
     rng = np.random.RandomState(seed)
-    env = envs.make(env_key)
+    env = Replayable(envs.make(env_key))
     env.action_space.seed(seed)
-    buf = {k: [] for k in ARRAYS}
+    out = _arrays(env, samples)
+    n, episode, done, obs = 0, 0, True, None
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is not None:
+        n, episode, done = saved["n"], saved["episode"], saved["done"]
+        for k in ARRAYS:
+            out[k][:n] = saved["arrays"][k]
+        if not done:
+            obs = checkpoint.replay(env, saved["env"])
+        rng.set_state(saved["rng"])
+        set_space_state(env.action_space, saved["action_space"])
+    if saved is not None or (checkpoint is not None and checkpoint.resuming):
+        print(f"resume: collection from {n} transitions", flush=True)
     bar = Progress(samples, "collect", enabled=progress)
-    episode = 0
-    while len(buf["rewards"]) < samples:
-        obs, _ = env.reset(seed=seed + episode)
-        episode += 1
-        done = False
-        while not done and len(buf["rewards"]) < samples:
-            if rng.random() < epsilon:
-                action = env.action_space.sample()
-            else:
-                action = np.asarray(policy(obs[np.newaxis].astype(np.float32))[0], dtype=env.action_space.dtype)
-            nxt, r, term, trunc, _ = env.step(action)
-            for k, v in zip(ARRAYS, (obs, action, r, nxt, term, trunc)):
-                buf[k].append(v)
-            obs, done = nxt, term or trunc
-            if len(buf["rewards"]) % 10_000 == 0:
-                bar.update(len(buf["rewards"]))
+    while n < samples:
+        if done:
+            obs, _ = env.reset(seed=seed + episode)
+            episode += 1
+        if rng.random() < epsilon:
+            action = env.action_space.sample()
+        else:
+            action = np.asarray(policy(obs[np.newaxis].astype(np.float32))[0], dtype=env.action_space.dtype)
+        nxt, r, term, trunc, _ = env.step(action)
+        for k, v in zip(ARRAYS, (obs, action, r, nxt, term, trunc)):
+            out[k][n] = v
+        n += 1
+        obs, done = nxt, term or trunc
+        bar.update(n)
+        if checkpoint is not None and n < samples and checkpoint.due(n):
+            checkpoint.save(n, {"n": n, "episode": episode, "done": done, "arrays": {k: out[k][:n] for k in ARRAYS},
+                           "env": env.snapshot(), "rng": rng.get_state(),
+                           "action_space": space_state(env.action_space)})
     bar.close()
-    if not (buf["terminated"][-1] or buf["truncated"][-1]):
-        buf["truncated"][-1] = True
-    dtypes = {"terminated": bool, "truncated": bool}
-    return {k: np.ascontiguousarray(np.asarray(v), dtype=dtypes.get(k, np.float32)) for k, v in buf.items()}
+    if not (out["terminated"][-1] or out["truncated"][-1]):
+        out["truncated"][-1] = True
+    return out
 
 
 def collect(
-    env_key: str, policy, samples: int, epsilon: float, seed: int, n_envs: int = 16, progress: bool = True
+    env_key: str, policy, samples: int, epsilon: float, seed: int, n_envs: int = 16, progress: bool = True,
+    checkpoint: Stage | None = None,
 ) -> dict[str, np.ndarray]:
     """Epsilon-greedy collection: with probability epsilon a uniformly random action, else the
     behavior policy's. ``policy(obs_batch) -> actions in [-1, 1]``. n_envs streams are stepped in
     lockstep with one batched policy call; each stream's transitions stay contiguous (episodes in
     order, as d3rlpy's MDPDataset wants) and the last one of a stream cut short is marked truncated.
+    With ``checkpoint`` it saves its state when due and starts from the last one saved.
     """
     rng = np.random.default_rng(seed)
-    streams = [envs.make(env_key, seed=seed + 1000 + i) for i in range(n_envs)]
+    streams = [Replayable(envs.make(env_key, seed=seed + 1000 + i)) for i in range(n_envs)]
     space = streams[0].action_space
     low, high = space.low.astype(np.float64), space.high.astype(np.float64)
     per_stream = -(-samples // n_envs)
-    obs = np.stack([e.reset(seed=seed + 1000 + i)[0] for i, e in enumerate(streams)])
-    buf = {k: [[] for _ in range(n_envs)] for k in ARRAYS}
+    buf = _arrays(streams[0], per_stream, n_envs)  # [n_envs, per_stream, ...]
+    first = 0
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is None:
+        obs = np.stack([e.reset(seed=seed + 1000 + i)[0] for i, e in enumerate(streams)])
+    else:
+        first = saved["t"]
+        for k in ARRAYS:
+            buf[k][:, :first] = saved["arrays"][k]
+        obs = np.stack([checkpoint.replay(e, s) for e, s in zip(streams, saved["envs"])])
+        rng.bit_generator.state = saved["rng"]
+    if saved is not None or (checkpoint is not None and checkpoint.resuming):
+        print(f"resume: collection from {first * n_envs} transitions", flush=True)
     bar = Progress(per_stream * n_envs, "collect", enabled=progress)
-    for t in range(per_stream):
+    for t in range(first, per_stream):
         act_norm = np.asarray(policy(obs.astype(np.float32)), dtype=np.float64).reshape(n_envs, -1)
         random_mask = rng.random(n_envs) < epsilon
         act_norm[random_mask] = rng.uniform(-1.0, 1.0, size=(int(random_mask.sum()), act_norm.shape[1]))
         actions = low + (np.clip(act_norm, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
         for i, e in enumerate(streams):
             nxt, r, term, trunc, _ = e.step(actions[i].astype(space.dtype))
-            for k, v in zip(ARRAYS, (obs[i].copy(), actions[i].copy(), r, nxt, term, trunc)):
-                buf[k][i].append(v)
+            for k, v in zip(ARRAYS, (obs[i], actions[i], r, nxt, term, trunc)):
+                buf[k][i, t] = v
             obs[i] = e.reset()[0] if (term or trunc) else nxt
         bar.update((t + 1) * n_envs)
+        if checkpoint is not None and t + 1 < per_stream and checkpoint.due((t + 1) * n_envs):
+            checkpoint.save((t + 1) * n_envs, {"t": t + 1, "arrays": {k: buf[k][:, : t + 1] for k in ARRAYS},
+                                          "envs": [e.snapshot() for e in streams], "rng": rng.bit_generator.state})
     bar.close()
-    for i in range(n_envs):
-        if not (buf["terminated"][i][-1] or buf["truncated"][i][-1]):
-            buf["truncated"][i][-1] = True
-    out = {k: np.concatenate([np.asarray(s) for s in buf[k]])[:samples] for k in ARRAYS}
+    ends = buf["terminated"][:, -1] | buf["truncated"][:, -1]
+    buf["truncated"][~ends, -1] = True
+    out = {k: np.ascontiguousarray(v.reshape(n_envs * per_stream, *v.shape[2:])[:samples]) for k, v in buf.items()}
     if not (out["terminated"][-1] or out["truncated"][-1]):
         out["truncated"][-1] = True
-    dtypes = {"terminated": bool, "truncated": bool}
-    return {k: np.ascontiguousarray(v, dtype=dtypes.get(k, np.float32)) for k, v in out.items()}
+    return out
+
+
+def generation_settings(env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
+                        protocol: str) -> dict:
+    """Every input a generation's bits depend on: its settings and :func:`determinism`."""
+    return {"env": env_key, "behavior": behavior, "behavior_steps": behavior_steps, "samples": samples,
+            "epsilon": epsilon, "seed": seed, "protocol": protocol, "determinism": determinism()}
 
 
 def generate_dataset(
     data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
-    progress: bool = True, protocol: str = "project",
+    progress: bool = True, protocol: str = "project", checkpoint_every: int | None = None,
 ) -> Path:
-    """Train the behavior policy, collect, and write the dataset directory atomically."""
+    """Train the behavior policy, collect, and write the dataset directory atomically.
+
+    Both stages checkpoint every ``checkpoint_every`` env steps or transitions (default
+    CHECKPOINT_STEPS) and every CHECKPOINT_SECONDS, in ``store.dataset_resume_dir``; a rerun with the
+    same settings resumes from there and writes the dataset an uninterrupted run writes (the same
+    arrays and policy file, so the same SHA-256s; only ``train_seconds`` and ``collect_seconds``,
+    which measure time, differ). The directory is removed once the dataset is written.
+    """
     _check_protocol(protocol)
-    t0 = time.perf_counter()
-    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol)
-    t_behavior = time.perf_counter() - t0
-    if protocol == "authors":
-        arrays = collect_episodes(env_key, algo.predict, samples, epsilon, seed, progress=progress)
-    else:
-        arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress)
     name = store.dataset_name(behavior, behavior_steps, epsilon, samples, seed, protocol)
     final = store.dataset_dir(data_dir, env_key, name)
+    checkpoints = Checkpoints(store.dataset_resume_dir(data_dir, env_key, name),
+                              generation_settings(env_key, behavior, behavior_steps, samples, epsilon, seed, protocol),
+                              every=checkpoint_every or CHECKPOINT_STEPS)
+    training = checkpoints.stage("behavior", "behavior training")
+    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol, training)
+    train_seconds = training.seconds()
+    # the collection's checkpoints hold for this policy only
+    collection = checkpoints.stage("collect", "collection", policy=hashlib.sha256(_model_bytes(algo)).hexdigest())
+    collection.resuming = training.resumed == behavior_steps  # the policy was trained by an earlier run
+    if protocol == "authors":
+        arrays = collect_episodes(env_key, algo.predict, samples, epsilon, seed, progress, collection)
+    else:
+        arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress, checkpoint=collection)
     behavior_info = {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy",
-                     "train_seconds": round(t_behavior, 2), "protocol": protocol,
+                     "train_seconds": round(train_seconds, 2), "protocol": protocol,
+                     "collect_seconds": round(collection.seconds(), 2),
                      "fit_online": fit_online_settings(protocol, behavior_steps),
                      "action_space": "raw env" if protocol == "authors" else "rescaled to [-1, 1]",
                      "exploration": "none" if protocol == "authors" or behavior == "sac" else "NormalNoise(0.1)",
                      "collection": "episodes, deterministic action" if protocol == "authors"
                      else "16 streams in lockstep"}
-    return write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
+    path = write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
                          behavior_model=lambda path: algo.save(str(path)))
+    checkpoints.remove()
+    return path
 
 
 def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], behavior: dict, epsilon: float,

@@ -3,6 +3,7 @@
 Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (default ``./results``)::
 
     datasets/<env>/<behavior><steps>_eps<epsilon>_n<samples>_seed<seed>/  arrays *.npy + manifest.json
+    datasets/<env>/.<dataset>.resume/                  an unfinished gen-data's checkpoints (robustbench_rl.resume)
     results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
                                                           training_time.json, COMPLETE
     results/sweeps/<env>/<param>.csv, <param>_episodes.csv
@@ -148,6 +149,11 @@ def dataset_name(
 
 def dataset_dir(data_dir: Path, env: str, name: str) -> Path:
     return Path(data_dir) / env / name
+
+
+def dataset_resume_dir(data_dir: Path, env: str, name: str) -> Path:
+    """Where an unfinished generation of dataset ``name`` keeps its checkpoints (removed once it is written)."""
+    return Path(data_dir) / env / f".{name}.resume"
 
 
 def options_tag(options: dict | None) -> str:

@@ -87,3 +87,24 @@ def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
     assert a["sha256"] == b["sha256"]  # every array and the behavior policy's file
     assert a["sha256"]["actions.npy"] != c["sha256"]["actions.npy"]
     assert a["determinism"]["torch_threads"] >= 1 and a["determinism"]["d3rlpy"] == a["versions"]["d3rlpy"]
+
+
+@pytest.mark.parametrize("behavior", ["td3", "sac"])
+def test_behavior_training_is_d3rlpys_fit_online_step_for_step(behavior):
+    import envs
+    from algorithms.d3rlpy_algos import import_d3rlpy
+    from robustbench_rl.datasets import (_behavior_algo, _model_bytes, _normalized_env, fit_online_settings,
+                                         train_behavior_policy)
+
+    d3rlpy = import_d3rlpy()
+    ours = train_behavior_policy("pendulum", behavior, 300, 0, progress=False)
+    d3rlpy.seed(0)
+    env = _normalized_env(envs.make("pendulum", seed=0))
+    env.action_space.seed(0)
+    env.reset(seed=0)
+    algo, explorer = _behavior_algo(behavior, "project")
+    buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=1_000, env=env)
+    algo.fit_online(env, buffer, explorer, n_steps=300, n_steps_per_epoch=300, **fit_online_settings("project", 300),
+                    logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False, save_interval=10**9)
+    assert ours.grad_step == algo.grad_step > 0
+    assert _model_bytes(ours) == _model_bytes(algo)  # every weight and optimizer state, bit for bit
