@@ -754,7 +754,8 @@ def reproduce(
         typer.echo(f"skip (exists): dataset {name}")
     else:
         gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0,
-                 force=False, dry_run=dry_run, preset=preset, data_dir=data_dir, progress=progress)
+                 force=False, dry_run=dry_run, checkpoint_every=None, preset=preset, data_dir=data_dir,
+                 progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(ds_path) if not dry_run else None, dataset_seed=0, option=[], force=False,

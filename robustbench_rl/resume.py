@@ -199,14 +199,3 @@ class Checkpoints:
     def remove(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
 
-
-def progress_of(path: Path) -> dict[str, int]:
-    """Stage name -> progress of the checkpoints in a generation's directory (for a listing)."""
-    out = {}
-    for meta in sorted(Path(path).glob("*.json")):
-        try:
-            data = store.read_json(meta)
-            out[str(data["stage"])] = int(data["progress"])
-        except (store.StoreError, KeyError, TypeError, ValueError):
-            continue
-    return out

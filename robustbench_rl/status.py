@@ -1,6 +1,7 @@
 """What a data and a results directory hold, and the commands that make what is missing.
 
-Read only: datasets (complete, or a staging directory an interrupted gen-data left), runs (complete,
+Read only: datasets (complete; resumable: the checkpoints of an interrupted gen-data, with how far
+it got; partial: a staging directory an interrupted gen-data left), runs (complete,
 diverged: a non-finite loss or return; partial: no ``COMPLETE`` marker, with the last logged step
 where its metrics were written), and sweeps with their coverage (which runs x levels have a finished
 evaluation job).
@@ -23,9 +24,11 @@ from robustbench_rl.presets import PRESETS, get_preset
 class DatasetStatus:
     env: str
     name: str
-    state: str  # complete | partial
+    state: str  # complete | resumable | partial
     transitions: int | None = None
     preset: str | None = None  # the preset whose key this dataset is
+    settings: dict = field(default_factory=dict)  # resumable: the settings of its gen-data
+    progress: dict[str, int] = field(default_factory=dict)  # resumable: stage -> steps or transitions done
 
 
 @dataclass
@@ -87,6 +90,20 @@ def _last_step_and_finite(metrics: Path) -> tuple[int | None, bool]:
     return step, finite
 
 
+def _resumable(path: Path) -> tuple[dict, dict[str, int]] | None:
+    """The settings and stage -> progress of a generation's checkpoints (robustbench_rl.resume), or
+    None when none is readable."""
+    settings, progress = {}, {}
+    for meta in sorted(path.glob("*.json")):
+        try:
+            data = store.read_json(meta)
+            progress[str(data["stage"])] = int(data["progress"])
+            settings = settings or dict(data["settings"])
+        except (store.StoreError, KeyError, TypeError, ValueError):
+            continue
+    return (settings, progress) if progress else None
+
+
 def _dataset_preset(env: str, name: str) -> str | None:
     for preset, table in PRESETS.items():
         p = table.get(env)
@@ -101,7 +118,13 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
     for env_dir in sorted(p for p in Path(data_dir).glob("*") if p.is_dir()):
         for d in sorted(p for p in env_dir.iterdir() if p.is_dir()):
             staged = _staged_name(d)
-            if staged is not None:
+            if d.name.startswith(".") and d.name.endswith(".resume"):
+                name = d.name[1:-len(".resume")]
+                found = _resumable(d)
+                if found is not None and not (env_dir / name / "manifest.json").is_file():
+                    datasets.append(DatasetStatus(env_dir.name, name, "resumable", settings=found[0],
+                                                  progress=found[1]))
+            elif staged is not None:
                 datasets.append(DatasetStatus(env_dir.name, staged, "partial"))
             elif not d.name.startswith(".") and (d / "manifest.json").is_file():
                 try:
@@ -168,11 +191,14 @@ def _levels_text(levels) -> str:
 def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tuple[str, str]]:
     """(command, why) for what is missing, in pipeline order."""
     todo = []
+    for d in st.datasets:
+        if d.state == "resumable":
+            todo.append((_gen_data_command(d, cmd, data_dir), f"resume the interrupted gen-data of {d.name}"))
     envs_with_data = {d.env for d in st.datasets if d.state == "complete"}
     envs_with_runs = {r.env for r in st.runs}
     if not envs_with_data and not envs_with_runs:
-        return [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
-                 "no datasets: the quick Pendulum pipeline starts here")]
+        return todo or [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
+                         "no datasets: the quick Pendulum pipeline starts here")]
     for env in sorted(envs_with_data - envs_with_runs):
         preset = st.presets[env]
         todo.append((cmd("train", "sac", "--env", env, preset=preset, data_dir=data_dir, results_dir=results_dir),
@@ -203,6 +229,27 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
     return todo
 
 
+def _gen_data_command(d: DatasetStatus, cmd, data_dir: Path) -> str:
+    """The gen-data command of a resumable dataset: its settings as options (the preset's left out)."""
+    s = d.settings
+    words = ["gen-data", d.env, "--behavior", s.get("behavior"), "--behavior-steps", s.get("behavior_steps"),
+             "--samples", s.get("samples"), "--epsilon", store.fmt_number(float(s.get("epsilon", 0))),
+             "--protocol", s.get("protocol")]
+    if s.get("seed"):
+        words += ["--seed", s["seed"]]
+    return cmd(*words, data_dir=data_dir)
+
+
+def _resume_progress(d: DatasetStatus) -> str:
+    s, p = d.settings, d.progress
+    if "collect" in p:
+        return f"collection at {p['collect']:,} of {s.get('samples', 0):,} transitions"
+    steps = s.get("behavior_steps", 0)
+    if p.get("behavior", 0) >= steps:
+        return "behavior policy trained, collection not started"
+    return f"behavior training at step {p.get('behavior', 0):,} of {steps:,}"
+
+
 def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[str]:
     lines = [f"datasets under {data_dir}:"]
     for d in st.datasets:
@@ -210,6 +257,8 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             extra = f", the {d.preset} preset's" if d.preset else ""
             lines.append(f"  {d.env}  {d.name}  complete: {d.transitions:,} transitions{extra}"
                          if d.transitions is not None else f"  {d.env}  {d.name}  complete{extra}")
+        elif d.state == "resumable":
+            lines.append(f"  {d.env}  {d.name}  resumable: {_resume_progress(d)} (its gen-data resumes it)")
         else:
             lines.append(f"  {d.env}  {d.name}  partial: left by an interrupted gen-data")
     if not st.datasets:

@@ -148,3 +148,20 @@ def test_sigkill_at_ten_random_points_then_rerun_gives_the_uninterrupted_dataset
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
     assert "resume: collection from" in out or "skip (exists, verified)" in out
     assert dataset(tmp_path)[0] == uninterrupted["td3", "project"][0]
+
+
+def test_status_shows_a_resumable_dataset_and_the_command_that_resumes_it(uninterrupted, tmp_path, monkeypatch):
+    import shlex
+
+    data, results = tmp_path / "d", tmp_path / "r"
+    with monkeypatch.context() as m:
+        interrupt_at(m, "behavior", 290)
+        assert gen_data(data, "--checkpoint-every", "40").exit_code == 130
+    out = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)]).stdout
+    assert f"pendulum  {_name('td3', 'project')}  resumable: behavior training at step 280 of 300" in out
+    (command,) = [ln.split("    #")[0].strip() for ln in out.split("next:\n", 1)[1].splitlines() if "gen-data" in ln]
+    r = runner.invoke(app, shlex.split(command)[1:] + ["--no-progress"])
+    assert r.exit_code == 0 and "resume: behavior training from step 280" in r.output, r.output
+    assert dataset(data)[0] == uninterrupted["td3", "project"][0]
+    out = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)]).stdout
+    assert "resumable:" not in out and "gen-data" not in out.split("next:", 1)[1]
