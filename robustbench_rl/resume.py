@@ -60,7 +60,7 @@ class Replayable(gym.Wrapper):
         self._observation = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        generator = self.env.unwrapped._np_random
+        generator = self.env.unwrapped._np_random  # None until a first reset (``np_random`` would make one)
         self._start = {"seed": seed, "options": options,
                        "generator": None if seed is not None or generator is None else generator.bit_generator.state}
         self._actions = []
@@ -140,13 +140,13 @@ class Stage:
             if hashlib.sha256(raw).hexdigest() != meta.get("sha256"):
                 raise store.StoreError(f"{file}: checksum mismatch with {self.meta_path.name}")
             state = pickle.loads(raw)
+            progress, seconds = int(meta["progress"]), float(meta.get("seconds", 0.0))
         except Exception as e:  # noqa: BLE001 - any unreadable checkpoint is ignored the same way
             reason = str(e) if isinstance(e, store.StoreError) else f"{self.meta_path}: unreadable ({type(e).__name__})"
             _warn(f"ignoring the {self.label} checkpoint, {reason}; the {self.label} starts over")
             return None
-        self.resumed = int(meta["progress"])
-        self._mark = (self.resumed, time.monotonic())
-        self._seconds_before = float(meta.get("seconds", 0.0))
+        self.resumed, self._seconds_before = progress, seconds
+        self._mark = (progress, time.monotonic())
         return state
 
     def replay(self, env: Replayable, snapshot: dict) -> np.ndarray:

@@ -1,6 +1,7 @@
 """gen-data resumes an interrupted generation and writes the dataset an uninterrupted one writes."""
 
 import os
+import pickle
 import random
 import signal
 import subprocess
@@ -12,10 +13,12 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+import envs
 from robustbench_rl import store
 from robustbench_rl.cli import app
 from robustbench_rl.datasets import ARRAYS, load_dataset
 from robustbench_rl.progress import Progress
+from robustbench_rl.resume import Replayable
 
 runner = CliRunner()
 TINY = ["--behavior-steps", "300", "--samples", "800", "--preset", "quick", "--no-progress"]
@@ -165,3 +168,30 @@ def test_status_shows_a_resumable_dataset_and_the_command_that_resumes_it(uninte
     assert dataset(data)[0] == uninterrupted["td3", "project"][0]
     out = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)]).stdout
     assert "resumable:" not in out and "gen-data" not in out.split("next:", 1)[1]
+
+
+@pytest.mark.parametrize("env_key", sorted(envs.ENVS))
+def test_a_replayed_env_goes_on_as_the_original(env_key):
+    """A snapshot taken mid-episode (in the first episode, from a seeded reset, and in a later one, from
+    the generator's state) brings a fresh env to the state of the original: the same next steps."""
+    def make():
+        env = Replayable(envs.make(env_key, seed=3))
+        env.action_space.seed(3)
+        return env
+
+    original = make()
+    original.reset(seed=3)
+    limit = envs.get_spec(env_key).max_episode_steps
+    for n in (5, limit + 7):  # the second snapshot lies in the second episode (or a later one)
+        for _ in range(n):
+            if any(original.step(original.action_space.sample())[2:4]):
+                original.reset()
+        snapshot = pickle.loads(pickle.dumps(original.snapshot()))
+        copy = make()
+        copy.restore(snapshot)
+        actions = [original.action_space.sample() for _ in range(5)]
+        for a in actions:
+            mine, theirs = original.step(a), copy.step(a)
+            assert np.array_equal(mine[0], theirs[0]) and mine[1:4] == theirs[1:4]
+            if any(mine[2:4]):
+                assert np.array_equal(original.reset()[0], copy.reset()[0])
