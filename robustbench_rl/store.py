@@ -307,6 +307,15 @@ def resume_path(runs: list[Path]) -> Path:
     return Path(runs[0]).parent / f".resume-{hashlib.sha256(key.encode()).hexdigest()[:20]}.pt"
 
 
+def recovery_path(resume: Path) -> Path:
+    """Where a resume checkpoint goes when its results directory cannot take it (a full disk, a lost
+    permission): ``$ROBUSTBENCH_RECOVERY`` (default: the system's temporary directory's
+    ``robustbench-recovery``), under a hash of the checkpoint's own path, so a rerun finds it."""
+    base = Path(os.environ.get("ROBUSTBENCH_RECOVERY") or Path(tempfile.gettempdir()) / "robustbench-recovery")
+    key = hashlib.sha256(str(Path(resume).resolve()).encode()).hexdigest()[:20]
+    return base / key / Path(resume).name
+
+
 def retrain_command(run: Path, cfg: dict | None = None) -> str:
     """The full ``robustbench train`` command that writes this run directory again (``--force``):
     its algo, env, seed, delta and options from its config.json (or, unreadable, its name), its

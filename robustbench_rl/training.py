@@ -220,7 +220,10 @@ def train_seeds(
     rows: list[list[dict]] = [[] for _ in seeds]
     keys: list[str] = []
     start, seconds = 0, 0.0
-    state = _read_resume(resume, fingerprint, job)
+    recovery = store.recovery_path(resume)
+    state, saved = _read_resume(resume, fingerprint, job), resume
+    if state is None and recovery.is_file():  # saved there when the results directory could not take it
+        state, saved = _read_resume(recovery, fingerprint, job), recovery
     if state is not None:
         algo.load_state_dict(state["algo"])
         for sampler, g in zip(samplers, state["samplers"]):
@@ -269,7 +272,7 @@ def train_seeds(
             raise store.Diverged(_diverged_message(runs, bad, i))
         if i % checkpoint_every == 0 or i == total or time.perf_counter() - last_save >= checkpoint_seconds:
             ts = time.perf_counter()
-            _write_resume(resume, {
+            saved = _save_resume(resume, recovery, {
                 "fingerprint": fingerprint, "step": i, "seconds": ts - t0 - paused, "algo": algo.state_dict(),
                 "samplers": [s.generator.get_state() for s in samplers], "rngs": _global_rngs(),
                 "rows": rows, "keys": keys})
@@ -281,13 +284,20 @@ def train_seeds(
     evaluations = [_evaluate(model, runs[0][1]["env"], preset, eval_episodes, low, high) for model in models]
     # every run directory staged first, then all renamed into place at once: a kill while they are
     # written leaves none of them
-    with contextlib.ExitStack() as stack:
-        for (run_path, run_config), model, seed_rows, evaluation in zip(runs, models, rows, evaluations):
-            full_config = _full_config({**run_config, "timeouts_as_terminals": timeouts_as_terminals}, config,
-                                       total, dataset, preset, steps, obs_dim, act_dim)
-            _write_run(stack.enter_context(store.staging_dir(run_path)), full_config, model, seed_rows, keys,
-                       seconds, total, len(seeds), evaluation)
+    try:
+        with contextlib.ExitStack() as stack:
+            for (run_path, run_config), model, seed_rows, evaluation in zip(runs, models, rows, evaluations):
+                full_config = _full_config({**run_config, "timeouts_as_terminals": timeouts_as_terminals}, config,
+                                           total, dataset, preset, steps, obs_dim, act_dim)
+                _write_run(stack.enter_context(store.staging_dir(run_path)), full_config, model, seed_rows, keys,
+                           seconds, total, len(seeds), evaluation)
+    except OSError as e:  # a full disk or a lost permission after the checks: the training is kept
+        where = f" ({e.filename})" if e.filename else ""
+        raise store.StoreError(
+            f"could not write the runs of {job}: {e.strerror or e}{where}; the trained job is saved in {saved}: "
+            f"make room (or fix the permission) and rerun the same command, which finishes from it") from None
     resume.unlink(missing_ok=True)
+    recovery.unlink(missing_ok=True)
     return [run_path for run_path, _ in runs]
 
 
@@ -369,6 +379,18 @@ def _write_resume(path: Path, state: dict) -> None:
     buf = io.BytesIO()
     torch.save(state, buf)
     store.atomic_write_checked(path, buf.getvalue())
+
+
+def _save_resume(resume: Path, recovery: Path, state: dict) -> Path:
+    """Write the resume checkpoint; where the results directory cannot take it (full, or no longer
+    writable), to its recovery location (``store.recovery_path``). Where it went."""
+    try:
+        _write_resume(resume, state)
+        recovery.unlink(missing_ok=True)
+        return resume
+    except OSError:
+        _write_resume(recovery, state)
+        return recovery
 
 
 def _read_resume(path: Path, fingerprint: dict, job: str) -> dict | None:

@@ -203,7 +203,7 @@ def test_a_corrupt_or_foreign_resume_checkpoint_is_not_used(data, reference, tmp
     assert_same_runs(reference("ddpg"), results)
     # the same job with other settings (here more steps) does not take it up: it starts again and replaces it
     ckpt.write_bytes(intact)
-    r = train(data, results, ["ddpg", "--steps", "120", *TINY], checkpoint_every=10_000)
+    r = train(data, results, ["ddpg", "--steps", "120", "--force", *TINY], checkpoint_every=10_000)
     assert r.exit_code == 0 and "resume:" not in r.stderr and "of other settings" in r.stderr
     assert not ckpt.exists()
     metrics = list(csv.DictReader(open(store.runs_dir(results, "pendulum") / "ddpg_batch_size=32,hidden=32_seed0"
@@ -212,8 +212,9 @@ def test_a_corrupt_or_foreign_resume_checkpoint_is_not_used(data, reference, tmp
 
 
 def test_divergence_stops_the_run_with_a_marker_and_no_complete_run(data, tmp_path):
-    # a KL radius of 1e308 overflows the dual objective at the first policy step
-    args = ["drsac", "--delta", "1e308", "--steps", "20", *TINY_DR, "--option", "vae_pretrain_steps=5"]
+    # a dual learning rate of 1e30 overflows the dual objective at the first policy step (a KL radius
+    # of 1e308 did the same; it is out of --delta's bounds now)
+    args = ["drsac", "--option", "dual_lr=1e30", "--steps", "20", *TINY_DR, "--option", "vae_pretrain_steps=5"]
     results = tmp_path / "results"
     r = train(data, results, args)
     assert r.exit_code == 2
@@ -255,7 +256,7 @@ def test_a_checkpoint_after_checkpoint_seconds_whatever_the_steps(data, tmp_path
 
 def test_checkpoint_every_must_be_positive(data, tmp_path):
     r = train(data, tmp_path, ["sac", "--steps", "10"], checkpoint_every=0)
-    assert r.exit_code == 2 and "--checkpoint-every must be >= 1, got 0" in r.stderr
+    assert r.exit_code == 2 and "--checkpoint-every must be in [1, 100,000,000], got 0" in r.stderr
 
 
 @pytest.mark.parametrize("where", ["loss", "parameter"])

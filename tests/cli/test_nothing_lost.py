@@ -317,3 +317,35 @@ def test_two_identical_trainings_at_once_train_once(trained, tmp_path):
     else:
         assert sum("skip (complete" in out for out, _, _ in outs) == 1
     assert store.is_complete(store.run_dir(r, "pendulum", "sac", None, 0))
+
+
+def test_training_done_when_the_disk_fills_is_kept_in_the_recovery_location_and_finished_by_a_rerun(
+        trained, tmp_path, monkeypatch):
+    import errno
+
+    from robustbench_rl import training
+
+    d, r = trained / "d", tmp_path / "r"
+    monkeypatch.setenv("ROBUSTBENCH_RECOVERY", str(tmp_path / "recovery"))
+    args = ["train", "sac", "--steps", "40", "--eval-episodes", "0", "--data-dir", d, "--results-dir", r, *QUICK]
+    reference = tmp_path / "ref"
+    assert invoke(*args[:-len(QUICK) - 2], "--results-dir", reference, *QUICK).exit_code == 0
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", str(r))
+
+    real_write_resume = training._write_resume
+    with monkeypatch.context() as m:  # the disk fills once the checks have passed
+        m.setattr(training.store, "staging_dir", full)
+        m.setattr(training, "_write_resume",
+                  lambda path, state: full() if str(path).startswith(f"{r}/") else real_write_resume(path, state))
+        line = one_error_line(invoke(*args))
+    assert "No space left" in line and str(tmp_path / "recovery") in line
+    assert not store.is_complete(r / "runs" / "pendulum" / "sac_seed0")
+    (saved,) = (tmp_path / "recovery").rglob("*.pt")
+    out = invoke(*args)  # room again: the rerun finishes from the recovery checkpoint, no step trained twice
+    assert out.exit_code == 0, out.output
+    assert "from step 40 of 40" in out.stderr
+    assert not saved.exists()
+    ours, theirs = (pd.read_csv(x / "runs" / "pendulum" / "sac_seed0" / "metrics.csv") for x in (r, reference))
+    pd.testing.assert_frame_equal(ours.drop(columns="wall_time"), theirs.drop(columns="wall_time"))
