@@ -107,3 +107,28 @@ def test_unknown_executor_is_refused(trained, tmp_path):
     r = runner.invoke(app, ["sweep", "--env", "pendulum", "--param", "mass", "--executor", "dask",
                             "--results-dir", str(trained / "r")])
     assert r.exit_code == 2 and "valid: local, ray" in r.stderr
+
+
+def test_sigkill_at_ten_random_points_then_rerun_gives_the_uninterrupted_files(trained, tmp_path):
+    import random
+
+    cmd = [sys.executable, "-m", "robustbench_rl.cli", "sweep", "--env", "pendulum", "--param", "mass", "--levels",
+           LEVELS, "--episodes", "3", "--no-progress", "--preset", "quick", "--workers", "1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    reference = fresh_results(trained, tmp_path / "a")
+    t0 = time.perf_counter()
+    subprocess.run(cmd + ["--results-dir", str(reference)], check=True, capture_output=True, env=env)
+    whole = time.perf_counter() - t0
+    results = fresh_results(trained, tmp_path / "b")
+    rng = random.Random(17)
+    for _ in range(10):  # kill points anywhere in a whole run's time: imports, jobs, the summary's writes
+        proc = subprocess.Popen(cmd + ["--results-dir", str(results)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, env=env)
+        try:
+            proc.wait(timeout=rng.uniform(0.0, whole))
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+    subprocess.run(cmd + ["--results-dir", str(results)], check=True, capture_output=True, env=env)
+    for name in ("mass.csv", "mass_episodes.csv"):
+        assert (results / "sweeps" / "pendulum" / name).read_bytes() == (reference / "sweeps" / "pendulum" / name).read_bytes()
