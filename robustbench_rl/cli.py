@@ -336,6 +336,11 @@ def gen_data(
     _announce(costs.plan_line(f"gen-data {env}", preset, 1, what, _gen_data_estimate(env, behavior, steps, n, protocol)))
     if dry_run:
         return
+    from robustbench_rl.runtime import register_process
+
+    # counted among the cores' users, so that a training beside it takes fewer threads; its own
+    # thread count stays torch's, which its arrays depend on (the manifest records it)
+    register_process()
     path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol,
                             checkpoint_every=checkpoint_every)
     timing = store.read_json(path / "manifest.json")["behavior"]

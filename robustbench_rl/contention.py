@@ -10,13 +10,10 @@ cores the two share).
 
 Policies (environment of the workers):
 
-- ``torch-default``: torch's thread count (every core) and GNU OpenMP's default wait (a thread
-  spins for a while at each barrier before it sleeps), i.e. a process with none of the suite's
-  settings;
-- ``suite``: what every ``robustbench`` process does (robustbench_rl/__init__.py): the same thread
-  count, with ``OMP_WAIT_POLICY=PASSIVE`` (a waiting thread sleeps at once and leaves its core to
-  the other process). The thread count is left alone: the numbers of a run stay those of its
-  thread count whatever else runs on the machine.
+- ``torch-default``: torch's thread count (every core), i.e. a process with none of the suite's
+  settings (``ROBUSTBENCH_THREADS=default``);
+- ``suite``: what every ``robustbench`` process does (robustbench_rl.runtime): its share of the cores
+  among the live robustbench processes, looked at again every second, as a training does.
 """
 
 from __future__ import annotations
@@ -31,14 +28,14 @@ import time
 from pathlib import Path
 
 POLICIES = {  # the workers' environment: a value None removes the variable
-    "torch-default": {"OMP_WAIT_POLICY": None, "ROBUSTBENCH_OMP_WAIT": "default"},
-    "suite": {"OMP_WAIT_POLICY": None, "ROBUSTBENCH_OMP_WAIT": None},
+    "torch-default": {"ROBUSTBENCH_THREADS": "default"},
+    "suite": {"ROBUSTBENCH_THREADS": None},
 }
 TARGET = 0.4  # each of two at once keeps at least this share of one alone
 
 
 def _worker_env(policy: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OMP_WAIT_POLICY")}
     for k, v in POLICIES[policy].items():
         if v is None:
             env.pop(k, None)
@@ -107,9 +104,10 @@ def format_contention(report: dict) -> str:
 
 
 def _worker(env_key: str, seconds: float, warmup: int, go: Path, ready: Path, out: Path, tiny: bool) -> None:
-    from robustbench_rl.runtime import tune_process
+    from robustbench_rl.runtime import share_cores, tune_process
 
     tune_process()
+    share_cores()
     import torch
 
     import envs
@@ -129,12 +127,15 @@ def _worker(env_key: str, seconds: float, warmup: int, go: Path, ready: Path, ou
     ready.touch()
     while not go.exists():
         time.sleep(0.005)
-    n, t0 = 0, time.perf_counter()
+    n, t0, threads = 0, time.perf_counter(), set()
     while time.perf_counter() - t0 < seconds:
         sac.update(batches[n % len(batches)])
         n += 1
+        share_cores(min_interval=1.0)  # as a training does at every step
+        threads.add(torch.get_num_threads())
     rate = n / (time.perf_counter() - t0)
-    out.write_text(json.dumps({"steps_per_s": rate, "threads": torch.get_num_threads()}))
+    threads.add(torch.get_num_threads())
+    out.write_text(json.dumps({"steps_per_s": rate, "threads": "/".join(map(str, sorted(threads)))}))
 
 
 if __name__ == "__main__":

@@ -15,10 +15,11 @@ EXECUTORS = ("local", "ray")
 def _init_worker() -> None:
     import torch
 
-    from robustbench_rl.runtime import tune_process
+    from robustbench_rl.runtime import register_process, tune_process
 
     torch.set_num_threads(1)  # one job per core: no oversubscription
     tune_process()
+    register_process()  # a user of one core, which trainings beside it count
 
 
 def _call(fn, job):

@@ -33,6 +33,7 @@ from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
+from robustbench_rl.runtime import share_cores
 
 
 def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrides: dict | None = None):
@@ -210,6 +211,7 @@ def train_seeds(
 
         draw = algo.minibatches(to_mdp_dataset(dataset, preset.reward_transform, timeouts_as_terminals))
 
+    share_cores()  # its share of the cores among the robustbench processes running now
     job = ",".join(path.name for path, _ in runs)
     for path, _ in runs:
         _note_diverged(path)
@@ -248,6 +250,7 @@ def train_seeds(
             per_seed = [algo.update(draw())]
         else:
             per_seed = [algo.update(samplers[0].sample())]
+        share_cores(min_interval=1.0)  # another robustbench process may have started or ended
         bad = [{k: v for k, v in m.items() if k.startswith("train/") and not math.isfinite(v)} for m in per_seed]
         at_eval = bool(eval_every) and (i % eval_every == 0 or i == total)
         if i % log_every == 0 or i == total or at_eval or any(bad):

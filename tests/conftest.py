@@ -9,4 +9,5 @@ import torch
 
 def pytest_configure(config):
     torch.set_num_threads(1)
+    os.environ.setdefault("ROBUSTBENCH_THREADS", "1")  # robustbench_rl.runtime.share_cores keeps it
     os.environ["ROBUSTBENCH_RATES"] = os.path.join(tempfile.mkdtemp(prefix="robustbench-rates-"), "rates.json")

@@ -46,14 +46,37 @@ def test_bench_contention_tiny_measures_both_policies_alone_and_two_at_once(tmp_
     assert "| suite |" in r.stdout
 
 
-def test_every_robustbench_process_waits_passively_unless_told_otherwise():
+def test_trainings_share_the_cores_among_live_robustbench_processes(tmp_path, monkeypatch):
     import os
+    import signal
     import subprocess
     import sys
 
-    show = "import os, robustbench_rl; print(os.environ.get('OMP_WAIT_POLICY'))"
-    base = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "ROBUSTBENCH_OMP_WAIT")}
-    run = lambda env: subprocess.run([sys.executable, "-c", show], env=env, capture_output=True, text=True).stdout.strip()  # noqa: E731
-    assert run(base) == "PASSIVE"
-    assert run({**base, "OMP_WAIT_POLICY": "ACTIVE"}) == "ACTIVE"
-    assert run({**base, "ROBUSTBENCH_OMP_WAIT": "default"}) == "None"
+    from robustbench_rl import runtime
+
+    monkeypatch.setenv("ROBUSTBENCH_REGISTRY", str(tmp_path / "procs"))
+    monkeypatch.delenv("ROBUSTBENCH_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(4)))
+    runtime.register_process()
+    assert runtime.live_processes() == 1 and runtime.fair_threads() == 4
+    hold = "import time; from robustbench_rl import runtime; runtime.register_process(); print('in', flush=True); time.sleep(60)"
+    env = {**os.environ, "ROBUSTBENCH_REGISTRY": str(tmp_path / "procs")}
+    others = [subprocess.Popen([sys.executable, "-c", hold], stdout=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    try:
+        for p in others:
+            assert p.stdout.readline().strip() == "in"
+        assert runtime.live_processes() == 3 and runtime.fair_threads() == 1  # 4 cores // 3
+        others[0].send_signal(signal.SIGKILL)
+        others[0].wait()
+        assert runtime.live_processes() == 2 and runtime.fair_threads() == 2  # a killed one no longer counts
+        assert len(list((tmp_path / "procs").glob("*.lock"))) == 2  # and its file is gone
+    finally:
+        for p in others:
+            p.kill()
+            p.wait()
+    # the user's count wins; "default" leaves torch's
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert runtime.fair_threads() == 3
+    monkeypatch.setenv("ROBUSTBENCH_THREADS", "default")
+    assert runtime.fair_threads() is None
