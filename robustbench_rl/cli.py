@@ -115,7 +115,7 @@ def command(name: str | None = None):
                            f"command once it is fixed", err=True)
                 raise typer.Exit(2) from None
             except KeyboardInterrupt:
-                typer.echo("interrupted; rerun the same command to redo what was not finished", err=True)
+                typer.echo("interrupted; rerun the same command: it continues from what was saved (checkpoints, finished jobs)", err=True)
                 raise typer.Exit(130) from None
 
         return app.command(name)(run)
