@@ -382,8 +382,15 @@ def generate_dataset(
                      "exploration": "none" if protocol == "authors" or behavior == "sac" else "NormalNoise(0.1)",
                      "collection": "episodes, deterministic action" if protocol == "authors"
                      else "16 streams in lockstep"}
-    path = write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
-                         behavior_model=lambda path: algo.save(str(path)))
+    try:
+        path = write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
+                             behavior_model=lambda path: algo.save(str(path)))
+    except OSError as e:  # a full disk or a lost permission after the checks: the training is kept
+        where = f" ({e.filename})" if e.filename else ""
+        raise store.StoreError(
+            f"could not write the dataset {final}: {e.strerror or e}{where}; the trained behavior policy is "
+            f"saved in {training.saved_in}: make room (or fix the permission) and rerun the same command, which "
+            f"finishes from it") from None
     checkpoints.remove()
     return path
 

@@ -112,6 +112,9 @@ class Stage:
 
     def __init__(self, path: Path, name: str, label: str, settings: dict, every: int, every_seconds: float) -> None:
         self.path, self.name, self.label, self.settings = Path(path), name, label, settings
+        # where checkpoints go when the data directory cannot take them (full, or no longer writable)
+        self.recovery = store.recovery_path(self.path)
+        self.saved_in: Path | None = None  # the directory of the last checkpoint saved or loaded
         self.every, self.every_seconds = every, every_seconds
         self.resumed: int | None = None  # the progress of the checkpoint loaded
         self.resuming = False  # the generation resumes here, checkpoint of this stage or not
@@ -120,32 +123,38 @@ class Stage:
 
     @property
     def meta_path(self) -> Path:
-        return self.path / f"{self.name}.json"
+        return self._meta(self.path)
+
+    def _meta(self, folder: Path) -> Path:
+        return folder / f"{self.name}.json"
 
     def load(self) -> dict | None:
-        """The state last saved, or None: none saved, or one that is unreadable, corrupt or made with
-        other settings (one warning line naming it and why)."""
-        if not self.meta_path.exists():
+        """The state last saved (in the checkpoint directory, else in its recovery location), or None:
+        none saved, or one that is unreadable, corrupt or made with other settings (one warning line
+        naming it and why)."""
+        folder = next((f for f in (self.path, self.recovery) if self._meta(f).exists()), None)
+        if folder is None:
             return None
+        meta_path = self._meta(folder)
         try:
-            meta = store.read_json(self.meta_path)
+            meta = store.read_json(meta_path)
             if meta.get("format") != CHECKPOINT_FORMAT or meta.get("stage") != self.name:
-                raise store.StoreError(f"{self.meta_path}: not a checkpoint of format {CHECKPOINT_FORMAT}")
+                raise store.StoreError(f"{meta_path}: not a checkpoint of format {CHECKPOINT_FORMAT}")
             if meta.get("settings") != self.settings:
                 theirs = meta.get("settings") or {}
                 changed = sorted(k for k in set(theirs) | set(self.settings) if theirs.get(k) != self.settings.get(k))
-                raise store.StoreError(f"{self.meta_path}: made with other settings ({', '.join(changed)})")
-            file = self.path / str(meta["file"])
+                raise store.StoreError(f"{meta_path}: made with other settings ({', '.join(changed)})")
+            file = folder / str(meta["file"])
             raw = file.read_bytes()
             if hashlib.sha256(raw).hexdigest() != meta.get("sha256"):
-                raise store.StoreError(f"{file}: checksum mismatch with {self.meta_path.name}")
+                raise store.StoreError(f"{file}: checksum mismatch with {meta_path.name}")
             state = pickle.loads(raw)
             progress, seconds = int(meta["progress"]), float(meta.get("seconds", 0.0))
         except Exception as e:  # noqa: BLE001 - any unreadable checkpoint is ignored the same way
-            reason = str(e) if isinstance(e, store.StoreError) else f"{self.meta_path}: unreadable ({type(e).__name__})"
+            reason = str(e) if isinstance(e, store.StoreError) else f"{meta_path}: unreadable ({type(e).__name__})"
             _warn(f"ignoring the {self.label} checkpoint, {reason}; the {self.label} starts over")
             return None
-        self.resumed, self._seconds_before = progress, seconds
+        self.resumed, self._seconds_before, self.saved_in = progress, seconds, folder
         self._mark = (progress, time.monotonic())
         return state
 
@@ -168,17 +177,29 @@ class Stage:
         return progress - done >= self.every or time.monotonic() - since >= self.every_seconds
 
     def save(self, progress: int, state: Any) -> None:
+        """Save a checkpoint; where the checkpoint directory cannot take it (a full disk, a lost
+        permission), in its recovery location (``store.recovery_path``)."""
         raw = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
-        file = self.path / f"{self.name}-{progress}.pkl"
+        try:
+            self._save_in(self.path, progress, raw)
+        except OSError:
+            self._save_in(self.recovery, progress, raw)
+        self._mark = (int(progress), time.monotonic())
+
+    def _save_in(self, folder: Path, progress: int, raw: bytes) -> None:
+        file = folder / f"{self.name}-{progress}.pkl"
         store.atomic_write(file, lambda p: p.write_bytes(raw))
-        store.atomic_write_json(self.meta_path, {
+        store.atomic_write_json(self._meta(folder), {
             "format": CHECKPOINT_FORMAT, "stage": self.name, "progress": int(progress), "file": file.name,
             "sha256": hashlib.sha256(raw).hexdigest(), "settings": self.settings, "seconds": self.seconds(),
         })
-        for old in self.path.glob(f"{self.name}-*.pkl"):
+        for old in folder.glob(f"{self.name}-*.pkl"):
             if old != file:
                 old.unlink(missing_ok=True)
-        self._mark = (int(progress), time.monotonic())
+        other = self.recovery if folder == self.path else self.path
+        for stale in (self._meta(other), *other.glob(f"{self.name}-*.pkl")) if other.is_dir() else ():
+            stale.unlink(missing_ok=True)  # the newer checkpoint is here
+        self.saved_in = folder
 
 
 class Checkpoints:
@@ -198,4 +219,5 @@ class Checkpoints:
 
     def remove(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
+        shutil.rmtree(store.recovery_path(self.path), ignore_errors=True)
 

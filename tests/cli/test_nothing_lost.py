@@ -349,3 +349,30 @@ def test_training_done_when_the_disk_fills_is_kept_in_the_recovery_location_and_
     assert not saved.exists()
     ours, theirs = (pd.read_csv(x / "runs" / "pendulum" / "sac_seed0" / "metrics.csv") for x in (r, reference))
     pd.testing.assert_frame_equal(ours.drop(columns="wall_time"), theirs.drop(columns="wall_time"))
+
+
+def test_gen_data_when_the_disk_fills_keeps_its_behavior_policy_in_the_recovery_location(tmp_path, monkeypatch):
+    import errno
+
+    monkeypatch.setenv("ROBUSTBENCH_RECOVERY", str(tmp_path / "recovery"))
+    args = ["gen-data", "pendulum", "--behavior-steps", "300", "--samples", "800", *QUICK]
+    assert invoke(*args, "--data-dir", tmp_path / "ref").exit_code == 0
+    d = tmp_path / "d"
+    real = store.atomic_write
+
+    def full(path, write):
+        if str(path).startswith(f"{d}/"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, write)
+
+    with monkeypatch.context() as m:  # the disk fills once the checks have passed
+        m.setattr(store, "atomic_write", full)
+        line = one_error_line(invoke(*args, "--data-dir", d))
+    assert "No space left" in line and str(tmp_path / "recovery") in line and "behavior policy" in line
+    out = invoke(*args, "--data-dir", d)  # room again: the behavior policy is not trained again
+    assert out.exit_code == 0, out.output
+    assert "resume: " in out.output  # from the behavior training or the collection saved there
+    assert not any((tmp_path / "recovery").rglob("*.pkl"))
+    ours, theirs = (json.loads(next((x / "pendulum").glob("td3*")).joinpath("manifest.json").read_text())
+                    for x in (d, tmp_path / "ref"))
+    assert ours["sha256"] == theirs["sha256"]
