@@ -17,7 +17,6 @@ import glob
 import io
 import json
 import math
-import random
 import shutil
 import sys
 import time
@@ -33,6 +32,7 @@ from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
+from robustbench_rl.resume import global_rng_state, set_global_rng_state
 from robustbench_rl.runtime import share_cores
 
 
@@ -231,7 +231,7 @@ def train_seeds(
         for sampler, g in zip(samplers, state["samplers"]):
             sampler.generator.set_state(g)
         rows, keys, start, seconds = state["rows"], state["keys"], state["step"], state["seconds"]
-        _set_global_rngs(state["rngs"])
+        set_global_rng_state(state["rngs"])
         sys.stderr.write(f"resume: {job} from step {start} of {total}\n")
         sys.stderr.flush()
     # the rate leaves out the VAE pre-training, the first step (a compiled step compiles there) and
@@ -277,7 +277,7 @@ def train_seeds(
             ts = time.perf_counter()
             saved = _save_resume(resume, recovery, {
                 "fingerprint": fingerprint, "step": i, "seconds": ts - t0 - paused, "algo": algo.state_dict(),
-                "samplers": [s.generator.get_state() for s in samplers], "rngs": _global_rngs(),
+                "samplers": [s.generator.get_state() for s in samplers], "rngs": global_rng_state(),
                 "rows": rows, "keys": keys})
             last_save = time.perf_counter()
             paused += last_save - ts
@@ -421,16 +421,6 @@ def _remove_leftovers(run_paths: list[Path], resume: Path) -> None:
     for run in run_paths:
         for tmp in run.parent.glob(f".{glob.escape(run.name)}.*.tmp"):
             shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _global_rngs() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
-
-
-def _set_global_rngs(rngs: dict) -> None:
-    torch.set_rng_state(rngs["torch"])
-    np.random.set_state(rngs["numpy"])
-    random.setstate(rngs["python"])
 
 
 # -- divergence -------------------------------------------------------------------------------------
