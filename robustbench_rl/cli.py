@@ -10,7 +10,6 @@ import contextlib
 import contextvars
 import difflib
 import functools
-import math
 import shlex
 from pathlib import Path
 from typing import Optional
@@ -18,7 +17,8 @@ from typing import Optional
 import typer
 
 from robustbench_rl import store
-from robustbench_rl.options import MAX_EPISODES
+from robustbench_rl.options import (MAX_EPISODES, MAX_STEPS, OptionError, check_count, parse_deltas, parse_floats,
+                                    parse_ints, parse_options)
 from robustbench_rl.presets import PRESET_NAMES, get_preset
 
 # torch, gymnasium and d3rlpy load inside the commands that use them, so that --help answers at once
@@ -106,7 +106,7 @@ def command(name: str | None = None):
                         return fn(*args, **kwargs)
                     finally:
                         _HOLDING.reset(token)
-            except (BadInput, store.StoreError) as e:
+            except (BadInput, OptionError, store.StoreError) as e:
                 typer.echo(f"Error: {e}", err=True)
                 raise typer.Exit(2) from None
             except OSError as e:  # a write that failed past the checks (a disk filled meanwhile): one line
@@ -145,41 +145,13 @@ def _preset(preset: str, env: str):
         fail(str(e))
 
 
-def _floats(text: str, what: str) -> list[float]:
-    from robustbench_rl.options import OptionError, parse_floats
-
-    try:
-        return parse_floats(text, what)
-    except OptionError as e:
-        fail(str(e))
+# comma-separated lists and counts, checked (robustbench_rl.options); an OptionError is bad input
+_floats, _ints, _deltas = parse_floats, parse_ints, parse_deltas
 
 
-def _ints(text: str, what: str) -> list[int]:
-    from robustbench_rl.options import OptionError, parse_ints
-
-    try:
-        return parse_ints(text, what)
-    except OptionError as e:
-        fail(str(e))
-
-
-def _deltas(text: str) -> list[float]:
-    from robustbench_rl.options import OptionError, parse_deltas
-
-    try:
-        return parse_deltas(text)
-    except OptionError as e:
-        fail(str(e))
-
-
-def _positive(value: Optional[int], what: str, high: int | None = None) -> None:
+def _positive(value: Optional[int], what: str, high: int = MAX_STEPS) -> None:
     """A count in [1, high] (default: the steps' bound)."""
-    from robustbench_rl.options import MAX_STEPS, OptionError, check_count
-
-    try:
-        check_count(value, what, MAX_STEPS if high is None else high)
-    except OptionError as e:
-        fail(str(e))
+    check_count(value, what, high)
 
 
 def _cmd(*words, preset: str | None = None, data_dir: Path | None = None, results_dir: Path | None = None) -> str:
@@ -352,13 +324,8 @@ def gen_data(
 
 
 def _parse_options(options: list[str], spec) -> dict:
-    """``--option key=value`` items typed by the field of ``spec``'s config (one line on bad input)."""
-    from robustbench_rl.options import OptionError, parse_options
-
-    try:
-        return parse_options(options, spec.config_cls, spec.name)
-    except OptionError as e:
-        fail(str(e))
+    """``--option key=value`` items typed by the field of ``spec``'s config."""
+    return parse_options(options, spec.config_cls, spec.name)
 
 
 def _train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,

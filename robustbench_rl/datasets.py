@@ -101,12 +101,10 @@ def determinism() -> dict:
     torch's CPU kernels are split across its threads, so another thread count gives other weights."""
     import torch
 
-    d3rlpy = import_d3rlpy()
+    versions = library_versions()
     return {
         "torch_threads": torch.get_num_threads(),
-        "torch": torch.__version__,
-        "d3rlpy": d3rlpy.__version__,
-        "numpy": np.__version__,
+        **{k: versions[k] for k in ("torch", "d3rlpy", "numpy")},
         "cpu": _cpu_name(),
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
     }
