@@ -60,6 +60,10 @@ class ParamSpec:
         """The physical value at a perturbation level."""
         return self.nominal * level if self.unit == "factor" else level
 
+    def level(self, value: float) -> float:
+        """The perturbation level at which the parameter has physical ``value`` (inverse of ``value``)."""
+        return value / self.nominal if self.unit == "factor" else value
+
     def validate(self, level: float) -> None:
         """Factors must be > 0, absolute values >= 0."""
         if not math.isfinite(level):
@@ -266,10 +270,13 @@ def envs_with_param(name: str) -> list[str]:
     return sorted(key for key, spec in ENVS.items() if name in spec.param_names)
 
 
-def make(key: str, perturbation: Perturbation | None = None, seed: int | None = None) -> gym.Env:
+def make(
+    key: str, perturbation: Perturbation | None = None, seed: int | None = None, *, time_limit: bool = True
+) -> gym.Env:
     """Build env ``key`` with ``perturbation`` applied to this instance only.
 
-    The env has a TimeLimit of ``max_episode_steps``; actions are in the env's own action space.
+    The env has a TimeLimit of ``max_episode_steps`` (none with ``time_limit=False``, for an env whose
+    caller sets its own); actions are in the env's own action space.
     With ``seed``, the noise and random-action streams, the action space and the first ``reset()``
     (when called without a seed) are seeded; ``reset(seed=s)`` always reseeds every stream from s.
     """
@@ -280,7 +287,7 @@ def make(key: str, perturbation: Perturbation | None = None, seed: int | None = 
     gym_spec = GymEnvSpec(
         id=f"robustbench/{key}-v0",
         entry_point=_ENTRY_POINTS[key],
-        max_episode_steps=spec.max_episode_steps,
+        max_episode_steps=spec.max_episode_steps if time_limit else None,
     )
     env = gym.make(gym_spec, **values)
     if perturbation.random_action > 0:

@@ -21,11 +21,26 @@ def _rng(seed: int | None, tag: int) -> np.random.Generator:
     return np.random.default_rng(None if seed is None else [seed, tag])
 
 
+def _noise_dims(space: gym.spaces.Box, dims: Sequence[int] | None) -> np.ndarray:
+    return np.arange(space.shape[0]) if dims is None else np.asarray(dims, dtype=np.int64)
+
+
+def noisy_observation_space(space: gym.Space, dims: Sequence[int] | None = None) -> gym.spaces.Box:
+    """``space`` with ``dims`` (None: every dimension) widened to (-inf, inf), since noise can carry an
+    observation past the physical bounds."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise TypeError(f"observation noise needs a 1-D Box observation space, got {space}")
+    low, high = space.low.copy(), space.high.copy()
+    noisy = _noise_dims(space, dims)
+    low[noisy], high[noisy] = -np.inf, np.inf
+    return gym.spaces.Box(low, high, dtype=space.dtype)
+
+
 class ObservationNoise(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Adds ``std * N(0, 1) + cauchy_scale * Cauchy(0, 1)`` to ``dims`` of the observation the agent sees.
 
     The wrapped env's true state is untouched. The noisy dims of the observation space are widened
-    to (-inf, inf), since noise can carry an observation past the physical bounds.
+    (``noisy_observation_space``).
     """
 
     def __init__(
@@ -40,17 +55,12 @@ class ObservationNoise(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self, std=std, cauchy_scale=cauchy_scale, dims=dims, seed=seed
         )
         super().__init__(env)
-        space = env.observation_space
-        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-            raise TypeError(f"ObservationNoise needs a 1-D Box observation space, got {space}")
         if std < 0 or cauchy_scale < 0:
             raise ValueError(f"noise levels must be >= 0, got std={std}, cauchy_scale={cauchy_scale}")
         self.std = float(std)
         self.cauchy_scale = float(cauchy_scale)
-        self.dims = np.arange(space.shape[0]) if dims is None else np.asarray(dims, dtype=np.int64)
-        low, high = space.low.copy(), space.high.copy()
-        low[self.dims], high[self.dims] = -np.inf, np.inf
-        self.observation_space = gym.spaces.Box(low, high, dtype=space.dtype)
+        self.observation_space = noisy_observation_space(env.observation_space, dims)
+        self.dims = _noise_dims(self.observation_space, dims)
         self._noise_rng = _rng(seed, _NOISE_TAG)
 
     def _noisy(self, obs: np.ndarray) -> np.ndarray:
