@@ -19,15 +19,11 @@ import gymnasium as gym
 import envs
 from envs.registry import PERTURBATION_KINDS, unknown_choice
 from envs.wrappers import noisy_observation_space
+from robustbench_rl import gymnasium_plugin
+from robustbench_rl.gymnasium_plugin import register
 from robustbench_rl.presets import get_preset
 
-GYM_IDS: dict[str, str] = {
-    "pendulum": "robustbench/Pendulum-v1",
-    "cartpole": "robustbench/ContinuousCartPole-v0",
-    "lunarlander": "robustbench/LunarLanderContinuous-v3",
-    "reacher": "robustbench/Reacher-v5",
-    "halfcheetah": "robustbench/HalfCheetah-v5",
-}
+GYM_IDS: dict[str, str] = {key: gym_id for key, (gym_id, _) in gymnasium_plugin.GYM_IDS.items()}
 
 
 def nominal_params(env_key: str) -> dict[str, float]:
@@ -147,18 +143,6 @@ class PerturbedEnv(gym.Env):
 
     def close(self) -> None:
         self.suite_env.close()
-
-
-def register() -> None:
-    """Register the ids in ``GYM_IDS`` with Gymnasium; ids already registered are left as they are."""
-    for key, gym_id in GYM_IDS.items():
-        if gym_id not in gym.registry:
-            gym.register(
-                gym_id,
-                entry_point=f"{__name__}:PerturbedEnv",
-                max_episode_steps=envs.get_spec(key).max_episode_steps,
-                kwargs={"env_key": key},
-            )
 
 
 register()

@@ -3,9 +3,11 @@
 import importlib.metadata
 import json
 import os
+import site
 import subprocess
 import sys
 import warnings
+import zipfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -13,8 +15,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+import envs
 import robustbench_rl
 from envs import ENVS, PERTURBATION_KINDS, Perturbation, make
+from robustbench_rl import gymnasium_plugin
 from robustbench_rl.gym_ids import GYM_IDS, nominal_params, uncertainty_set
 from robustbench_rl.presets import PAPER
 
@@ -181,18 +185,38 @@ def test_module_id_makes_the_env_with_nothing_imported():
     assert out["params"] == {**nominal_params("pendulum"), "length": 1.2, "obs_noise": 0.05} and out["l"] == 1.2
 
 
-def test_installed_entry_point_registers_the_ids_as_gymnasiums_plugin_loader_calls_it():
+PTH = ROOT / "robustbench_rl-gymnasium.pth"
+
+
+def test_the_pth_line_registers_the_plain_ids_when_gymnasium_is_imported():
+    # what the interpreter does with the installed .pth line at start-up, then a program that imports
+    # nothing but gymnasium
+    out = run_fresh(PTH.read_text() + MAKE_AND_PRINT.format(gym_id="robustbench/Pendulum-v1"))
+    assert out["params"] == {**nominal_params("pendulum"), "length": 1.2, "obs_noise": 0.05} and out["l"] == 1.2
+
+
+def test_an_install_carries_the_pth_line():
     try:
         importlib.metadata.distribution("robustbench-rl")
     except importlib.metadata.PackageNotFoundError:
-        pytest.skip("robustbench-rl is not installed (pip install -e .), so it has no entry points")
-    load_like_gymnasium = """
-import importlib.metadata
-from gymnasium.envs.registration import namespace
-plugins = [ep for ep in importlib.metadata.entry_points(group="gymnasium.envs") if ep.name == "robustbench"]
-assert plugins, "the installed robustbench-rl has no gymnasium.envs entry point: reinstall it (pip install -e .)"
-with namespace(plugins[0].name):
-    plugins[0].load()()
-""" + MAKE_AND_PRINT.format(gym_id="robustbench/Pendulum-v1")
-    out = run_fresh(load_like_gymnasium)
-    assert out["params"] == {**nominal_params("pendulum"), "length": 1.2, "obs_noise": 0.05} and out["l"] == 1.2
+        pytest.skip("robustbench-rl is not installed (pip install -e .)")
+    installed = [Path(d, PTH.name) for d in site.getsitepackages() if Path(d, PTH.name).is_file()]
+    assert installed, f"no {PTH.name} in {site.getsitepackages()}: reinstall (pip install -e .)"
+    assert installed[0].read_text() == PTH.read_text()
+    # and in this installation a fresh program finds the plain id with nothing imported
+    out = run_fresh(MAKE_AND_PRINT.format(gym_id="robustbench/Pendulum-v1"))
+    assert out["l"] == 1.2
+
+
+def test_the_wheel_puts_the_pth_line_at_the_top_of_site_packages(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                           "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True, timeout=600,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    (wheel,) = tmp_path.glob("*.whl")
+    assert PTH.name in zipfile.ZipFile(wheel).namelist()
+
+
+def test_the_ids_time_limits_are_the_env_registrys():
+    for key, (gym_id, max_steps) in gymnasium_plugin.GYM_IDS.items():
+        assert gym.spec(gym_id).max_episode_steps == max_steps == envs.get_spec(key).max_episode_steps
