@@ -1,12 +1,11 @@
 """Gymnasium ids for the suite's envs, their physical parameters and perturbations as keyword arguments.
 
     import gymnasium
-    env = gymnasium.make("robustbench_rl.gym_ids:robustbench/Pendulum-v1", length=1.2, obs_noise=0.05)
+    env = gymnasium.make("robustbench/Pendulum-v1", length=1.2, obs_noise=0.05)
 
-Gymnasium 1.0 finds an id only once the module that registers it is imported: the ``module:id`` form
-imports this one, as does ``import robustbench_rl.gym_ids``. ``register`` is also the package's
-``gymnasium.envs`` entry point (namespace ``robustbench``), which the plugin loader of Gymnasium
-0.26-0.29 calls on ``import gymnasium``; Gymnasium 1.0 has no plugin loader and never reads it.
+An installed robustbench-rl registers the ids in every program that imports gymnasium
+(:mod:`robustbench_rl.gymnasium_plugin`); from a source checkout that is not installed, use the
+``module:id`` form, ``"robustbench_rl.gym_ids:robustbench/Pendulum-v1"``, or import this module first.
 """
 
 from __future__ import annotations
