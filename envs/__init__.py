@@ -13,6 +13,8 @@ from envs.registry import (
     describe,
     envs_with_param,
     get_spec,
+    gym_spec_id,
+    key_of_gym_id,
     make,
 )
 
@@ -26,5 +28,7 @@ __all__ = [
     "describe",
     "envs_with_param",
     "get_spec",
+    "gym_spec_id",
+    "key_of_gym_id",
     "make",
 ]

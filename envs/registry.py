@@ -251,6 +251,20 @@ _ENTRY_POINTS: dict[str, str] = {
 }
 
 
+def gym_spec_id(key: str) -> str:
+    """The Gymnasium id of the envs ``make`` builds (``env.spec.id``): ``robustbench/<key>-v0``."""
+    return f"robustbench/{key}-v0"
+
+
+def key_of_gym_id(gym_id: str) -> str | None:
+    """The env key of a Gymnasium id: the suite's own (:func:`gym_spec_id`) or the env's Gymnasium
+    id (``Pendulum-v1``); None for any other."""
+    for key, spec in ENVS.items():
+        if gym_id in (gym_spec_id(key), spec.gym_id):
+            return key
+    return None
+
+
 def get_spec(key: str) -> EnvSpec:
     """The spec of env ``key``; a ValueError naming the valid keys otherwise."""
     try:
@@ -278,7 +292,7 @@ def make(key: str, perturbation: Perturbation | None = None, seed: int | None = 
     spec.validate(perturbation)
     values = {p.name: p.value(perturbation.params.get(p.name, p.nominal_level)) for p in spec.params}
     gym_spec = GymEnvSpec(
-        id=f"robustbench/{key}-v0",
+        id=gym_spec_id(key),
         entry_point=_ENTRY_POINTS[key],
         max_episode_steps=spec.max_episode_steps,
     )

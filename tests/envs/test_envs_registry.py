@@ -95,3 +95,12 @@ def test_perturbation_asdict_is_json_and_round_trips():
     data = json.loads(json.dumps(dataclasses.asdict(p)))
     assert data == {"params": {"length": 1.2}, "obs_noise": 0.0, "obs_cauchy": 0.05, "random_action": 0.0}
     assert Perturbation(**data) == p
+
+
+def test_gymnasium_ids_map_back_to_env_keys():
+    from envs import key_of_gym_id
+
+    for key in ENVS:
+        assert key_of_gym_id(make(key).spec.id) == key
+    assert key_of_gym_id("Pendulum-v1") == "pendulum" and key_of_gym_id("HalfCheetah-v5") == "halfcheetah"
+    assert key_of_gym_id("MountainCarContinuous-v0") is None
