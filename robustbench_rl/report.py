@@ -413,7 +413,9 @@ def train_commands(results_dir: Path, env_key: str | None = None, learning: bool
             flags += " --timeouts-as-terminals" if timeouts else " --timeouts-apart"
         if cfg.get("eval_every"):
             flags += f" --eval-every {cfg['eval_every']}"
-        if cfg.get("dataset", {}).get("path"):
+        if cfg.get("dataset", {}).get("minari"):
+            flags += f" --dataset minari:{cfg['dataset']['minari']['id']}"
+        elif cfg.get("dataset", {}).get("path"):
             flags += f" --data-dir {Path(cfg['dataset']['path']).parent.parent}"
         key = (cfg["env"], cfg["algo"], flags, cfg.get("steps"), cfg.get("preset"))
         groups.setdefault(key, []).append(int(cfg["seed"]))

@@ -16,6 +16,10 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
     results/index.html                                 every figure and table on one page
     results/.locks/, datasets/.locks/                  a lock file per run, sweep and dataset (store.locked)
 
+A dataset exported to Minari goes to Minari's local datasets path (``$MINARI_DATASETS_PATH``, else
+``~/.minari/datasets``) in Minari's own layout, ``<namespace>/<name>-v<N>/data/`` (robustbench_rl.minari_datasets),
+with its lock in that path's ``.locks/``.
+
 Every file is written to a temporary name in the same directory, fsynced and renamed into place;
 a run's ``COMPLETE`` marker is written last, so a half-written run is never taken as done. A run
 that stopped on a non-finite loss or parameter has a ``DIVERGED`` marker (the step, the offending
@@ -343,7 +347,8 @@ def retrain_command(run: Path, cfg: dict | None = None) -> str:
         words += ["--eval-every", str(cfg["eval_every"])]
     if cfg.get("preset") and cfg["preset"] != "paper":
         words += ["--preset", str(cfg["preset"])]
-    dataset = (cfg.get("dataset") or {}).get("path")
+    source = cfg.get("dataset") or {}
+    dataset = f"minari:{source['minari']['id']}" if source.get("minari") else source.get("path")
     if dataset:
         words += ["--dataset", str(dataset)]
     results = run.parent.parent.parent

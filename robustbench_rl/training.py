@@ -315,15 +315,19 @@ def _evaluate(algo, env: str, preset: EnvPreset, eval_episodes: int | None, low,
 
 
 def _full_config(run_config, config, total, dataset, preset, steps, obs_dim, act_dim) -> dict:
-    """A run's config.json: its run config, steps, the resolved algorithm config, the dataset and versions."""
+    """A run's config.json: its run config, steps, the resolved algorithm config, the dataset (a
+    Minari dataset's id and the checksum of its files too) and versions."""
+    source = {"path": str(dataset.path), "name": dataset.path.name, "sha256": dataset.manifest["sha256"],
+              "transitions": len(dataset)}
+    if "minari" in dataset.manifest:
+        source["minari"] = {k: dataset.manifest["minari"][k] for k in ("id", "sha256")}
     return {
         **run_config,
         "steps": steps,
         "gradient_steps": total,
         "algo_config": dataclasses.asdict(config),
         "reward_transform": preset.reward_transform,
-        "dataset": {"path": str(dataset.path), "name": dataset.path.name, "sha256": dataset.manifest["sha256"],
-                    "transitions": len(dataset)},
+        "dataset": source,
         "obs_dim": obs_dim,
         "act_dim": act_dim,
         "action_low": dataset.manifest["action_low"],
@@ -516,7 +520,7 @@ class TrainJob:
     ship it to a worker, which loads (and verifies) the dataset itself."""
 
     runs: tuple[tuple[str, dict], ...]  # (run directory, run config)
-    dataset: str
+    dataset: str  # a dataset directory, or minari:ID (datasets.open_dataset)
     preset: str
     steps: int
     overrides: dict
@@ -536,11 +540,11 @@ _LOADED: dict[str, Dataset] = {}  # datasets this process has loaded and verifie
 
 
 def run_train_job(job: TrainJob) -> list[str]:
-    from robustbench_rl.datasets import load_dataset
+    from robustbench_rl.datasets import open_dataset
     from robustbench_rl.presets import get_preset
 
     if job.dataset not in _LOADED:
-        _LOADED[job.dataset] = load_dataset(Path(job.dataset))
+        _LOADED[job.dataset] = open_dataset(job.dataset, job.runs[0][1]["env"])
     dataset = _LOADED[job.dataset]
     preset = get_preset(job.preset, job.runs[0][1]["env"])
     runs = [(Path(path), cfg) for path, cfg in job.runs]
