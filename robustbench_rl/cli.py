@@ -238,6 +238,29 @@ def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], s
     return path
 
 
+def _is_minari(dataset: Optional[str]) -> bool:
+    from robustbench_rl.minari_datasets import PREFIX
+
+    return dataset is not None and dataset.startswith(PREFIX)
+
+
+def _need_minari(what: str) -> None:
+    from robustbench_rl.minari_datasets import INSTALL
+
+    try:
+        import minari  # noqa: F401
+    except ImportError:
+        fail(f"{what} needs Minari; install it with: {INSTALL}")
+
+
+def _minari_dataset(dataset: str, env: Optional[str]):
+    """The dataset of ``--dataset minari:ID``, read as env ``env`` or the one its env spec names."""
+    from robustbench_rl.minari_datasets import PREFIX, load
+
+    _need_minari(f"--dataset {dataset}")
+    return load(dataset[len(PREFIX):], None if env is None else _env(env))
+
+
 def _announce(line: str) -> None:
     typer.echo(line)
 
@@ -354,12 +377,14 @@ def _train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds
 @command()
 def train(
     algo: str = typer.Argument(..., help="Algorithm, see `robustbench algos`."),
-    env: str = typer.Option("pendulum", help="Env key."),
+    env: Optional[str] = typer.Option(None, help="Env key (default: pendulum, or the env of a minari: dataset)."),
     delta: Optional[str] = typer.Option(None, help="KL radius for robust algorithms, or a list 0.1,0.5 (default: the preset's)."),
     steps: Optional[int] = typer.Option(None, help="Gradient steps (default: the preset's)."),
     seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0,1,2 (SAC and DR-SAC train them as one vectorized model)."),
     seed: Optional[int] = typer.Option(None, help="One seed (same as --seeds N)."),
-    dataset: Optional[str] = typer.Option(None, help="Dataset directory or name (default: the preset's key)."),
+    dataset: Optional[str] = typer.Option(
+        None, help="Dataset directory or name (default: the preset's key), or minari:ID, a Minari dataset in "
+        "Minari's local datasets path ($MINARI_DATASETS_PATH, else ~/.minari/datasets)."),
     dataset_seed: int = typer.Option(0, help="Seed of the dataset to use when --dataset is not given."),
     option: list[str] = typer.Option([], "--option", help="Algorithm config override key=value (repeatable)."),
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
@@ -387,7 +412,8 @@ def train(
 
     algorithms = _algorithms()
     algo = _choice(algo, algorithms, "algorithm")
-    env = _env(env)
+    minari_ds = _minari_dataset(dataset, env) if _is_minari(dataset) else None
+    env = minari_ds.manifest["env"] if minari_ds is not None else _env(env or "pendulum")
     p = _preset(preset, env)
     spec = algorithms[algo]
     _positive(steps, "--steps")
@@ -416,13 +442,16 @@ def train(
             build_config(spec, p, d, overrides)
     except (ValueError, TypeError) as e:
         fail(str(e))
-    ds_path = _resolve_dataset(data_dir, env, p, dataset, dataset_seed, preset, missing_ok=dry_run)
-    ds = None
-    if ds_path is not None:
-        ds = load_dataset(ds_path)
-        if ds.manifest["env"] != env:
-            fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
-        training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
+    ds, ds_ref = minari_ds, dataset
+    if minari_ds is None:
+        ds_path = _resolve_dataset(data_dir, env, p, dataset, dataset_seed, preset, missing_ok=dry_run)
+        ds_ref = None if ds_path is None else str(ds_path)
+        if ds_path is not None:
+            ds = load_dataset(ds_path)
+            if ds.manifest["env"] != env:
+                fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
+    if ds is not None:
+        training._LOADED[ds_ref] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
     # a run that departs from the preset's time-out convention is named and labelled apart (its
     # recorded options; the algorithm's config takes the overrides alone)
@@ -474,10 +503,10 @@ def train(
             typer.echo(f"skip (completed meanwhile by another process): {path}")
         jobs = [kept for kept in ([(path, cfg) for path, cfg in group if path not in done] for group in jobs) if kept]
     parallel = executor == "ray" or (workers or 1) > 1
-    dataset_text = str(ds_path) if ds_path is not None else (
+    dataset_text = ds_ref if ds_ref is not None else (
         f"{_preset_dataset(data_dir, env, p, dataset_seed)} (not there yet: "
         f"{_gen_data_cmd(env, preset, data_dir, dataset_seed)} makes it)")
-    jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
+    jobs = [TrainJob(tuple(runs), str(ds_ref), preset, n_steps, overrides, eval_episodes, eval_every,
                      progress and not parallel, timeouts, checkpoint_every) for runs in jobs]
     n_eval = p.episodes if eval_episodes is None else eval_episodes
     pretrain = int(getattr(build_config(spec, p, deltas[0], overrides), "vae_pretrain_steps", 0))
@@ -896,6 +925,78 @@ def bench(
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         store.atomic_write_json(Path(json_path), report)
         typer.echo(str(json_path))
+
+
+EXPORT_FORMATS = ("minari",)
+
+
+def _export_source(data_dir: Path, env: Optional[str], dataset: str) -> Path:
+    """The dataset directory that ``export DATASET`` names: a path, or a dataset's name under
+    ``data_dir`` (of ``env``, else of the one env that has it)."""
+    from robustbench_rl.datasets import find_datasets
+
+    if (Path(dataset) / "manifest.json").is_file():
+        return Path(dataset)
+    keys = [_env(env)] if env is not None else sorted(_envs().ENVS)
+    found = [store.dataset_dir(data_dir, key, dataset) for key in keys
+             if (store.dataset_dir(data_dir, key, dataset) / "manifest.json").is_file()]
+    if len(found) > 1:
+        fail(f"datasets named {dataset} under {data_dir} in several envs ({', '.join(p.parent.name for p in found)}); "
+             f"choose one with --env: {_this_command(env=found[0].parent.name)}")
+    if not found:
+        available = ", ".join(f"{p.parent.name}/{p.name}" for key in keys for p in find_datasets(data_dir, key))
+        fail(f"no dataset at '{dataset}' (datasets under {data_dir}: {available or 'none'})")
+    return found[0]
+
+
+@command("export")
+def export(
+    dataset: str = typer.Argument(..., help="Dataset directory, or the name of a dataset under --data-dir."),
+    fmt: str = typer.Option("minari", "--format", help="minari: a Minari dataset in Minari's local datasets "
+                            "path ($MINARI_DATASETS_PATH, else ~/.minari/datasets)."),
+    name: Optional[str] = typer.Option(None, help="Minari dataset id, namespace/name-vN (default: "
+                                       "robustbench/<env>-<dataset>-v0)."),
+    env: Optional[str] = typer.Option(None, help="Env of a dataset given by name (default: the one env that has it)."),
+    episodes: Optional[int] = typer.Option(None, help="Episodes of each reference return (default: the preset's)."),
+    force: bool = typer.Option(False, help="Replace an export of the same id, once the new one is written."),
+    preset: str = PRESET,
+    data_dir: Path = DATA_DIR,
+    results_dir: Path = RESULTS_DIR,
+):
+    """Write a dataset as a Minari dataset: its episodes, the env's spec and the reference scores
+    (the returns of a uniform-random policy and of the behavior policy on the nominal env, measured
+    and kept under --results-dir as the report's normalized score measures them, or the preset's)."""
+    from robustbench_rl import references
+    from robustbench_rl.datasets import load_dataset
+
+    _choice(fmt, EXPORT_FORMATS, "export format")
+    _need_minari(f"export --format {fmt}")
+    from robustbench_rl import minari_datasets
+
+    source = _export_source(data_dir, env, dataset)
+    ds = load_dataset(source)
+    env = ds.manifest["env"]
+    p = _preset(preset, env)
+    _positive(episodes, "--episodes", MAX_EPISODES)
+    try:
+        dataset_id = minari_datasets.check_id(name) if name is not None else minari_datasets.default_id(ds)
+    except minari_datasets.MinariError as e:
+        fail(f"--name: {e}")
+    root = minari_datasets.datasets_root()
+    target = minari_datasets.dataset_path(dataset_id)
+    arrays = (ds.observations, ds.next_observations, ds.actions, ds.rewards, ds.terminated, ds.truncated)
+    store.check_output_dir(root, 2 * sum(a.nbytes for a in arrays) + 2**20, "MINARI_DATASETS_PATH")
+    _hold(store.locked(target, root, "Minari dataset"))
+    if target.exists() and not force:
+        fail(f"Minari dataset {dataset_id} exists at {target}; {_this_command(force=True)} replaces it")
+    refs = (references.from_preset(env, p.references) if p.references is not None
+            else references.load_or_measure(results_dir, env, source, episodes or p.episodes))
+    path = minari_datasets.export(ds, dataset_id, refs, force=force)
+    typer.echo(f"minari dataset: {dataset_id}")
+    typer.echo(f"path: {path}")
+    typer.echo(f"reference scores: min {refs['random']['return_mean']:g} (random policy), max "
+               f"{refs['behavior']['return_mean']:g} (behavior policy)")
+    typer.echo(f"train from it: {_cmd('train', 'sac', '--dataset', minari_datasets.PREFIX + dataset_id, preset=preset)}")
 
 
 @command("envs")
