@@ -90,6 +90,9 @@ def test_export_prints_the_id_and_path_and_writes_episodes_spec_and_references(e
 
 
 def test_round_trip_trains_to_exactly_the_metrics_of_the_original(exported, minari_path, tmp_path):
+    from robustbench_rl import store
+    from robustbench_rl.report import train_commands
+
     root, _ = exported
     common = ["--eval-episodes", 2, "--eval-every", 30, *QUICK]
     for algo, steps in (("sac", 60), ("ddpg", 40)):  # the suite's sampler, and d3rlpy's MDPDataset
@@ -107,6 +110,9 @@ def test_round_trip_trains_to_exactly_the_metrics_of_the_original(exported, mina
         source = json.loads((run_b / "config.json").read_text())["dataset"]
         assert source["minari"] == {"id": EXPORT_ID, "sha256": checksum(minari_path / EXPORT_ID)}
         assert source["transitions"] == 1200
+        # the commands that train the run again name its Minari dataset
+        assert f"--dataset minari:{EXPORT_ID}" in store.retrain_command(run_b)
+        assert any(f"--dataset minari:{EXPORT_ID}" in c for c in train_commands(b, "pendulum"))
 
 
 def test_an_export_is_not_replaced_without_force_and_the_same_data_gives_the_same_files(exported, minari_path):
