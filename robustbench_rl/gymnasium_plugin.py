@@ -2,7 +2,8 @@
 
 Gymnasium 1.0 reads no plugin entry points: an id is known only once the module that registers it has
 been imported. The installed distribution therefore ships ``robustbench_rl-gymnasium.pth``, whose one
-line imports this module when the interpreter starts. It imports nothing itself: it puts a finder on
+line imports this module when the interpreter starts (and does nothing where another ``robustbench_rl``
+without it comes first on the path). It imports nothing itself: it puts a finder on
 ``sys.meta_path`` that lets ``gymnasium`` load as it would, then registers the ids. The envs behind them
 (:mod:`robustbench_rl.gym_ids`) are imported only when one of them is made.
 
