@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import difflib
 import functools
 import shlex
 from pathlib import Path
@@ -17,8 +16,8 @@ from typing import Optional
 import typer
 
 from robustbench_rl import store
-from robustbench_rl.options import (MAX_EPISODES, MAX_STEPS, OptionError, check_count, parse_deltas, parse_floats,
-                                    parse_ints, parse_options)
+from robustbench_rl.options import (MAX_EPISODES, MAX_STEPS, OptionError, check_choice, check_count, parse_deltas,
+                                    parse_floats, parse_ints, parse_options)
 from robustbench_rl.presets import PRESET_NAMES, get_preset
 
 # torch, gymnasium and d3rlpy load inside the commands that use them, so that --help answers at once
@@ -123,14 +122,7 @@ def command(name: str | None = None):
     return wrap
 
 
-def _choice(value: str, valid, what: str) -> str:
-    valid = sorted(valid)
-    if value in valid:
-        return value
-    close = difflib.get_close_matches(value, valid, n=1)
-    hint = f" (did you mean '{close[0]}'?)" if close else ""
-    fail(f"unknown {what} '{value}'{hint}; valid: {', '.join(valid)}")
-    return value
+_choice = check_choice  # one of the valid values, or bad input naming them
 
 
 def _env(key: str) -> str:
@@ -242,14 +234,6 @@ def _announce(line: str) -> None:
     typer.echo(line)
 
 
-def _gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protocol: str):
-    from robustbench_rl import costs
-
-    est = costs.Estimate()
-    est.add(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps))
-    return est.add(costs.collect_key(env, protocol), samples)
-
-
 @command("gen-data")
 def gen_data(
     env: str = typer.Argument(..., help="Env key, see `robustbench envs`."),
@@ -305,7 +289,7 @@ def gen_data(
         load_dataset(existing)  # verified, or a one-line error naming the bad file
         typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
         return
-    _announce(costs.plan_line(f"gen-data {env}", preset, 1, what, _gen_data_estimate(env, behavior, steps, n, protocol)))
+    _announce(costs.plan_line(f"gen-data {env}", preset, 1, what, costs.gen_data_estimate(env, behavior, steps, n, protocol)))
     if dry_run:
         return
     from robustbench_rl.runtime import register_process
@@ -326,29 +310,6 @@ def gen_data(
 def _parse_options(options: list[str], spec) -> dict:
     """``--option key=value`` items typed by the field of ``spec``'s config."""
     return parse_options(options, spec.config_cls, spec.name)
-
-
-def _train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,
-                    curve_points: int = 0):
-    """A training job's time: its gradient steps at this machine's rate for (env, algo, preset, seeds
-    in the model), and its evaluations on the nominal env."""
-    from robustbench_rl import costs
-
-    rates = costs.load_rates()
-    key = costs.train_key(env, algo, preset)
-    est = costs.Estimate()
-    exact = f"{key}/s{seeds}"
-    if exact in rates:
-        est.add(exact, gradient_steps, rates=rates)
-    else:
-        other = sorted(k for k in rates if k.startswith(key + "/s"))
-        if other:  # another seed count: time in proportion to the seeds
-            est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
-        else:
-            est.add(exact, gradient_steps, seeds, rates=rates)
-    steps = _envs().get_spec(env).max_episode_steps
-    est.add(costs.eval_key(env), eval_episodes * steps * seeds * (1 + curve_points), rates=rates)
-    return est
 
 
 @command()
@@ -383,7 +344,8 @@ def train(
     from robustbench_rl.datasets import load_dataset
     from robustbench_rl.executors import EXECUTORS, execute
     from robustbench_rl import training
-    from robustbench_rl.training import TrainJob, build_config, planned_run_config, run_train_job
+    from robustbench_rl.training import (TrainJob, build_config, planned_run_config, run_differences, run_options,
+                                         run_train_job)
 
     algorithms = _algorithms()
     algo = _choice(algo, algorithms, "algorithm")
@@ -424,12 +386,7 @@ def train(
             fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
         training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
-    # a run that departs from the preset's time-out convention is named and labelled apart (its
-    # recorded options; the algorithm's config takes the overrides alone)
-    name_options = dict(overrides)
-    if timeouts_as_terminals is not None and timeouts_as_terminals != p.timeouts_as_terminals:
-        name_options["timeouts_as_terminals"] = timeouts_as_terminals
-    timeouts = p.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
+    name_options, timeouts = run_options(overrides, timeouts_as_terminals, p)
     if not dry_run:  # before any work: the output directory and its space
         need = len(seed_list) * len(deltas) * _run_bytes(spec, build_config(spec, p, deltas[0], overrides), ds, n_steps)
         store.check_output_dir(store.runs_dir(results_dir, env), need, "--results-dir")
@@ -443,8 +400,8 @@ def train(
                 store.read_run_config(run_path)
                 store.verify_checkpoint(run_path)
                 if ds is not None:
-                    differs = _run_differences(run_path, n_steps, ds, build_config(spec, p, d, overrides),
-                                               eval_every, timeouts)
+                    differs = run_differences(run_path, n_steps, ds.manifest, ds.path.name,
+                                              build_config(spec, p, d, overrides), eval_every, timeouts)
                     if not differs:
                         typer.echo(f"skip (complete): {run_path}")
                         continue
@@ -484,8 +441,8 @@ def train(
     curve_points = -(-(n_steps + pretrain) // eval_every) if eval_every else 0
     estimate = costs.Estimate()
     for job in jobs:
-        estimate += _train_estimate(env, algo, preset, n_steps + pretrain, len(job.runs) if spec.seed_vectorized
-                                    else 1, n_eval, curve_points)
+        estimate += costs.train_estimate(env, algo, preset, n_steps + pretrain,
+                                         len(job.runs) if spec.seed_vectorized else 1, n_eval, curve_points)
     if dry_run:
         for job in jobs:
             for path, cfg in job.runs:
@@ -548,30 +505,6 @@ def _need_ray(executor: str) -> None:
             fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
 
 
-def _run_differences(run_path: Path, steps: int, ds, config, eval_every: int | None = None,
-                     timeouts_as_terminals: bool | None = None) -> list[str]:
-    """What differs between the complete run at ``run_path`` and the one these settings would train:
-    'steps 2000 -> 50', 'algo_config.compile_step True -> False', ...; empty when they are the same."""
-    import dataclasses
-    import json
-
-    try:
-        cfg = store.read_json(run_path / "config.json")
-    except store.StoreError:
-        return ["config.json unreadable"]
-    as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
-    out = [f"{what} {old} -> {new}" for what, old, new in (
-        ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
-        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals)) if old != new]
-    if cfg.get("dataset", {}).get("sha256") != ds.manifest["sha256"]:
-        out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {ds.path.name} (another sha256)")
-    old_algo = cfg.get("algo_config") or {}
-    for k in sorted(set(old_algo) | set(as_json)):
-        if old_algo.get(k) != as_json.get(k):
-            out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
-    return out
-
-
 def run_labels(configs: list[dict]) -> list[str]:
     """The algorithm name of each run, with its delta where an algorithm has runs of several deltas,
     and its non-default options (ablations) in brackets: 'drsac-delta0.25', 'sac[use_v_network=False]'."""
@@ -613,13 +546,6 @@ def _train_first(env: str, algo: str, preset: str, data_dir: Path, results_dir: 
     if (_preset_dataset(data_dir, env, p) / "manifest.json").is_file() or len(find_datasets(data_dir, env)) == 1:
         return train_cmd
     return f"{_gen_data_cmd(env, preset, data_dir)} && {train_cmd}"
-
-
-def _sweep_estimate(env: str, jobs: int, episodes: int, workers: int):
-    from robustbench_rl import costs
-
-    steps = _envs().get_spec(env).max_episode_steps
-    return costs.Estimate().add(costs.eval_key(env), jobs * episodes * steps, 1.0 / max(1, workers))
 
 
 @command()
@@ -697,7 +623,7 @@ def sweep(
             f"{n_episodes} episodes each, {len(jobs) - len(todo)} done before, {n_workers} worker"
             f"{'s' if n_workers != 1 else ''}")
     _announce(costs.plan_line(f"sweep {env} {param}", preset, len(todo), what,
-                              _sweep_estimate(env, len(todo), n_episodes, n_workers)))
+                              costs.sweep_estimate(env, len(todo), n_episodes, n_workers)))
     if dry_run:
         for r, c in configs:
             typer.echo(f"  run {r}: levels {', '.join(store.fmt_number(lv) for lv in level_list)}")
@@ -754,8 +680,8 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
     stages = []
     ds = _preset_dataset(data_dir, env, p)
     if not (ds / "manifest.json").is_file():
-        stages.append((f"gen-data {env}", 1, _gen_data_estimate(env, p.behavior, p.behavior_steps, p.samples,
-                                                               p.data_protocol)))
+        stages.append((f"gen-data {env}", 1, costs.gen_data_estimate(env, p.behavior, p.behavior_steps,
+                                                                             p.samples, p.data_protocol)))
     runs = set()
     for algo in p.algorithms:
         spec = algorithms[algo]
@@ -768,8 +694,8 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
             n_jobs = 1 if spec.seed_vectorized else len(todo)
             est = costs.Estimate()
             for _ in range(n_jobs):
-                est += _train_estimate(env, algo, preset, p.steps_for(algo) + pretrain,
-                                       len(todo) if spec.seed_vectorized else 1, p.episodes)
+                est += costs.train_estimate(env, algo, preset, p.steps_for(algo) + pretrain,
+                                            len(todo) if spec.seed_vectorized else 1, p.episodes)
             stages.append((f"train {algo} on {env}", n_jobs, est))
     runs.update(r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r))
     for param in p.figure_params:
@@ -783,8 +709,8 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
         if todo:
             from robustbench_rl.executors import default_workers
 
-            stages.append((f"sweep {env} {param}", todo, _sweep_estimate(env, todo, p.episodes,
-                                                                         min(default_workers(), todo))))
+            stages.append((f"sweep {env} {param}", todo, costs.sweep_estimate(env, todo, p.episodes,
+                                                                               min(default_workers(), todo))))
     return stages
 
 

@@ -135,10 +135,49 @@ def behavior_updates(protocol: str, steps: int) -> int:
     return max(1, after // s["update_interval"] * s["n_updates"])
 
 
-def plan_line(stage: str, preset: str, jobs: int, what: str, estimate: Estimate) -> str:
-    """The one line a stage prints before its work."""
+def plan_line(stage: str, preset: str, jobs: int, what: str, estimate: Estimate, quick: str = "--preset quick") -> str:
+    """The one line a stage prints before its work; with the paper preset, how to ask for the quick one."""
     line = f"plan: {stage}, preset {preset}: {jobs} job{'s' if jobs != 1 else ''}"
     line += f" ({what}); {estimate.text()}" if what else f"; {estimate.text()}"
     if preset == "paper":
-        line += "; add --preset quick for a minutes-long run"
+        line += f"; add {quick} for a minutes-long run"
     return line
+
+
+# -- the estimate of each stage, as its command prints it ------------------------------------------
+def _episode_steps(env: str) -> int:
+    import envs
+
+    return envs.get_spec(env).max_episode_steps
+
+
+def gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protocol: str) -> Estimate:
+    """A dataset's time: its behavior policy's updates and its collection."""
+    est = Estimate()
+    est.add(behavior_key(env, behavior, protocol), behavior_updates(protocol, steps))
+    return est.add(collect_key(env, protocol), samples)
+
+
+def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,
+                   curve_points: int = 0) -> Estimate:
+    """A training job's time: its gradient steps at this machine's rate for (env, algo, preset, seeds
+    in the model), and its evaluations on the nominal env."""
+    rates = load_rates()
+    key = train_key(env, algo, preset)
+    est = Estimate()
+    exact = f"{key}/s{seeds}"
+    if exact in rates:
+        est.add(exact, gradient_steps, rates=rates)
+    else:
+        other = sorted(k for k in rates if k.startswith(key + "/s"))
+        if other:  # another seed count: time in proportion to the seeds
+            est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
+        else:
+            est.add(exact, gradient_steps, seeds, rates=rates)
+    est.add(eval_key(env), eval_episodes * _episode_steps(env) * seeds * (1 + curve_points), rates=rates)
+    return est
+
+
+def sweep_estimate(env: str, jobs: int, episodes: int, workers: int) -> Estimate:
+    """A sweep's time: its jobs' episodes, shared among the workers."""
+    return Estimate().add(eval_key(env), jobs * episodes * _episode_steps(env), 1.0 / max(1, workers))

@@ -79,7 +79,7 @@ def _num(x: float) -> str:
     return f"{int(x):,}" if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
-def _range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
+def range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
     if math.isinf(lo) and math.isinf(hi):
         return "finite"
     if math.isinf(hi):
@@ -89,7 +89,7 @@ def _range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
     return f"in {'[' if lo_in else '('}{_num(lo)}, {_num(hi)}{']' if hi_in else ')'}"
 
 
-def _in_range(x: float, lo: float, hi: float, lo_in: bool, hi_in: bool) -> bool:
+def in_range(x: float, lo: float, hi: float, lo_in: bool, hi_in: bool) -> bool:
     return math.isfinite(x) and (x >= lo if lo_in else x > lo) and (x <= hi if hi_in else x < hi)
 
 
@@ -115,7 +115,7 @@ def describe(name: str, tp) -> str:
         return "true or false (1 or 0)" + tail
     if tp is int or tp is float:
         what = "an integer" if tp is int else "a number"
-        return f"{what} {_range_text(*_field_range(name, tp))}{tail}"
+        return f"{what} {range_text(*_field_range(name, tp))}{tail}"
     if typing.get_origin(tp) is tuple:
         return "comma-separated integer widths >= 1, e.g. 256,256" + tail
     choices = _choices().get(name)
@@ -154,7 +154,7 @@ def parse_value(name: str, tp, text: str):
             if not (math.isfinite(f) and f == int(f)):
                 raise bad() from None
             value = int(f)
-        if not _in_range(value, *_field_range(name, int)):
+        if not in_range(value, *_field_range(name, int)):
             raise bad()
         return value
     if base is float:
@@ -162,7 +162,7 @@ def parse_value(name: str, tp, text: str):
             value = float(raw)
         except ValueError:
             raise bad() from None
-        if not _in_range(value, *_field_range(name, float)):
+        if not in_range(value, *_field_range(name, float)):
             raise bad()
         return value
     if typing.get_origin(base) is tuple:
@@ -264,3 +264,15 @@ def check_count(value: int | None, what: str, high: int) -> None:
     """A count option in [1, high]."""
     if value is not None and not 1 <= value <= high:
         raise OptionError(f"{what} must be in [1, {high:,}], got {value}")
+
+
+def check_choice(value: str, valid, what: str) -> str:
+    """``value`` if it is one of ``valid``; else OptionError naming the valid choices (and the closest)."""
+    import difflib
+
+    valid = sorted(valid)
+    if value in valid:
+        return value
+    close = difflib.get_close_matches(str(value), valid, n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    raise OptionError(f"unknown {what} '{value}'{hint}; valid: {', '.join(valid)}")

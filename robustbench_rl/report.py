@@ -427,6 +427,19 @@ CI_NOTE = (f"Cells: mean over seeds [{scores.CI_LEVEL:.0%} percentile bootstrap 
            f"{leaderboard.ONE_SEED} one seed (its CI is degenerate).")
 
 
+FIGURES = ("aggregates", "performance_profile", "probability_of_improvement")  # under figures/, .png and .pdf
+TABLES = ("leaderboard", "aggregates", "probability_of_improvement", "references", "learning_best", "training_time",
+          "functional_vs_accurate", "rfqi_dual_steps", "best_delta", "scores", "learning_curves", "training_runs")
+
+
+def artifact_names(sweeps: list[tuple[str, str]], envs: list[str]) -> tuple[list[str], list[str]]:
+    """The names of the figures (``figures/<name>.png``) and tables (``tables/<name>.csv``) that
+    :func:`write_report` can write for sweeps of these (env, param) and runs of these envs."""
+    figures = [f"{e}_{p}{tail}" for e, p in sweeps for tail in ("", "_normalized")] + list(FIGURES)
+    figures += [f"{e}_learning_{x}" for e in envs for x in ("steps", "wallclock")]
+    return figures, [f"{e}_{p}_curve" for e, p in sweeps] + list(TABLES)
+
+
 def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = "paper", command: str | None = None,
                  log=None) -> list[Path]:
     """Every figure and table, and results/index.html; returns the paths written. ``log`` gets one
