@@ -777,6 +777,68 @@ def reproduce(
     report(results_dir=results_dir, data_dir=data_dir, preset=preset)
 
 
+@command("run")
+def run_experiment(
+    experiment: Path = typer.Argument(..., help="Experiment file (YAML), e.g. configs/quick/pendulum.yaml."),
+    overrides: Optional[list[str]] = typer.Argument(
+        None, help="key.path=value overrides, typed by the schema, lists comma-separated: seeds=0,1 "
+        "train.steps=2000 options.drsac.latent_dim=20 sweeps.length.levels=1.0,1.2."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan and the commands it would run; run nothing, write nothing."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Where datasets live (default: the file's data_dir, else ./datasets)."),
+    results_dir: Optional[Path] = typer.Option(
+        None, "--results-dir", help="Where runs, sweeps, figures and tables live (default: the file's results_dir, else ./results)."),
+    progress: bool = PROGRESS,
+):
+    """A whole study from one experiment file: the gen-data, train, sweep and report commands it
+    expands to, printed first with what each has left; what is complete is skipped. The experiment
+    as it ran is saved to <results-dir>/experiments/<name>.yaml."""
+    from robustbench_rl import costs
+    from robustbench_rl import experiment as ex
+
+    exp = ex.load(experiment, overrides or [])
+    resolved = ex.resolve(exp, data_dir or Path(exp.data_dir or "datasets"),
+                          results_dir or Path(exp.results_dir or "results"))
+    stages = ex.plan(resolved)
+    total = costs.Estimate()
+    for stage in stages:
+        total += stage.estimate
+    counts = {kind: sum(st.todo for st in stages if st.kind == kind) for kind in ("gen-data", "train", "sweep")}
+    what = ", ".join(f"{kind}: {n}" for kind, n in counts.items()) + f"; {sum(st.done for st in stages)} done before"
+    _announce(costs.plan_line(f"run {exp.name}", exp.preset, sum(counts.values()), what, total, quick="preset=quick"))
+    for stage in stages:
+        typer.echo(f"  {stage.title}: {stage.detail}" + (f"; {stage.estimate.text()}" if stage.todo else ""))
+        typer.echo(f"    {_cmd(*stage.words)}")
+        if stage.runs:
+            typer.echo(f"    runs {stage.runs}")
+        for run in stage.refused:
+            typer.echo(f"    refused: {run}, a complete run with other settings")
+    if dry_run:
+        return
+    refused = next((st for st in stages if st.refused), None)
+    if refused is not None:
+        fail(f"{refused.refused[0]} is a complete run with other settings; change the experiment, choose another "
+             f"--results-dir, or replace it: {_cmd(*refused.words, '--force')}")
+    _need_ray(exp.executor.name)
+    saved = ex.saved_path(resolved)
+    store.check_output_dir(saved.parent, 2**20, "--results-dir")
+    if exp.report.enabled and exp.report.output:
+        store.check_output_dir(Path(exp.report.output), 64 * 2**20, "report.output")
+    store.atomic_write_text(saved, ex.to_yaml(resolved))
+    typer.echo(f"experiment: {saved}")
+    group = typer.main.get_command(app)
+    for stage in stages:  # each as its own command line: the same checks, skips and outputs
+        words = list(stage.words) + ([] if progress or stage.kind == "report" else ["--no-progress"])
+        code = group.main(args=words, prog_name="robustbench", standalone_mode=False)
+        if code:
+            raise typer.Exit(code)
+    if exp.report.enabled:
+        files, missing = ex.report_files(resolved)
+        for name in missing:
+            typer.echo(f"note: the report wrote no {name} (its notes above say why)", err=True)
+        for path in ex.copy_outputs(files, Path(exp.report.output)) if exp.report.output else []:
+            typer.echo(str(path))
+
+
 @command()
 def bench(
     env: str = typer.Option("pendulum", help="Env key: its shapes and the paper preset's network sizes."),
