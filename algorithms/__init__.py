@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
+from algorithms.d3rlpy_algos import BASELINES, CONFIGS, CQL, DDPG, CQLConfig, D3RLPyAlgorithm, DDPGConfig
 from algorithms.dr_sac import DRSAC, DRSACConfig
 from algorithms.fqi import FQI, FQIConfig
 from algorithms.rfqi import RFQI, RFQIConfig
@@ -54,9 +54,13 @@ register(
         fixed=(("accurate", True),), preset_fields=DRSAC_FIELDS, seed_vectorized=True,
     )
 )
-register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)",
-                  preset_fields=("hidden_layers", "batch_size")))
-register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline",
-                  preset_fields=("hidden_layers", "batch_size")))
+D3RLPY_FIELDS = ("hidden_layers", "batch_size")
+register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)", preset_fields=D3RLPY_FIELDS))
+register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline", preset_fields=D3RLPY_FIELDS))
 register(AlgoSpec("fqi", FQI, FQIConfig, False, "FQI (BCQ-based, Panaganti et al. 2022), RFQI without the dual"))
 register(AlgoSpec("rfqi", RFQI, RFQIConfig, True, "RFQI: TV-robust FQI, eta network fitted per (s, a); radius rho = delta"))
+# the other d3rlpy baselines (algorithms.d3rlpy_algos.BASELINES): d3rlpy's defaults, the preset's width and batch size
+for baseline in BASELINES:
+    if baseline.name not in ("cql", "ddpg"):
+        register(AlgoSpec(baseline.name, D3RLPyAlgorithm, CONFIGS[baseline.name], False,
+                          f"{baseline.description}, from d3rlpy", preset_fields=D3RLPY_FIELDS))

@@ -424,6 +424,10 @@ def train(
             fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
         training._LOADED[str(ds_path)] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
+    warmup = getattr(build_config(spec, p, deltas[0], overrides), "warmup_steps", None)  # d3rlpy's PLAS, BEAR
+    if warmup is not None and warmup >= n_steps:
+        typer.echo(f"note: {algo} spends its first {warmup:,} gradient steps in its warm-up phase (warmup_steps), "
+                   f"so all {n_steps:,} of this run; --option warmup_steps=N shortens it", err=True)
     # a run that departs from the preset's time-out convention is named and labelled apart (its
     # recorded options; the algorithm's config takes the overrides alone)
     name_options = dict(overrides)

@@ -37,11 +37,12 @@ class OptionError(ValueError):
 # text fields of the configs and their valid values
 def _choices() -> dict[str, tuple[str, ...]]:
     from algorithms.common import INITS, PRECISIONS
+    from algorithms.d3rlpy_algos import TEXT_CHOICES
     from algorithms.dr_sac import TARGETS
     from algorithms.generative import GENERATIVE_MODELS
 
     return {"init": tuple(INITS), "target": tuple(TARGETS), "generative_model": tuple(GENERATIVE_MODELS),
-            "train_precision": tuple(PRECISIONS), "sample_precision": tuple(PRECISIONS)}
+            "train_precision": tuple(PRECISIONS), "sample_precision": tuple(PRECISIONS), **TEXT_CHOICES}
 
 
 # (low, high, low inclusive, high inclusive) of numeric fields, by name; a learning rate or an
@@ -62,6 +63,23 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "vae_pretrain_steps": (0, MAX_STEPS, True, True),
     "diagnose_every": (0, MAX_STEPS, True, True),
     "target_entropy": (-math.inf, math.inf, False, False),
+    # the d3rlpy baselines' (algorithms.d3rlpy_algos)
+    "warmup_steps": (0, MAX_STEPS, True, True),
+    "rl_start_step": (0, MAX_STEPS, True, True),
+    "expectile": (0.0, 1.0, False, False),
+    "weight_temp": (0.0, math.inf, True, False),
+    "max_weight": (0.0, math.inf, False, False),
+    "initial_alpha": (0.0, math.inf, False, False),
+    "lam": (0.0, math.inf, False, False),  # BCQ's soft clipping weight, AWAC's temperature
+    "beta": (0.0, math.inf, False, False),  # a VAE's KL weight (BCQ, PLAS), CRR's temperature
+    "alpha": (0.0, math.inf, True, False),  # TD3+BC's weight of Q against BC
+    "action_flexibility": (0.0, math.inf, True, False),
+    "target_smoothing_sigma": (0.0, math.inf, True, False),
+    "target_smoothing_clip": (0.0, math.inf, True, False),
+    "actor_beta": (0.0, math.inf, True, False),
+    "critic_beta": (0.0, math.inf, True, False),
+    "mmd_sigma": (0.0, math.inf, False, False),
+    "vae_kl_weight": (0.0, math.inf, True, False),
 }
 
 

@@ -147,6 +147,20 @@ PAPER = MappingProxyType(
 )
 
 
+# d3rlpy's warm-up phases count within a run's gradient steps (algorithms.d3rlpy_algos), and its
+# defaults are for D4RL-length runs: PLAS trains only its VAE for 500k steps (of 1M in d3rlpy's PLAS
+# reproduction), BEAR only its actor's MMD constraint for 40k. Each preset gives them the same share
+# of its own run: half of PLAS's steps, 4% of BEAR's (40k of 1M)
+D3RLPY_WARMUP_SHARES = {"d3rlpy-plas": 0.5, "d3rlpy-bear": 0.04}
+
+
+def _with_warmups(p: EnvPreset) -> EnvPreset:
+    warmups = {algo: {"warmup_steps": int(p.steps_for(algo) * share)} for algo, share in D3RLPY_WARMUP_SHARES.items()}
+    return replace(p, algo_options=MappingProxyType({**warmups, **p.algo_options}))
+
+
+PAPER = MappingProxyType({k: _with_warmups(v) for k, v in PAPER.items()})
+
 # SAC's and DR-SAC's policy steps in the quick preset: on Pendulum's quick data (time-outs apart)
 # SAC's return is still below a random policy's at 3k steps, -440 to -720 at 4k, -220 at 6k, -200 to
 # -210 at 7k (seeds 0, 3, 7; docs/2026-12-16-first-hour.md)
@@ -172,14 +186,16 @@ def _quick(p: EnvPreset) -> EnvPreset:
         # instability the paper preset's SAC shows on `project` data (README, Fidelity); bootstrapped
         # through time-outs it rises steadily
         timeouts_as_terminals=False,
-        train_steps=_m(default=QUICK_POLICY_STEPS, fqi=500, rfqi=300, cql=500, ddpg=2_000, **{"drsac-accurate": 500}),
+        # d3rlpy's BCQ and Cal-QL step at 2-8 steps/s here (100 and 10 sampled actions per state), as CQL
+        train_steps=_m(default=QUICK_POLICY_STEPS, fqi=500, rfqi=300, cql=500, ddpg=2_000,
+                       **{"drsac-accurate": 500, "d3rlpy-bcq": 500, "d3rlpy-calql": 500}),
         episodes=10,
         algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),
         sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),
     )
 
 
-PRESETS = MappingProxyType({"paper": PAPER, "quick": MappingProxyType({k: _quick(v) for k, v in PAPER.items()})})
+PRESETS = MappingProxyType({"paper": PAPER, "quick": MappingProxyType({k: _with_warmups(_quick(v)) for k, v in PAPER.items()})})
 
 
 def get_preset(preset: str, env: str) -> EnvPreset:

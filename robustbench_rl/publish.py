@@ -14,8 +14,12 @@ import pandas as pd
 from robustbench_rl import store
 
 ALGO_NAMES = {"sac": "SAC", "drsac": "DR-SAC", "fqi": "FQI", "rfqi": "RFQI", "cql": "CQL", "ddpg": "DDPG",
-              "drsac-accurate": "DR-SAC-Accurate"}
-ALGO_ORDER = ("drsac", "sac", "drsac-accurate", "rfqi", "fqi", "cql", "ddpg")
+              "drsac-accurate": "DR-SAC-Accurate", "d3rlpy-iql": "IQL", "d3rlpy-td3plusbc": "TD3+BC",
+              "d3rlpy-bcq": "BCQ", "d3rlpy-bear": "BEAR", "d3rlpy-awac": "AWAC", "d3rlpy-crr": "CRR",
+              "d3rlpy-plas": "PLAS", "d3rlpy-rebrac": "ReBRAC", "d3rlpy-calql": "Cal-QL", "d3rlpy-bc": "BC"}
+ALGO_ORDER = ("drsac", "sac", "drsac-accurate", "rfqi", "fqi", "cql", "ddpg", "d3rlpy-iql", "d3rlpy-td3plusbc",
+              "d3rlpy-bcq", "d3rlpy-bear", "d3rlpy-awac", "d3rlpy-crr", "d3rlpy-plas", "d3rlpy-rebrac",
+              "d3rlpy-calql", "d3rlpy-bc")
 DPI = 200
 WIDE_COLUMNS = 6  # a LaTeX table with more columns is scaled to the text width
 
