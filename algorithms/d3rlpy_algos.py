@@ -161,12 +161,17 @@ class D3RLPyAlgorithm:
     name = "d3rlpy"
 
     def __init__(self, obs_dim: int, act_dim: int, config, seed: int = 0) -> None:
+        import torch
+
         d3rlpy = import_d3rlpy()
         self.config, self.obs_dim, self.act_dim, self.seed = config, obs_dim, act_dim, seed
         d3rlpy.seed(seed)
         self.algo = config.d3rlpy_config().create(device="cpu:0")
         self.algo.create_impl((obs_dim,), act_dim)
         self.step = 0
+        # the noise of acting (BCQ's and BEAR's candidate actions, a stochastic policy's sample) comes
+        # from a generator of its own: evaluating a policy never moves the global RNG training draws from
+        self.act_rng = torch.Generator().manual_seed(10_007 * seed + 2).get_state()
 
     def minibatches(self, mdp_dataset):
         """A function drawing one minibatch from a d3rlpy MDPDataset with d3rlpy's transition picker."""
@@ -191,8 +196,14 @@ class D3RLPyAlgorithm:
         return {f"train/{k}": float(v) for k, v in metrics.items()}
 
     def act(self, observations: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        import torch
+
         obs = np.asarray(observations, dtype=np.float32)
-        return self.algo.predict(obs) if deterministic else self.algo.sample_action(obs)
+        with torch.random.fork_rng(devices=[]):
+            torch.set_rng_state(self.act_rng)
+            actions = self.algo.predict(obs) if deterministic else self.algo.sample_action(obs)
+            self.act_rng = torch.get_rng_state()
+        return actions
 
     def state_dict(self) -> dict:
         buf = io.BytesIO()
@@ -201,7 +212,7 @@ class D3RLPyAlgorithm:
 
         # d3rlpy samples from the global torch RNG: its state is part of the algorithm's state
         return {"d3rlpy_model": buf.getvalue(), "step": self.step, "d3rlpy_grad_step": self.algo.grad_step,
-                "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state()}
+                "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(), "act_rng": self.act_rng}
 
     def load_state_dict(self, state: dict) -> None:
         self.algo.impl.load_model(io.BytesIO(state["d3rlpy_model"]))
@@ -213,6 +224,8 @@ class D3RLPyAlgorithm:
             torch.set_rng_state(state["torch_rng"])
         if "numpy_rng" in state:
             np.random.set_state(state["numpy_rng"])
+        if "act_rng" in state:
+            self.act_rng = state["act_rng"]
 
 
 class CQL(D3RLPyAlgorithm):

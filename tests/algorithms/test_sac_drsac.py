@@ -108,7 +108,8 @@ def test_accurate_target_uses_the_exact_dual():
     assert torch.allclose(target[0], want, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+# the d3rlpy baselines train from d3rlpy's transition picker: tests/algorithms/test_d3rlpy_algos.py
+@pytest.mark.parametrize("name", sorted(n for n in ALGORITHMS if not n.startswith("d3rlpy-")))
 def test_contract_determinism_and_save_load(name, tmp_path):
     spec = ALGORITHMS[name]
     fields = {f.name for f in dataclasses.fields(spec.config_cls)}
