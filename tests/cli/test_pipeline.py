@@ -151,6 +151,43 @@ def test_ablation_options_get_their_own_run_and_label(workdir, tmp_path):
     assert "| pendulum | mass |" in r.output
 
 
+def test_d3rlpy_baselines_train_sweep_and_report_like_any_algorithm(workdir, tmp_path):
+    results, data = tmp_path / "results", workdir / "datasets"
+    common = ["--preset", "quick", "--no-progress"]
+    for algo in ("d3rlpy-iql", "d3rlpy-td3plusbc"):
+        r = invoke("train", algo, "--steps", 20, "--eval-episodes", 2, "--data-dir", data, "--results-dir", results,
+                   *common)
+        assert r.exit_code == 0, r.output
+        run = results / "runs" / "pendulum" / f"{algo}_seed0"
+        cfg = json.loads((run / "config.json").read_text())
+        assert cfg["gradient_steps"] == 20 and cfg["reward_transform"] == "pendulum"
+        assert {k: cfg["algo_config"][k] for k in ("hidden", "hidden_layers", "batch_size")} == {
+            "hidden": 256, "hidden_layers": 2, "batch_size": 256}  # the preset's width and batch size
+        metrics = pd.read_csv(run / "metrics.csv")
+        assert metrics["step"].iloc[-1] == 20 and "train/critic_loss" in metrics.columns
+    r = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,1.2", "--episodes", 2,
+               "--workers", 1, "--results-dir", results, *common)
+    assert r.exit_code == 0, r.output
+    df = pd.read_csv(results / "sweeps" / "pendulum" / "length.csv")
+    assert sorted(df["algo"]) == ["d3rlpy-iql", "d3rlpy-iql", "d3rlpy-td3plusbc", "d3rlpy-td3plusbc"]
+    assert (df["episodes"] == 2).all() and (df["return_mean"] < 0).all()
+    r = invoke("report", "--results-dir", results)
+    assert r.exit_code == 0, r.output
+    table = pd.read_csv(results / "tables" / "training_time.csv", index_col=0)
+    assert {"d3rlpy-iql", "d3rlpy-td3plusbc"} <= set(table.columns) and (table.loc["pendulum"] > 0).all()
+    assert "| env | IQL | TD3+BC |" in (results / "tables" / "training_time.md").read_text()
+    runs = pd.read_csv(results / "tables" / "training_runs.csv")
+    assert set(runs["algo"]) == {"d3rlpy-iql", "d3rlpy-td3plusbc"} and runs["return_mean"].notna().all()
+    curve = pd.read_csv(results / "tables" / "pendulum_length_curve.csv")
+    assert sorted(zip(curve["algo"], curve["level"])) == [("d3rlpy-iql", 1.0), ("d3rlpy-iql", 1.2),
+                                                         ("d3rlpy-td3plusbc", 1.0), ("d3rlpy-td3plusbc", 1.2)]
+    board = pd.read_csv(results / "tables" / "leaderboard.csv")
+    assert dict(zip(board["label"], board["algorithm"])) == {"d3rlpy-iql": "IQL", "d3rlpy-td3plusbc": "TD3+BC"}
+    listing = invoke("algos", "--preset", "quick").output
+    for name in ("d3rlpy-iql", "d3rlpy-td3plusbc", "d3rlpy-calql", "d3rlpy-bc"):
+        assert f"\n{name} " in listing
+
+
 def test_existing_dataset_is_verified_and_skipped(workdir):
     r = invoke("gen-data", "pendulum", "--behavior-steps", 300, "--samples", 1200, "--data-dir",
                workdir / "datasets", "--preset", "quick", "--no-progress")
@@ -177,6 +214,8 @@ def _snapshot(root):
         (["train", "sac", "--steps", "0"], "--steps must be in [1, "),
         (["train", "sac", "--seeds", "0,x"], "malformed --seeds"),
         (["train", "sac", "--option", "nope=1"], "unknown option 'nope'"),
+        (["train", "d3rlpy-crr", "--option", "weight_type=linear"], "weight_type takes one of exp, binary"),
+        (["train", "d3rlpy-calql", "--option", "soft_q_backup=1", "--option", "max_q_backup=1"], "exclude each other"),
         (["gen-data", "pendulum", "--epsilon", "1.5"], "--epsilon must be in [0, 1]"),
         (["gen-data", "hopper"], "unknown env 'hopper'"),
         (["gen-data", "pendulum", "--samples", "0"], "--samples must be in [1, "),
