@@ -15,10 +15,10 @@ time-outs kept apart), sampled by d3rlpy's own transition picker (``minibatches`
 picks carries the rewards to the end of its episode, from which d3rlpy computes the Monte-Carlo
 return-to-go that Cal-QL's calibration needs (a time-out ends the sum). ``update`` also takes the
 project's :class:`~algorithms.common.Batch`, converted to a ``TransitionMiniBatch``, for the
-algorithms that need no returns-to-go. ``state_dict`` holds d3rlpy's own checkpoint bytes. d3rlpy
+algorithms that need no returns-to-go. ``state_dict`` holds d3rlpy's own checkpoint. d3rlpy
 draws its noise from the global torch RNG and its minibatches from numpy's, so the constructor seeds
 both (``d3rlpy.seed``) and the state carries both: a d3rlpy-based run is deterministic per seed when
-trained alone in a process.
+trained alone in a process. Acting draws from a generator of its own, also in the state.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from algorithms.common import Batch
+from algorithms.common import Batch, save_state
 
 
 def import_d3rlpy():
@@ -206,10 +206,14 @@ class D3RLPyAlgorithm:
         return actions
 
     def state_dict(self) -> dict:
-        buf = io.BytesIO()
-        self.algo.impl.save_model(buf)
         import torch
 
+        # d3rlpy's checkpoint (the state_dict of each network and optimizer, as its Checkpointer saves
+        # them) written by save_state: equal states give equal bytes however they were reached (a
+        # resumed optimizer's state keys are other string objects than a fresh one's)
+        modules = self.algo.impl.modules.create_checkpointer("cpu:0").modules
+        buf = io.BytesIO()
+        save_state({k: v.state_dict() for k, v in modules.items()}, buf)
         # d3rlpy samples from the global torch RNG: its state is part of the algorithm's state
         return {"d3rlpy_model": buf.getvalue(), "step": self.step, "d3rlpy_grad_step": self.algo.grad_step,
                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(), "act_rng": self.act_rng}

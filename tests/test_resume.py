@@ -30,8 +30,11 @@ CASES = {
     "drsac": (["drsac", "--seeds", "0,1", "--steps", "50", *TINY_DR, "--option", "vae_pretrain_steps=30",
                "--option", "diagnose_every=20"], [17, 45]),
     "ddpg": (["ddpg", "--steps", "100", *TINY], [45]),
+    # kills in and after the MMD-only warm-up; its evaluations (--eval-every) act with sampled actions
+    "d3rlpy-bear": (["d3rlpy-bear", "--steps", "60", *TINY, "--option", "warmup_steps=20",
+                     "--option", "n_action_samples=10"], [17, 45]),
 }
-UPDATE = {"sac": SAC, "drsac": SAC, "ddpg": D3RLPyAlgorithm}  # the class whose update a kill interrupts
+UPDATE = {"sac": SAC, "drsac": SAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm}  # whose update a kill interrupts
 
 
 @pytest.fixture(scope="module")
