@@ -188,6 +188,15 @@ def test_d3rlpy_baselines_train_sweep_and_report_like_any_algorithm(workdir, tmp
         assert f"\n{name} " in listing
 
 
+def test_a_run_inside_its_warm_up_is_named_so(workdir, tmp_path):
+    args = ["train", "d3rlpy-plas", "--dry-run", "--preset", "quick", "--data-dir", workdir / "datasets",
+            "--results-dir", tmp_path]
+    r = invoke(*args, "--steps", 100)
+    assert r.exit_code == 0 and "warmup_steps=3000" in r.output  # half of the quick preset's 6,000 steps
+    assert "note: d3rlpy-plas spends its first 3,000 gradient steps in its warm-up phase" in r.stderr
+    assert "note:" not in invoke(*args).stderr
+
+
 def test_existing_dataset_is_verified_and_skipped(workdir):
     r = invoke("gen-data", "pendulum", "--behavior-steps", 300, "--samples", 1200, "--data-dir",
                workdir / "datasets", "--preset", "quick", "--no-progress")
