@@ -183,9 +183,6 @@ def test_d3rlpy_baselines_train_sweep_and_report_like_any_algorithm(workdir, tmp
                                                          ("d3rlpy-td3plusbc", 1.0), ("d3rlpy-td3plusbc", 1.2)]
     board = pd.read_csv(results / "tables" / "leaderboard.csv")
     assert dict(zip(board["label"], board["algorithm"])) == {"d3rlpy-iql": "IQL", "d3rlpy-td3plusbc": "TD3+BC"}
-    listing = invoke("algos", "--preset", "quick").output
-    for name in ("d3rlpy-iql", "d3rlpy-td3plusbc", "d3rlpy-calql", "d3rlpy-bc"):
-        assert f"\n{name} " in listing
 
 
 def test_a_run_inside_its_warm_up_is_named_so(workdir, tmp_path):
@@ -285,6 +282,11 @@ def test_envs_and_algos_listings():
     assert r.exit_code == 0 and "pendulum" in r.output and "length" in r.output and "nominal 10" in r.output
     r = invoke("algos")
     assert r.exit_code == 0 and "drsac" in r.output and "delta=0.5" in r.output
+    # every d3rlpy baseline on a line of its own with its description, then its resolved config
+    for name, paper in (("d3rlpy-iql", "Kostrikov et al. 2021"), ("d3rlpy-calql", "Nakamoto et al. 2023"),
+                        ("d3rlpy-plas", "Zhou et al. 2020")):
+        line, config = r.output.split(f"\n{name} ", 1)[1].splitlines()[:2]
+        assert paper in line and "from d3rlpy" in line and config.startswith("    steps=10000, hidden=256,")
 
 
 def test_sweep_infers_the_env_from_a_parameter_only_one_env_has(tmp_path):
