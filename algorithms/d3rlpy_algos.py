@@ -5,8 +5,9 @@ Each algorithm is an entry of ``BASELINES``: its registry name, the d3rlpy confi
 class's scalar fields with d3rlpy's own defaults (learning rates named ``*_lr``, as everywhere in the
 project). :func:`config_class` makes a frozen dataclass of them, plus the network width ``hidden`` x
 ``hidden_layers``, which becomes every encoder of the d3rlpy config; the fields it leaves out
-(optimizers, Q-function type, scalers) stay at d3rlpy's defaults. :class:`D3RLPyAlgorithm` trains
-any of them.
+(optimizers, Q-function type, scalers) stay at d3rlpy's defaults. The defaults are written out, so
+that the registry loads without d3rlpy, and a test holds them equal to d3rlpy's.
+:class:`D3RLPyAlgorithm` trains any of them.
 
 The suite trains them on the same dataset, run directory, sweep and report as its own algorithms.
 Training draws its minibatches the d3rlpy way: the project's dataset converted to a d3rlpy

@@ -148,9 +148,9 @@ PAPER = MappingProxyType(
 
 
 # d3rlpy's warm-up phases count within a run's gradient steps (algorithms.d3rlpy_algos), and its
-# defaults are for D4RL-length runs: PLAS trains only its VAE for 500k steps (of 1M in d3rlpy's PLAS
-# reproduction), BEAR only its actor's MMD constraint for 40k. Each preset gives them the same share
-# of its own run: half of PLAS's steps, 4% of BEAR's (40k of 1M)
+# defaults are for D4RL-length runs of 1M steps: PLAS trains only its VAE for the first 500k, BEAR
+# only its actor's MMD constraint for the first 40k. Each preset gives them the same share of its
+# own, shorter run: half of PLAS's steps, 4% of BEAR's
 D3RLPY_WARMUP_SHARES = {"d3rlpy-plas": 0.5, "d3rlpy-bear": 0.04}
 
 
@@ -186,7 +186,8 @@ def _quick(p: EnvPreset) -> EnvPreset:
         # instability the paper preset's SAC shows on `project` data (README, Fidelity); bootstrapped
         # through time-outs it rises steadily
         timeouts_as_terminals=False,
-        # d3rlpy's BCQ and Cal-QL step at 2-8 steps/s here (100 and 10 sampled actions per state), as CQL
+        # d3rlpy's BCQ and Cal-QL, like CQL, take 2-8 steps/s on a loaded 2-core CPU (100 and 10 sampled
+        # actions per state), where IQL takes 12-30 and TD3+BC 38-48
         train_steps=_m(default=QUICK_POLICY_STEPS, fqi=500, rfqi=300, cql=500, ddpg=2_000,
                        **{"drsac-accurate": 500, "d3rlpy-bcq": 500, "d3rlpy-calql": 500}),
         episodes=10,
