@@ -415,6 +415,10 @@ def train(
     if ds is not None:
         training._LOADED[ds_ref] = ds  # verified: in-process jobs do not load it again
     n_steps = steps or p.steps_for(algo)
+    warmup = getattr(build_config(spec, p, deltas[0], overrides), "warmup_steps", None)  # d3rlpy's PLAS, BEAR
+    if warmup is not None and warmup >= n_steps:
+        typer.echo(f"note: {algo} spends its first {warmup:,} gradient steps in its warm-up phase (warmup_steps), "
+                   f"so all {n_steps:,} of this run; --option warmup_steps=N shortens it", err=True)
     name_options, timeouts = run_options(overrides, timeouts_as_terminals, p)
     if not dry_run:  # before any work: the output directory and its space
         need = len(seed_list) * len(deltas) * _run_bytes(spec, build_config(spec, p, deltas[0], overrides), ds, n_steps)
