@@ -1,9 +1,9 @@
 """The project's algorithms and one registry of every algorithm the suite can train.
 
-An algorithm is a class ``(obs_dim, act_dim, config, seed)`` with ``update(batch) -> dict[str, float]``
-(the only place optimizers step), ``act(observations, deterministic=True)`` returning actions in
-[-1, 1], ``state_dict()`` / ``load_state_dict()`` and a ``step`` counter. Its config is a frozen
-dataclass; the suite fills the fields it has from the env's preset and the user's flags.
+An algorithm is a class ``(obs_dim, act_dim, config, seed)`` that satisfies the contract of
+:mod:`algorithms.protocol` (``update``, ``act``, ``state_dict`` / ``load_state_dict``, ``step`` and
+the optional capabilities). Its config is a frozen dataclass; the suite fills the fields it has from
+the env's preset and the user's flags.
 """
 
 from __future__ import annotations

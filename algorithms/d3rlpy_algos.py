@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from algorithms.common import Batch
+from algorithms.protocol import AlgorithmDefaults
 
 
 def import_d3rlpy():
@@ -85,10 +86,11 @@ class DDPGConfig:
         return import_d3rlpy().algos.DDPGConfig(**_shared_kwargs(self))
 
 
-class D3RLPyAlgorithm:
+class D3RLPyAlgorithm(AlgorithmDefaults):
     """A d3rlpy Q-learning algorithm with the project's update/act/state_dict interface."""
 
     name = "d3rlpy"
+    uses_mdp_dataset = True  # minibatches from d3rlpy's MDPDataset and transition picker
 
     def __init__(self, obs_dim: int, act_dim: int, config, seed: int = 0) -> None:
         d3rlpy = import_d3rlpy()

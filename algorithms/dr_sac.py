@@ -272,13 +272,22 @@ class DRSAC(SAC):
     name = "drsac"
     config: DRSACConfig
     # ``support(samples [..., D]) -> bool [...]``: whether a next state lies outside the data's
-    # support, for the diagnostics (set by the trainer from the dataset and the env)
+    # support, for the diagnostics (built from the dataset where they run: offer_support)
     support = None
 
     def __init__(self, obs_dim: int, act_dim: int, config: DRSACConfig, seed: int | Sequence[int] = 0) -> None:
         super().__init__(obs_dim, act_dim, config, seed)
         # the diagnostics' samples come from generators of their own: training's random numbers are unchanged
         self.diag_generators = [torch.Generator().manual_seed(10_009 * s + 7) for s in self.seeds]
+
+    @classmethod
+    def pretrain_steps(cls, config: DRSACConfig) -> int:
+        """The VAE pre-training: updates of the VAE alone before the policy's first."""
+        return config.vae_pretrain_steps
+
+    def offer_support(self, build) -> None:
+        if self.config.diagnose_every:
+            self.support = build()
 
     def _networks(self, n_seeds: int) -> dict:
         c = self.config

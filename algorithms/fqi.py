@@ -34,6 +34,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from algorithms.common import Batch, EnsembleLinear, frozen_copy, polyak_update
+from algorithms.protocol import AlgorithmDefaults
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # the public code's clamp of the encoder's log std
 LATENT_CLIP = 0.5  # z ~ N(0, I) clipped to [-0.5, 0.5] when sampling from the prior
@@ -177,7 +178,7 @@ def actor_loss(q1_perturbed: torch.Tensor) -> torch.Tensor:
     return -q1_perturbed.mean()
 
 
-class FQI:
+class FQI(AlgorithmDefaults):
     """BCQ-style fitted Q iteration; the learner composes the losses above (one step of each per update)."""
 
     name = "fqi"

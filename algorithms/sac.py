@@ -44,6 +44,7 @@ from algorithms.common import (
     polyak_update,
     resolve_precision,
 )
+from algorithms.protocol import AlgorithmDefaults
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,7 @@ def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
     optimizer.step()
 
 
-class SAC:
+class SAC(AlgorithmDefaults):
     """SAC-N with a V network for one seed or several at once; the learner composes the losses above.
 
     ``seed`` is an int (one seed) or a sequence of seeds trained together. ``update`` takes a batch

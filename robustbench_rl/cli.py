@@ -480,7 +480,7 @@ def train(
     jobs = [TrainJob(tuple(runs), str(ds_path), preset, n_steps, overrides, eval_episodes, eval_every,
                      progress and not parallel, timeouts, checkpoint_every) for runs in jobs]
     n_eval = p.episodes if eval_episodes is None else eval_episodes
-    pretrain = int(getattr(build_config(spec, p, deltas[0], overrides), "vae_pretrain_steps", 0))
+    pretrain = spec.cls.pretrain_steps(build_config(spec, p, deltas[0], overrides))
     curve_points = -(-(n_steps + pretrain) // eval_every) if eval_every else 0
     estimate = costs.Estimate()
     for job in jobs:
@@ -749,6 +749,7 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
     exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet."""
     from robustbench_rl import costs
     from robustbench_rl.evaluation import EvalJob, job_path
+    from robustbench_rl.training import build_config
 
     algorithms = _algorithms()
     stages = []
@@ -764,7 +765,7 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
         runs.update(paths)
         todo = [path for path in paths if not store.is_complete(path)]
         if todo:
-            pretrain = p.vae_pretrain_steps if "vae_pretrain_steps" in spec.preset_fields else 0
+            pretrain = spec.cls.pretrain_steps(build_config(spec, p, d))
             n_jobs = 1 if spec.seed_vectorized else len(todo)
             est = costs.Estimate()
             for _ in range(n_jobs):
@@ -929,7 +930,7 @@ def list_algos(
                                                                f", not in the {preset} preset's comparison for {env}")
         typer.echo(f"{name:<16} {marks}  {spec.description}")
         config = build_config(spec, p, p.delta if spec.robust else None)
-        pretrain = int(getattr(config, "vae_pretrain_steps", 0))
+        pretrain = spec.cls.pretrain_steps(config)
         steps = f"steps={p.steps_for(name)}" + (f" (+{pretrain} VAE pre-training)" if pretrain else "")
         typer.echo(f"    {steps}, " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items()))
 

@@ -61,7 +61,7 @@ def planned_run_config(run_config: dict, spec: AlgoSpec, preset: EnvPreset, over
         **run_config,
         "timeouts_as_terminals": timeouts_as_terminals,
         "steps": steps,
-        "gradient_steps": steps + int(getattr(config, "vae_pretrain_steps", 0)),
+        "gradient_steps": steps + spec.cls.pretrain_steps(config),
         "reward_transform": preset.reward_transform,
         "eval_episodes": preset.episodes if eval_episodes is None else eval_episodes,
         "algo_config": dataclasses.asdict(config),
@@ -184,11 +184,9 @@ def train_seeds(
     obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
     vectorized = len(runs) > 1
     algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])
-    if getattr(config, "diagnose_every", 0):
-        algo.support = support_check(runs[0][1]["env"], data)
-    batch_size = getattr(config, "batch_size", preset.batch_size)
-    samplers = [BatchSampler(data, batch_size, s) for s in seeds]
-    pretrain = int(getattr(config, "vae_pretrain_steps", 0))
+    algo.offer_support(lambda: support_check(runs[0][1]["env"], data))
+    samplers = [BatchSampler(data, algo.batch_size, s) for s in seeds]
+    pretrain = spec.cls.pretrain_steps(config)
     total = steps + pretrain
     low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
     high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
@@ -206,7 +204,7 @@ def train_seeds(
         return points
 
     draw = None
-    if hasattr(algo, "minibatches"):  # d3rlpy's algorithms: its MDPDataset and transition picker
+    if algo.uses_mdp_dataset:  # d3rlpy's algorithms: its MDPDataset and transition picker
         from robustbench_rl.datasets import to_mdp_dataset
 
         draw = algo.minibatches(to_mdp_dataset(dataset, preset.reward_transform, timeouts_as_terminals))

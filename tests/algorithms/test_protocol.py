@@ -1,0 +1,106 @@
+"""Every registered algorithm satisfies the one contract the suite calls (algorithms.protocol)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from algorithms import ALGORITHMS
+from algorithms.common import Batch
+from algorithms.d3rlpy_algos import import_d3rlpy
+from algorithms.protocol import Algorithm, AlgorithmDefaults, missing_members
+
+OBS, ACT = 3, 2
+
+
+def tiny_config(spec):
+    """The entry's config at its defaults, its networks 16 wide and its batches and samples 4 rows."""
+    values = {}
+    for f in dataclasses.fields(spec.config_cls):
+        if f.name == "hidden" or f.name.endswith("_hidden"):
+            values[f.name] = (16,) * len(f.default) if isinstance(f.default, tuple) else 16
+        elif f.name in ("batch_size", "n_next_samples"):
+            values[f.name] = 4
+    return spec.config_cls(**{**values, **dict(spec.fixed)})
+
+
+def transitions(n: int = 64) -> Batch:
+    g = torch.Generator().manual_seed(0)
+    obs, next_obs = torch.rand(n, OBS, generator=g), torch.rand(n, OBS, generator=g)
+    return Batch(obs, torch.rand(n, ACT, generator=g) * 2 - 1, torch.rand(n, 1, generator=g), next_obs,
+                 torch.zeros(n, 1))
+
+
+def draw(algo, data: Batch):
+    """One minibatch as training draws it for ``algo``: from d3rlpy's MDPDataset, or the suite's rows."""
+    if algo.uses_mdp_dataset:
+        n = data.rewards.shape[0]
+        timeouts = np.zeros(n, np.float32)
+        timeouts[n // 2 - 1] = timeouts[-1] = 1.0  # two episodes
+        mdp = import_d3rlpy().dataset.MDPDataset(
+            observations=data.observations.numpy(), actions=data.actions.numpy(), rewards=data.rewards.numpy(),
+            terminals=np.zeros(n, np.float32), timeouts=timeouts)
+        return algo.minibatches(mdp)()
+    return Batch(*(x[: algo.batch_size] for x in data))
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_every_registered_algorithm_satisfies_the_contract(name):
+    spec = ALGORITHMS[name]
+    config = tiny_config(spec)
+    algo = spec.cls(OBS, ACT, config, seed=0)
+    assert missing_members(spec.cls) == [] and isinstance(algo, Algorithm)
+    assert isinstance(algo.uses_mdp_dataset, bool) and algo.batch_size == config.batch_size == 4
+    pretrain = spec.cls.pretrain_steps(config)
+    assert isinstance(pretrain, int) and pretrain >= 0
+    if "vae_pretrain_steps" in {f.name for f in dataclasses.fields(config)}:  # DR-SAC's VAE pre-training
+        assert spec.cls.pretrain_steps(dataclasses.replace(config, vae_pretrain_steps=7)) == 7
+    obs = np.random.default_rng(0).uniform(-1, 1, (5, OBS)).astype(np.float32)
+    actions = algo.act(obs)
+    assert actions.shape == (5, ACT) and np.all(np.abs(actions) <= 1.0)
+    np.testing.assert_array_equal(algo.member(0).act(obs), actions)
+    metrics = algo.update(draw(algo, transitions()))
+    assert algo.step == 1 and metrics and all(isinstance(v, float) and np.isfinite(v) for v in metrics.values())
+    assert all("/" in k for k in metrics)  # namespaced: train/..., diag/...
+    again = spec.cls(OBS, ACT, config, seed=1)
+    again.load_state_dict(algo.state_dict())
+    assert again.step == 1
+    np.testing.assert_array_equal(again.act(obs), algo.act(obs))
+
+
+@pytest.mark.parametrize("name", sorted(n for n in ALGORITHMS if ALGORITHMS[n].seed_vectorized))
+def test_a_vectorized_model_holds_each_seed_as_if_alone(name):
+    spec = ALGORITHMS[name]
+    config = tiny_config(spec)
+    both = spec.cls(OBS, ACT, config, seed=[0, 5])
+    assert isinstance(both, Algorithm)
+    obs = np.random.default_rng(1).uniform(-1, 1, (5, OBS)).astype(np.float32)
+    assert both.act(obs).shape == (2, 5, ACT)
+    alone = spec.cls(OBS, ACT, config, seed=5)
+    np.testing.assert_array_equal(both.member(1).act(obs), alone.act(obs))
+
+
+class Incomplete(AlgorithmDefaults):
+    """Everything but ``act``."""
+
+    def __init__(self, obs_dim, act_dim, config, seed=0):
+        self.config, self.step = config, 0
+
+    def update(self, batch):
+        return {}
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+def test_a_class_without_a_contract_method_is_refused():
+    @dataclasses.dataclass(frozen=True)
+    class Config:
+        batch_size: int = 4
+
+    assert missing_members(Incomplete) == ["act"]
+    assert not isinstance(Incomplete(OBS, ACT, Config()), Algorithm)
