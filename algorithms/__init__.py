@@ -4,22 +4,36 @@ An algorithm is a class ``(obs_dim, act_dim, config, seed)`` that satisfies the 
 :mod:`algorithms.protocol` (``update``, ``act``, ``state_dict`` / ``load_state_dict``, ``step`` and
 the optional capabilities). Its config is a frozen dataclass; the suite fills the fields it has from
 the env's preset and the user's flags.
+
+Installed packages add algorithms through the entry-point group ``robustbench_rl.algorithms``
+(:class:`Registry`): ``train``, ``sweep``, ``report`` and the run store then treat them as their own.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import re
+import sys
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
 from algorithms.dr_sac import DRSAC, DRSACConfig
 from algorithms.fqi import FQI, FQIConfig
+from algorithms.protocol import missing_members
 from algorithms.rfqi import RFQI, RFQIConfig
 from algorithms.sac import SAC, SACConfig
 
 
 @dataclass(frozen=True)
 class AlgoSpec:
-    name: str
+    """One registry entry: an algorithm class and its config dataclass, and how the suite builds the
+    config (:func:`robustbench_rl.training.build_config`): the config's defaults, the ``preset_fields``
+    from the env's preset (names of the preset's fields: ``lr``, ``batch_size``, ``hidden_layers``,
+    ...), the radius into the config's ``delta`` (or ``rho``) field where ``robust``, the user's
+    ``--option`` values, then the ``fixed`` fields."""
+
+    name: str  # lowercase letters, digits and hyphens: it names run directories
     cls: type
     config_cls: type
     robust: bool  # takes an uncertainty radius (delta)
@@ -32,15 +46,124 @@ class AlgoSpec:
 SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "compile_step", "weight_decay", "init", "log_std_min")
 DRSAC_FIELDS = SAC_FIELDS + ("dual_lr", "latent_dim", "vae_lr", "vae_pretrain_steps", "n_next_samples")
 
+PLUGIN_GROUP = "robustbench_rl.algorithms"
+NAME = re.compile(r"[a-z][a-z0-9]*(-[a-z0-9]+)*")
 
-ALGORITHMS: dict[str, AlgoSpec] = {}
+
+class UnknownAlgorithm(KeyError):
+    """A name the registry does not hold; the message says why (a plugin left out) or lists the names."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
-def register(spec: AlgoSpec) -> AlgoSpec:
-    if spec.name in ALGORITHMS:
-        raise ValueError(f"algorithm '{spec.name}' is already registered")
-    ALGORITHMS[spec.name] = spec
-    return spec
+class Registry(Mapping):
+    """Every algorithm by name: the built-in ones (:meth:`register`), then those of installed packages.
+
+    A package declares its algorithms in the entry-point group ``robustbench_rl.algorithms``, each
+    entry point named after its algorithm and loading to an :class:`AlgoSpec` or to a function
+    returning one. They are loaded on the registry's first use, once per process. An entry point that
+    fails to load, breaks the contract (:func:`algorithms.protocol.missing_members`) or takes a name
+    already taken is left out with one warning line on stderr naming its package and entry point;
+    :attr:`unavailable` keeps that line under the name (unless the name is taken by another algorithm).
+    """
+
+    def __init__(self) -> None:
+        self._builtin: dict[str, AlgoSpec] = {}
+        self._all: dict[str, AlgoSpec] | None = None  # built-in + plugins, once loaded
+        self._packages: dict[str, tuple[str, str]] = {}
+        self._unavailable: dict[str, str] = {}
+
+    def register(self, spec: AlgoSpec) -> AlgoSpec:
+        """Add a built-in algorithm; a duplicate name or a class that breaks the contract is refused."""
+        if spec.name in self._builtin:
+            raise ValueError(f"algorithm '{spec.name}' is already registered")
+        missing = missing_members(spec.cls)
+        if missing:
+            raise ValueError(f"algorithm '{spec.name}': {spec.cls.__name__} lacks {', '.join(missing)}")
+        self._builtin[spec.name] = spec
+        self.forget_plugins()  # loaded again on next use, this name among the taken ones
+        return spec
+
+    def forget_plugins(self) -> None:
+        """Load the entry points again on next use (after the installed packages changed)."""
+        self._all, self._packages, self._unavailable = None, {}, {}
+
+    @property
+    def unavailable(self) -> Mapping[str, str]:
+        """The names of plugins left out, each with the one line that says why."""
+        self._load()
+        return self._unavailable
+
+    def package(self, name: str) -> tuple[str, str] | None:
+        """(distribution, version) of the package that added algorithm ``name``; None for a built-in."""
+        self._load()
+        return self._packages.get(name)
+
+    def __getitem__(self, name: str) -> AlgoSpec:
+        algorithms = self._load()
+        if name in algorithms:
+            return algorithms[name]
+        raise UnknownAlgorithm(self._unavailable.get(name)
+                               or f"unknown algorithm '{name}'; valid: {', '.join(sorted(algorithms))}")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._load())
+
+    def __len__(self) -> int:
+        return len(self._load())
+
+    def _load(self) -> dict[str, AlgoSpec]:
+        if self._all is not None:
+            return self._all
+        from importlib.metadata import entry_points
+
+        self._all = dict(self._builtin)  # first: a plugin's import that reads the registry sees the built-ins
+        found = entry_points(group=PLUGIN_GROUP)
+        for ep in sorted(found, key=lambda e: (e.name, e.dist.name if e.dist else "")):
+            dist = (ep.dist.name, ep.dist.version) if ep.dist else ("?", "?")
+            try:
+                loaded = ep.load()
+                spec = loaded if isinstance(loaded, AlgoSpec) else loaded()
+                problem = self._problem(ep.name, spec)
+            except Exception as e:  # whatever a third-party import raises, the other algorithms stay
+                problem = f"failed to load: {type(e).__name__}: {' '.join(str(e).split())}"
+            if problem is None:
+                self._all[spec.name] = spec
+                self._packages[spec.name] = dist
+                continue
+            line = (f"algorithm plugin '{ep.name}' (entry point '{ep.name} = {ep.value}' in group {PLUGIN_GROUP} of "
+                    f"package {dist[0]} {dist[1]}) {problem}; it is left out")
+            if ep.name not in self._all:
+                self._unavailable.setdefault(ep.name, line)
+            sys.stderr.write(f"warning: {line}\n")
+            sys.stderr.flush()
+        return self._all
+
+    def _problem(self, name: str, spec) -> str | None:
+        """Why the entry point ``name`` loading to ``spec`` cannot join the registry; None if it can."""
+        if not isinstance(spec, AlgoSpec):
+            return f"loads {type(spec).__name__}, not an AlgoSpec (algorithms.AlgoSpec) nor a function returning one"
+        if spec.name != name:
+            return f"loads algorithm '{spec.name}': an entry point is named after its algorithm"
+        if not NAME.fullmatch(name):
+            return "has a name other than lowercase letters, digits and single hyphens (it names run directories)"
+        if name in self._builtin:
+            return f"clashes with the built-in algorithm '{name}': rename it in the package's entry points"
+        if name in self._all:
+            other = self._packages[name]
+            return f"clashes with algorithm '{name}' of package {other[0]} {other[1]}"
+        missing = missing_members(spec.cls)
+        if missing:
+            return (f"has a class {spec.cls.__name__} without the contract's {', '.join(missing)} "
+                    f"(algorithms.protocol.Algorithm; AlgorithmDefaults gives the optional ones)")
+        if not dataclasses.is_dataclass(spec.config_cls):
+            return f"has a config class {spec.config_cls.__name__} that is not a dataclass"
+        return None
+
+
+ALGORITHMS = Registry()
+register = ALGORITHMS.register
 
 
 register(AlgoSpec("sac", SAC, SACConfig, False, "SAC-N with a V network (SAC-v1), the non-robust baseline",

@@ -30,7 +30,7 @@ def _envs():
     return envs
 
 
-def _algorithms() -> dict:
+def _algorithms():
     from algorithms import ALGORITHMS
 
     return ALGORITHMS
@@ -131,6 +131,15 @@ def _choice(value: str, valid, what: str) -> str:
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     fail(f"unknown {what} '{value}'{hint}; valid: {', '.join(valid)}")
     return value
+
+
+def _algorithm(name: str) -> str:
+    """A registered algorithm's name; else bad input saying why a plugin of that name is left out,
+    or naming the valid algorithms."""
+    algorithms = _algorithms()
+    if name in algorithms.unavailable:
+        fail(algorithms.unavailable[name])
+    return _choice(name, algorithms, "algorithm")
 
 
 def _env(key: str) -> str:
@@ -385,11 +394,10 @@ def train(
     from robustbench_rl import training
     from robustbench_rl.training import TrainJob, build_config, planned_run_config, run_train_job
 
-    algorithms = _algorithms()
-    algo = _choice(algo, algorithms, "algorithm")
+    algo = _algorithm(algo)
     env = _env(env)
     p = _preset(preset, env)
-    spec = algorithms[algo]
+    spec = _algorithms()[algo]
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
     _positive(workers, "--workers")
@@ -671,7 +679,7 @@ def sweep(
     if algos is not None:
         wanted = [a.strip() for a in algos.split(",") if a.strip()]
         for a in wanted:
-            _choice(a, _algorithms(), "algorithm")
+            _algorithm(a)
     run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
     every = [(r, store.read_run_config(r)) for r in run_paths]
     # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
@@ -679,8 +687,12 @@ def sweep(
     known = {r.name: KnownRun(labels[r], int(c["seed"]),
                               store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
     configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
-    for r, _ in configs:  # before any job starts: a corrupt checkpoint stops the sweep in one line
+    for r, c in configs:  # before any job starts: a corrupt checkpoint, a missing plugin: one line
         store.verify_checkpoint(r)
+        try:
+            _algorithms()[c["algo"]]
+        except KeyError as e:  # a plugin's run, the plugin no longer installed (or broken)
+            fail(f"{r}: its algorithm is not available: {e}; --algos sweeps the others")
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
              f"{' for ' + algos if algos else ''}; run: "
@@ -925,11 +937,18 @@ def list_algos(
     env = _env(env)
     p = _preset(preset, env)
     typer.echo(f"configs with the {preset} preset of {env} (what `{_cmd('train', 'ALGO', '--env', env, preset=preset)}` runs):")
-    for name, spec in _algorithms().items():
+    algorithms = _algorithms()
+    for name, spec in algorithms.items():
         marks = ("robust" if spec.robust else "non-robust") + ("" if name in p.algorithms else
                                                                f", not in the {preset} preset's comparison for {env}")
+        package = algorithms.package(name)
+        if package:
+            marks += f", from package {' '.join(package)}"
         typer.echo(f"{name:<16} {marks}  {spec.description}")
-        config = build_config(spec, p, p.delta if spec.robust else None)
+        try:
+            config = build_config(spec, p, p.delta if spec.robust else None)
+        except (ValueError, TypeError) as e:
+            fail(str(e))
         pretrain = spec.cls.pretrain_steps(config)
         steps = f"steps={p.steps_for(name)}" + (f" (+{pretrain} VAE pre-training)" if pretrain else "")
         typer.echo(f"    {steps}, " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items()))

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from algorithms import ALGORITHMS, AlgoSpec
+from algorithms import ALGORITHMS, AlgoSpec, UnknownAlgorithm
 from algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
@@ -40,6 +40,11 @@ def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrid
     """The algorithm's config: its defaults, the preset's fields it takes, the radius ``delta``, the
     preset's options for this algorithm, then the user's overrides; fields an entry pins come last."""
     fields = {f.name for f in dataclasses.fields(spec.config_cls)}
+    unknown = [name for name in spec.preset_fields if not hasattr(preset, name)]
+    if unknown:
+        valid = ", ".join(f.name for f in dataclasses.fields(preset))
+        raise ValueError(f"algorithm {spec.name} takes {', '.join(unknown)} from the preset, which has no such "
+                         f"field; the preset's fields: {valid}")
     values = {name: getattr(preset, name) for name in spec.preset_fields}
     if spec.robust and delta is not None:
         values["delta" if "delta" in fields else "rho"] = delta
@@ -326,9 +331,16 @@ def _full_config(run_config, config, total, dataset, preset, steps, obs_dim, act
         "act_dim": act_dim,
         "action_low": dataset.manifest["action_low"],
         "action_high": dataset.manifest["action_high"],
-        "versions": library_versions(),
+        "versions": versions(run_config["algo"]),
         "format_version": store.RUN_FORMAT_VERSION,
     }
+
+
+def versions(algo: str) -> dict:
+    """The library versions a run records, with the version of the package that added ``algo`` where
+    a plugin did."""
+    package = ALGORITHMS.package(algo)
+    return {**library_versions(), **dict([package] if package else [])}
 
 
 def _metrics_csv(rows: list[dict], keys: list[str]) -> str:
@@ -372,7 +384,7 @@ def _fingerprint(runs, steps, config, dataset, preset, log_every, eval_episodes,
         "format": RESUME_FORMAT_VERSION, "runs": [[Path(path).name, cfg] for path, cfg in runs], "steps": steps,
         "algo_config": dataclasses.asdict(config), "dataset_sha256": dataset.manifest["sha256"],
         "preset": repr(preset), "log_every": log_every, "eval_episodes": eval_episodes, "eval_every": eval_every,
-        "timeouts_as_terminals": timeouts, "versions": library_versions(),
+        "timeouts_as_terminals": timeouts, "versions": versions(runs[0][1]["algo"]),
     }, sort_keys=True, default=str))
 
 
@@ -491,7 +503,10 @@ class Policy:
             raise store.StoreError(f"{run_path}: incomplete run (no {store.COMPLETE} marker); rerun train")
         self.config = store.read_run_config(run_path)
         ckpt = store.verify_checkpoint(run_path)
-        spec = ALGORITHMS[self.config["algo"]]
+        try:
+            spec = ALGORITHMS[self.config["algo"]]
+        except UnknownAlgorithm as e:  # a plugin's run, the plugin no longer installed (or broken)
+            raise store.StoreError(f"{run_path}: its algorithm is not available: {e}") from None
         config = config_from_dict(spec.config_cls, self.config["algo_config"])
         self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])
         self.algo.load_state_dict(torch.load(ckpt, weights_only=False))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms import ALGORITHMS
+from algorithms import ALGORITHMS, AlgoSpec, Registry
 from algorithms.common import Batch
 from algorithms.d3rlpy_algos import import_d3rlpy
 from algorithms.protocol import Algorithm, AlgorithmDefaults, missing_members
@@ -14,7 +14,7 @@ from algorithms.protocol import Algorithm, AlgorithmDefaults, missing_members
 OBS, ACT = 3, 2
 
 
-def tiny_config(spec):
+def tiny_config(spec: AlgoSpec):
     """The entry's config at its defaults, its networks 16 wide and its batches and samples 4 rows."""
     values = {}
     for f in dataclasses.fields(spec.config_cls):
@@ -104,3 +104,5 @@ def test_a_class_without_a_contract_method_is_refused():
 
     assert missing_members(Incomplete) == ["act"]
     assert not isinstance(Incomplete(OBS, ACT, Config()), Algorithm)
+    with pytest.raises(ValueError, match="'incomplete': Incomplete lacks act"):
+        Registry().register(AlgoSpec("incomplete", Incomplete, Config, False, "no act"))
