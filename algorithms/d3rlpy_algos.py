@@ -33,6 +33,7 @@ from typing import ClassVar
 import numpy as np
 
 from algorithms.common import Batch, save_state
+from algorithms.protocol import AlgorithmDefaults
 
 
 def import_d3rlpy():
@@ -156,10 +157,11 @@ CONFIGS = {b.name: config_class(b) for b in BASELINES}
 CQLConfig, DDPGConfig = CONFIGS["cql"], CONFIGS["ddpg"]
 
 
-class D3RLPyAlgorithm:
+class D3RLPyAlgorithm(AlgorithmDefaults):
     """A d3rlpy Q-learning algorithm with the project's update/act/state_dict interface."""
 
     name = "d3rlpy"
+    uses_mdp_dataset = True  # minibatches from d3rlpy's MDPDataset and transition picker
 
     def __init__(self, obs_dim: int, act_dim: int, config, seed: int = 0) -> None:
         import torch

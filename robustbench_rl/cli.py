@@ -29,7 +29,7 @@ def _envs():
     return envs
 
 
-def _algorithms() -> dict:
+def _algorithms():
     from algorithms import ALGORITHMS
 
     return ALGORITHMS
@@ -123,6 +123,15 @@ def command(name: str | None = None):
 
 
 _choice = check_choice  # one of the valid values, or bad input naming them
+
+
+def _algorithm(name: str) -> str:
+    """A registered algorithm's name; else bad input saying why a plugin of that name is left out,
+    or naming the valid algorithms."""
+    algorithms = _algorithms()
+    if name in algorithms.unavailable:
+        fail(algorithms.unavailable[name])
+    return _choice(name, algorithms, "algorithm")
 
 
 def _env(key: str) -> str:
@@ -372,12 +381,11 @@ def train(
     from robustbench_rl.training import (TrainJob, build_config, planned_run_config, run_differences, run_options,
                                          run_train_job)
 
-    algorithms = _algorithms()
-    algo = _choice(algo, algorithms, "algorithm")
+    algo = _algorithm(algo)
     minari_ds = _minari_dataset(dataset, env) if _is_minari(dataset) else None
     env = minari_ds.manifest["env"] if minari_ds is not None else _env(env or "pendulum")
     p = _preset(preset, env)
-    spec = algorithms[algo]
+    spec = _algorithms()[algo]
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
     _positive(workers, "--workers")
@@ -470,7 +478,7 @@ def train(
     jobs = [TrainJob(tuple(runs), str(ds_ref), preset, n_steps, overrides, eval_episodes, eval_every,
                      progress and not parallel, timeouts, checkpoint_every) for runs in jobs]
     n_eval = p.episodes if eval_episodes is None else eval_episodes
-    pretrain = int(getattr(build_config(spec, p, deltas[0], overrides), "vae_pretrain_steps", 0))
+    pretrain = spec.cls.pretrain_steps(build_config(spec, p, deltas[0], overrides))
     curve_points = -(-(n_steps + pretrain) // eval_every) if eval_every else 0
     estimate = costs.Estimate()
     for job in jobs:
@@ -630,7 +638,7 @@ def sweep(
     if algos is not None:
         wanted = [a.strip() for a in algos.split(",") if a.strip()]
         for a in wanted:
-            _choice(a, _algorithms(), "algorithm")
+            _algorithm(a)
     run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
     every = [(r, store.read_run_config(r)) for r in run_paths]
     # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
@@ -638,8 +646,12 @@ def sweep(
     known = {r.name: KnownRun(labels[r], int(c["seed"]),
                               store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
     configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
-    for r, _ in configs:  # before any job starts: a corrupt checkpoint stops the sweep in one line
+    for r, c in configs:  # before any job starts: a corrupt checkpoint, a missing plugin: one line
         store.verify_checkpoint(r)
+        try:
+            _algorithms()[c["algo"]]
+        except KeyError as e:  # a plugin's run, the plugin no longer installed (or broken)
+            fail(f"{r}: its algorithm is not available: {e}; --algos sweeps the others")
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
              f"{' for ' + algos if algos else ''}; run: "
@@ -708,6 +720,7 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
     exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet."""
     from robustbench_rl import costs
     from robustbench_rl.evaluation import EvalJob, job_path
+    from robustbench_rl.training import build_config
 
     algorithms = _algorithms()
     stages = []
@@ -723,7 +736,7 @@ def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Pa
         runs.update(paths)
         todo = [path for path in paths if not store.is_complete(path)]
         if todo:
-            pretrain = p.vae_pretrain_steps if "vae_pretrain_steps" in spec.preset_fields else 0
+            pretrain = spec.cls.pretrain_steps(build_config(spec, p, d))
             n_jobs = 1 if spec.seed_vectorized else len(todo)
             est = costs.Estimate()
             for _ in range(n_jobs):
@@ -1017,12 +1030,19 @@ def list_algos(
     env = _env(env)
     p = _preset(preset, env)
     typer.echo(f"configs with the {preset} preset of {env} (what `{_cmd('train', 'ALGO', '--env', env, preset=preset)}` runs):")
-    for name, spec in _algorithms().items():
+    algorithms = _algorithms()
+    for name, spec in algorithms.items():
         marks = ("robust" if spec.robust else "non-robust") + ("" if name in p.algorithms else
                                                                f", not in the {preset} preset's comparison for {env}")
+        package = algorithms.package(name)
+        if package:
+            marks += f", from package {' '.join(package)}"
         typer.echo(f"{name:<16} {marks}  {spec.description}")
-        config = build_config(spec, p, p.delta if spec.robust else None)
-        pretrain = int(getattr(config, "vae_pretrain_steps", 0))
+        try:
+            config = build_config(spec, p, p.delta if spec.robust else None)
+        except (ValueError, TypeError) as e:
+            fail(str(e))
+        pretrain = spec.cls.pretrain_steps(config)
         steps = f"steps={p.steps_for(name)}" + (f" (+{pretrain} VAE pre-training)" if pretrain else "")
         typer.echo(f"    {steps}, " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items()))
 
