@@ -57,8 +57,10 @@ def test_every_registered_algorithm_satisfies_the_contract(name):
     if "vae_pretrain_steps" in {f.name for f in dataclasses.fields(config)}:  # DR-SAC's VAE pre-training
         assert spec.cls.pretrain_steps(dataclasses.replace(config, vae_pretrain_steps=7)) == 7
     obs = np.random.default_rng(0).uniform(-1, 1, (5, OBS)).astype(np.float32)
+    state = algo.state_dict()  # acting may draw from the algorithm's own generator (BCQ, BEAR, CRR)
     actions = algo.act(obs)
     assert actions.shape == (5, ACT) and np.all(np.abs(actions) <= 1.0)
+    algo.load_state_dict(state)
     np.testing.assert_array_equal(algo.member(0).act(obs), actions)
     metrics = algo.update(draw(algo, transitions()))
     assert algo.step == 1 and metrics and all(isinstance(v, float) and np.isfinite(v) for v in metrics.values())
