@@ -42,7 +42,15 @@ def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool
     return y.relu_() if relu else y
 
 
-_MKLDNN_LINEAR = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+def _onednn_runs_bf16() -> bool:
+    """Whether oneDNN has bf16 primitives on this CPU (avx512, native bf16 or not); on others, such as an
+    avx2-only CPU, it has none, and bf16 goes through torch's own matmul."""
+    check = getattr(getattr(torch, "cpu", None), "_is_avx512_supported", None)
+    return check is not None and check()
+
+
+_MKLDNN_LINEAR = (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+                  and _onednn_runs_bf16())
 
 
 def fp32_linear(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor, block: int = 512) -> torch.Tensor:
