@@ -1,4 +1,4 @@
-"""Benchmark environments and their perturbations (SPEC section 2).
+"""Benchmark environments and their perturbations.
 
 ``make(key, Perturbation(...), seed)`` builds an env; ``ENVS`` / ``describe()`` list them.
 """

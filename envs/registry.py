@@ -1,4 +1,4 @@
-"""The one registry of environments and perturbations (SPEC section 2).
+"""The one registry of environments and perturbations.
 
 Each env lists its Gymnasium id, episode length, perturbable physical parameters with their nominal
 values, and which observation dimensions noise may touch. ``make`` builds an env with a

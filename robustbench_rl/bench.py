@@ -15,7 +15,7 @@ Entries (``name``):
   ``drsac-fp32``: compiled, everything in fp32;
 - ``d3rlpy-sac``: d3rlpy's SACConfig with the same sizes, on the same batches;
 - ``rfqi``: updates/s of RFQI at batch 1000 with 1000 dual steps, the setting of the public code's
-  0.17 updates/s on these machines (SPEC section 7);
+  0.17 updates/s on these machines (docs/performance.md);
 - ``eval-env-steps``: env steps/s of a sweep's evaluation (one vector of envs, one batched policy call
   per step, policy inference included); ``raw-env-steps``: the same envs stepped with random actions.
 """
@@ -48,7 +48,7 @@ class BenchSize:
     warmup: int = 5
     repeats: int = 5
     episodes: int | None = None  # episodes of the evaluation vector env (default: the paper preset's)
-    rfqi_batch: int = 1000  # RFQI as the public code runs it (SPEC section 7: 0.17 updates/s here)
+    rfqi_batch: int = 1000  # RFQI as the public code runs it (docs/performance.md: 0.17 updates/s)
     rfqi_dual_steps: int = 1000
 
 

@@ -49,7 +49,8 @@ BEHAVIORS = ("td3", "sac")
 PROTOCOLS = ("authors", "project")
 AUTHORS_FIT_ONLINE = {"update_interval": 50, "n_updates": 50, "update_start_step": 10_000, "random_steps": 0}
 
-# reward transforms of the authors' code, applied when training reads the data (SPEC section 3)
+# reward transforms of the authors' code, applied when training reads the data (docs/design.md, Reward
+# transforms)
 REWARD_TRANSFORMS = {
     "pendulum": lambda r: (r + 8.0) / 8.0,
     "lunarlander": lambda r: np.where(r <= -100.0, -10.0, r),
