@@ -15,6 +15,16 @@ from algorithms.sac import SAC, SACConfig
 TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5)
 TINY_DR = dict(TINY, latent_dim=2, vae_hidden=64, vae_lr=3e-3, n_next_samples=16, dual_lr=1e-2)
 AUTHORS = dict(weight_decay=0.01, init="edac", log_std_min=-20.0)  # the paper preset's optimizer and init
+# a leading seed axis gives each seed its numbers alone to the bit on avx512 CPUs; on an avx2-only one
+# oneDNN's kernels for E seeds and for one may round differently in the last bits
+BIT_EXACT_SEED_AXIS = bool(getattr(getattr(torch, "cpu", None), "_is_avx512_supported", lambda: False)())
+
+
+def same_numbers(a, b) -> bool:
+    """Metrics (dicts or lists of dicts) or arrays equal: to the bit where the seed axis is, else to float rounding."""
+    if BIT_EXACT_SEED_AXIS:
+        return a == b if not isinstance(a, np.ndarray) else np.array_equal(a, b)
+    return a == pytest.approx(b, rel=1e-5, abs=1e-6) if not isinstance(a, np.ndarray) else np.allclose(a, b, 1e-5, 1e-6)
 TINY_BCQ = dict(actor_hidden=(32, 32), critic_hidden=(32, 32), vae_hidden=(32, 32), batch_size=64, gamma=0.5)
 TINY_BY_ALGO = {"fqi": TINY_BCQ, "rfqi": dict(TINY_BCQ, dual_steps=10), "cql": dict(hidden=32, batch_size=64),
                 "ddpg": dict(hidden=32, batch_size=64)}
@@ -296,7 +306,7 @@ def test_chunking_does_not_change_the_sample_path_statistics():
          "sac-bf16-compiled", "drsac-fp32-compiled", "drsac-adamw-edac-compiled"],
 )
 def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
-    """Seeds 0, 3, 7 as one vectorized model: per seed, bit-identical metrics, actions and continuation."""
+    """Seeds 0, 3, 7 as one vectorized model: per seed, the metrics, actions and continuation of each seed alone."""
     data = contextual_bandit(1000)
     seeds, steps = (0, 3, 7), 8
     order = {s: [torch.randint(1000, (config.batch_size,), generator=torch.Generator().manual_seed(50 + s))
@@ -309,12 +319,13 @@ def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
     assert together.act(obs).shape == (3, 16, 1)
     for k, s in enumerate(seeds):
         alone = cls(2, 1, config, seed=s)
-        assert [alone.update(Batch(*(x[order[s][t]] for x in data))) for t in range(steps)] == [m[k] for m in metrics]
+        alone_metrics = [alone.update(Batch(*(x[order[s][t]] for x in data))) for t in range(steps)]
+        assert all(same_numbers(a, m[k]) for a, m in zip(alone_metrics, metrics))
         taken = together.member(k)
-        np.testing.assert_array_equal(taken.act(obs), alone.act(obs))
-        np.testing.assert_array_equal(together.act(obs)[k], alone.act(obs))
+        assert same_numbers(taken.act(obs), alone.act(obs))
+        assert same_numbers(together.act(obs)[k], alone.act(obs))
         batch = Batch(*(x[order[s][0]] for x in data))
-        assert taken.update(batch) == alone.update(batch)  # optimizer state and RNG came along
+        assert same_numbers(taken.update(batch), alone.update(batch))  # optimizer state and RNG came along
     with pytest.raises(ValueError, match="distinct"):
         cls(2, 1, config, seed=(1, 1))
 
