@@ -137,6 +137,57 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     }
 
 
+def _synthetic_mdp_dataset(obs_dim: int, act_dim: int, n: int = 2_000):
+    """A d3rlpy MDPDataset of ``n`` random transitions in episodes of 200, for algorithms that draw
+    their minibatches with d3rlpy's transition picker."""
+    from algorithms.d3rlpy_algos import import_d3rlpy
+
+    rng = np.random.default_rng(0)
+    timeouts = np.zeros(n, np.float32)
+    timeouts[199::200] = 1.0
+    return import_d3rlpy().dataset.MDPDataset(
+        observations=rng.standard_normal((n, obs_dim)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
+        rewards=rng.standard_normal(n).astype(np.float32), terminals=np.zeros(n, np.float32), timeouts=timeouts)
+
+
+def algorithm_entries(env_key: str, names: list[str], seconds: float = 2.0
+                      ) -> tuple[dict[str, tuple[Callable[[int], None], int]], dict[str, float]]:
+    """Registered algorithms by name (plugins included), each as the paper preset configures it for
+    ``env_key``: its ``update`` on synthetic batches of its batch size, or, where it draws its own
+    minibatches (``uses_mdp_dataset``), on those of a synthetic d3rlpy dataset. Steps per repeat: as
+    many as its first update says take about ``seconds``. Timed from the algorithm's first update, so
+    an algorithm's pre-training steps, where it has them, are what is timed. Also each one's first
+    update in seconds (which compiles a compiled step)."""
+    from algorithms import ALGORITHMS
+    from robustbench_rl.training import build_config
+
+    p = get_preset("paper", env_key)
+    spec = envs.get_spec(env_key)
+    entries, first_calls = {}, {}
+    for name in names:
+        algo_spec = ALGORITHMS[name]
+        algo = algo_spec.cls(spec.obs_dim, spec.act_dim, build_config(algo_spec, p, p.delta if algo_spec.robust else None),
+                             seed=0)
+        if algo.uses_mdp_dataset:
+            draw = algo.minibatches(_synthetic_mdp_dataset(spec.obs_dim, spec.act_dim))
+        else:
+            batches = _synthetic_batches(spec.obs_dim, spec.act_dim, algo.batch_size)
+            count = iter(range(10**12))
+            draw = lambda batches=batches, count=count: batches[next(count) % len(batches)]  # noqa: E731
+        t0 = time.perf_counter()
+        algo.update(draw())
+        first = time.perf_counter() - t0
+
+        def run(k: int, algo=algo, draw=draw) -> None:
+            for _ in range(k):
+                algo.update(draw())
+
+        entries[name] = (run, max(1, int(seconds / max(first, 1e-4))))
+        first_calls[name] = first
+    return entries, first_calls
+
+
 def _env_entries(env_key: str, size: BenchSize) -> dict[str, Callable[[], tuple[int, float]]]:
     """name -> run once, returning (env steps, seconds)."""
     from algorithms.sac import SAC, SACConfig
@@ -188,15 +239,16 @@ def _env_entries(env_key: str, size: BenchSize) -> dict[str, Callable[[], tuple[
     return {"eval-env-steps": eval_run, "raw-env-steps": raw_run}
 
 
-def run_bench(env_key: str, size: BenchSize = BenchSize(), log: Callable[[str], None] | None = None) -> dict:
-    """Time every entry ``size.repeats`` times, round robin; the medians and each repeat's figure."""
-    grads = _gradient_entries(env_key, size)
+def run_bench(env_key: str, size: BenchSize = BenchSize(), log: Callable[[str], None] | None = None,
+              algos: list[str] | None = None) -> dict:
+    """Time every entry ``size.repeats`` times, round robin; the medians and each repeat's figure.
+    With ``algos``, the entries are those registered algorithms (:func:`algorithm_entries`) instead."""
+    grads, first_call = algorithm_entries(env_key, algos) if algos else (_gradient_entries(env_key, size), {})
     env_runs = _env_entries(env_key, size)
-    first_call: dict[str, float] = {}
     for name, (run, k) in grads.items():  # warm-up, untimed (its first step compiles a compiled step)
         t0 = time.perf_counter()
         run(1)
-        first_call[name] = time.perf_counter() - t0
+        first_call.setdefault(name, time.perf_counter() - t0)
         run(max(0, min(k, size.warmup) - 1))
     for run in env_runs.values():
         run()
@@ -217,7 +269,7 @@ def run_bench(env_key: str, size: BenchSize = BenchSize(), log: Callable[[str], 
             e["first_call_s"] = first_call[e["name"]]
     by_name = {e["name"]: e["steps_per_s"] for e in results}
     targets = [{"name": n, "reference": ref, "ratio": by_name[n] / by_name[ref], "target": t,
-                "met": by_name[n] / by_name[ref] >= t} for n, ref, t in TARGETS]
+                "met": by_name[n] / by_name[ref] >= t} for n, ref, t in TARGETS if n in by_name and ref in by_name]
     return {"env": env_key, "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
             "batch_size": size.batch_size, "n_next_samples": size.n_next_samples, "repeats": size.repeats,
             "results": results, "targets": targets}
@@ -229,6 +281,8 @@ def format_table(report: dict) -> str:
              "", "| name | steps/s | first step (s) |", "|---|---|---|"]
     lines += [f"| {e['name']} | {e['steps_per_s']:.1f} | "
               + (f"{e['first_call_s']:.1f}" if "first_call_s" in e else "") + " |" for e in report["results"]]
+    if not report["targets"]:
+        return "\n".join(lines)
     lines += ["", "| ratio | measured | target |", "|---|---|---|"]
     lines += [f"| {t['name']} / {t['reference']} | {t['ratio']:.2f} | >= {t['target']} "
               f"({'met' if t['met'] else 'not met'}) |" for t in report["targets"]]

@@ -895,6 +895,8 @@ def bench(
     contention: bool = typer.Option(False, "--contention", help="Instead: the SAC throughput each of two "
                                     "processes at once keeps against one alone, under torch's defaults and the suite's settings."),
     seconds: float = typer.Option(10.0, help="With --contention: the timed window of each measurement."),
+    algos: Optional[str] = typer.Option(None, help="Instead of the fixed entries: these registered algorithms "
+                                        "(plugins included) as the paper preset configures them, e.g. sac,d3rlpy-iql."),
     progress: bool = PROGRESS,
 ):
     """Gradient steps/s of each algorithm and env steps/s of evaluation, side by side in one run."""
@@ -923,8 +925,13 @@ def bench(
             store.atomic_write_json(Path(json_path), report)
             typer.echo(str(json_path))
         return
+    names = None
+    if algos is not None:
+        names = [_algorithm(a.strip()) for a in algos.split(",") if a.strip()]
+        if not names:
+            fail("--algos names no algorithm; e.g. --algos sac,d3rlpy-iql (see `robustbench algos`)")
     size = dataclasses.replace(TINY if tiny else BenchSize(), repeats=repeats)
-    report = run_bench(env, size, log=(lambda line: typer.echo(line, err=True)) if progress else None)
+    report = run_bench(env, size, log=(lambda line: typer.echo(line, err=True)) if progress else None, algos=names)
     typer.echo(format_table(report))
     if json_path is not None:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)

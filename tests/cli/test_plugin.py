@@ -233,3 +233,13 @@ def test_a_plugin_that_fails_to_import_is_left_out_and_named_by_train(site, tmp_
         assert error.startswith("Error: algorithm plugin 'broken-algo'") and "robustbench-broken 2.0" in error
         assert "ModuleNotFoundError" in error and "Traceback" not in r.output
     assert not (tmp_path / "runs").exists()
+
+
+def test_bench_times_the_plugin_beside_a_built_in(example, tmp_path):
+    out = tmp_path / "bench.json"
+    r = invoke("bench", "--algos", "bc-example,d3rlpy-bc", "--repeats", "1", "--json", out, "--no-progress")
+    assert r.exit_code == 0, r.output
+    rates = {e["name"]: e["steps_per_s"] for e in json.loads(out.read_text())["results"]}
+    assert set(rates) == {"bc-example", "d3rlpy-bc", "eval-env-steps", "raw-env-steps"}
+    assert all(v > 0 for v in rates.values())
+    assert invoke("bench", "--algos", "bc-exampel").exit_code == 2
