@@ -141,7 +141,7 @@ def _env_entries(env_key: str, size: BenchSize) -> dict[str, Callable[[], tuple[
     """name -> run once, returning (env steps, seconds)."""
     from algorithms.sac import SAC, SACConfig
     from robustbench_rl.evaluation import evaluate
-    from robustbench_rl.training import to_env_action
+    from robustbench_rl.policy import to_env_action
 
     p = get_preset("paper", env_key)
     episodes = size.episodes or p.episodes

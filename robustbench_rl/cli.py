@@ -546,23 +546,6 @@ def _need_ray(executor: str) -> None:
             fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
 
 
-def run_labels(configs: list[dict]) -> list[str]:
-    """The algorithm name of each run, with its delta where an algorithm has runs of several deltas,
-    and its non-default options (ablations) in brackets: 'drsac-delta0.25', 'sac[use_v_network=False]'."""
-    deltas_of: dict[str, set] = {}
-    for c in configs:
-        deltas_of.setdefault(c["algo"], set()).add(c.get("delta"))
-    labels = []
-    for c in configs:
-        label = c["algo"]
-        if len(deltas_of[c["algo"]]) > 1 and c.get("delta") is not None:
-            label += f"-delta{store.fmt_number(c['delta'])}"
-        if c.get("options"):
-            label += f"[{store.options_tag(c['options'])}]"
-        labels.append(label)
-    return labels
-
-
 def _infer_env(param: str) -> str:
     envs = _envs()
     candidates = envs.envs_with_param(param)
@@ -642,7 +625,7 @@ def sweep(
     run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
     every = [(r, store.read_run_config(r)) for r in run_paths]
     # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
-    labels = dict(zip((r for r, _ in every), run_labels([c for _, c in every])))
+    labels = dict(zip((r for r, _ in every), store.run_labels([c for _, c in every])))
     known = {r.name: KnownRun(labels[r], int(c["seed"]),
                               store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
     configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]

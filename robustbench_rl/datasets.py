@@ -461,19 +461,6 @@ def load_dataset(path: Path) -> Dataset:
     return Dataset(path=path, manifest=manifest, **arrays)
 
 
-def open_dataset(ref: str, env_key: str | None = None) -> Dataset:
-    """A dataset directory (:func:`load_dataset`), or ``minari:ID``: a Minari dataset found locally,
-    read as env ``env_key`` (default: the env its spec names; robustbench_rl.minari_datasets, which
-    needs the ``minari`` extra)."""
-    from robustbench_rl.minari_datasets import PREFIX
-
-    if ref.startswith(PREFIX):
-        from robustbench_rl.minari_datasets import load
-
-        return load(ref[len(PREFIX):], env_key)
-    return load_dataset(Path(ref))
-
-
 def find_datasets(data_dir: Path, env_key: str) -> list[Path]:
     base = Path(data_dir) / env_key
     if not base.is_dir():

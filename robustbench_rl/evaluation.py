@@ -1,4 +1,4 @@
-"""Batched evaluation of a policy under a perturbation, and the sweep over perturbation levels.
+"""Batched evaluation of a policy under a perturbation, the sweep over perturbation levels, and the sweeps read back.
 
 All episodes of a level run in one vector of envs with one batched policy call per step. Episode i
 of every level and every algorithm starts from the reset seed ``EVAL_SEED + i``, so algorithms are
@@ -9,15 +9,20 @@ from __future__ import annotations
 
 import csv
 import io
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 import envs
 from robustbench_rl import store
 from robustbench_rl.progress import Progress
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 EVAL_SEED = 100_000
 SWEEP_COLUMNS = ("env", "algo", "seed", "param", "level", "return_mean", "return_std", "episodes")
@@ -81,7 +86,7 @@ class EvalJob:
 
 def run_eval_job(job: EvalJob) -> dict:
     """Evaluate one job; the result holds the summary row and the per-episode returns."""
-    from robustbench_rl.training import Policy
+    from robustbench_rl.policy import Policy
 
     returns = evaluate(Policy(Path(job.run_path)), job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
     return {"checkpoint_sha256": job.checkpoint_sha256, "run": Path(job.run_path).name, "level": float(job.level),
@@ -220,3 +225,47 @@ def _csv(rows: list[dict], columns: Sequence[str]) -> str:
     w.writeheader()
     w.writerows(rows)
     return buf.getvalue()
+
+
+# -- reading the sweeps back ----------------------------------------------------------------------
+def load_sweeps(results_dir: Path) -> list[tuple[str, str, pd.DataFrame, pd.DataFrame | None]]:
+    """Every sweep CSV under results/sweeps as (env, param, summary, episodes-or-None)."""
+    out = []
+    base = Path(results_dir) / "sweeps"
+    if not base.is_dir():
+        return out
+    for env_dir in sorted(p for p in base.iterdir() if p.is_dir()):
+        for summary in sorted(env_dir.glob("*.csv")):
+            if summary.name.endswith("_episodes.csv") or summary.name.startswith("."):
+                continue
+            param = summary.stem
+            episodes_path = summary.with_name(f"{param}_episodes.csv")
+            df = _read_ours(summary, SWEEP_COLUMNS)
+            if df is None:
+                continue
+            ep = _read_ours(episodes_path, EPISODE_COLUMNS) if episodes_path.is_file() else None
+            out.append((env_dir.name, param, df, ep))
+    return out
+
+
+_WARNED: set[Path] = set()
+
+
+def _read_ours(path: Path, columns) -> pd.DataFrame | None:
+    """A CSV that ``robustbench sweep`` wrote, or None with one warning line on stderr (once per file)
+    for one it did not: another tool's file, unreadable, or without the sweep's columns."""
+    import pandas as pd
+
+    try:
+        df = pd.read_csv(path)
+        missing = [c for c in columns if c not in df.columns]
+    except (OSError, ValueError, pd.errors.ParserError) as e:
+        df, missing, why = None, [], f"unreadable ({type(e).__name__})"
+    else:
+        why = f"no column {', '.join(missing)}" if missing else ""
+    if df is not None and not missing:
+        return df
+    if path not in _WARNED:
+        _WARNED.add(path)
+        print(f"warning: skipped {path}: not a file robustbench sweep wrote ({why})", file=sys.stderr)
+    return None

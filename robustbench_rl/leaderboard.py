@@ -15,6 +15,7 @@ import pandas as pd
 
 import envs
 from robustbench_rl import references, scores, store
+from robustbench_rl.evaluation import load_sweeps
 from robustbench_rl.publish import display_name, sort_key, split_label
 
 ONE_SEED = "†"  # marks a cell that rests on one seed (its CI is degenerate)
@@ -49,12 +50,10 @@ def nominal_level(env_key: str, param: str) -> float:
 
 def _run_datasets(results_dir: Path, data_dir: Path | None, env_key: str) -> dict[tuple[str, int], Path | None]:
     """(sweep label, seed) -> the directory of the dataset the run trained on, or None when it is not on disk."""
-    from robustbench_rl.cli import run_labels
-
     runs = [r for r in sorted(store.runs_dir(results_dir, env_key).glob("*")) if store.is_complete(r)]
     configs = [store.read_run_config(r) for r in runs]
     out = {}
-    for cfg, label in zip(configs, run_labels(configs)):
+    for cfg, label in zip(configs, store.run_labels(configs)):
         ds = cfg.get("dataset", {})
         path = Path(ds.get("path", ""))
         if not (path / "manifest.json").is_file() and data_dir is not None:
@@ -98,8 +97,6 @@ def _env_references(results_dir, data_dir, env_key, sweeps, preset_refs, notes) 
 def compute(results_dir: Path, data_dir: Path | None, preset_refs: Callable[[str], object]) -> Scores:
     """Every sweep under ``results_dir`` normalized and scored. ``preset_refs(env)`` gives the preset's
     fixed references of an env, or None to measure them."""
-    from robustbench_rl.report import load_sweeps
-
     sweeps = load_sweeps(results_dir)
     notes: list[str] = []
     curves, ref_rows = [], {}

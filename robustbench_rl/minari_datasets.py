@@ -26,7 +26,7 @@ import numpy as np
 
 import envs
 from robustbench_rl import store
-from robustbench_rl.datasets import Dataset
+from robustbench_rl.datasets import Dataset, load_dataset
 
 PREFIX = "minari:"  # ``--dataset minari:ID``
 INSTALL = 'pip install "robustbench-rl[minari]"'
@@ -249,3 +249,11 @@ def load(dataset_id: str, env_key: str | None = None) -> Dataset:
         "sha256": files,
     }
     return Dataset(path=path, manifest=manifest, **arrays)
+
+
+def open_dataset(ref: str, env_key: str | None = None) -> Dataset:
+    """A dataset directory (``datasets.load_dataset``), or ``minari:ID``: a Minari dataset found
+    locally, read as env ``env_key`` (default: the env its spec names; needs the ``minari`` extra)."""
+    if ref.startswith(PREFIX):
+        return load(ref[len(PREFIX):], env_key)
+    return load_dataset(Path(ref))

@@ -25,7 +25,7 @@ WIDE_COLUMNS = 6  # a LaTeX table with more columns is scaled to the text width
 
 
 def split_label(label: str) -> tuple[str, str | None, str | None]:
-    """A run label (``cli.run_labels``) as (algorithm key, delta text or None, options text or None):
+    """A run label (``store.run_labels``) as (algorithm key, delta text or None, options text or None):
     'drsac-delta0.5[n_next_samples=8]' -> ('drsac', '0.5', 'n_next_samples=8')."""
     options = None
     if label.endswith("]") and "[" in label:

@@ -38,7 +38,7 @@ def behavior_policy(dataset_dir: Path, manifest: dict):
     the epsilon-random actions: the ``authors`` protocol passes its action to the env as it is, the
     ``project`` protocol maps it from [-1, 1] to the env's action box."""
     from algorithms.d3rlpy_algos import import_d3rlpy
-    from robustbench_rl.training import to_env_action
+    from robustbench_rl.policy import to_env_action
 
     path = Path(dataset_dir) / BEHAVIOR_FILE
     if not path.is_file():

@@ -11,7 +11,6 @@ fixed random state), drawn as error bars.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,49 +18,8 @@ import pandas as pd
 
 import envs
 from robustbench_rl import leaderboard, scores, store
-from robustbench_rl.evaluation import EPISODE_COLUMNS, SWEEP_COLUMNS, level_label
+from robustbench_rl.evaluation import level_label, load_sweeps
 from robustbench_rl.publish import Artifact, display_name, legend_outside, save_figure, sort_key, write_index, write_table
-
-
-def load_sweeps(results_dir: Path) -> list[tuple[str, str, pd.DataFrame, pd.DataFrame | None]]:
-    """Every sweep CSV under results/sweeps as (env, param, summary, episodes-or-None)."""
-    out = []
-    base = Path(results_dir) / "sweeps"
-    if not base.is_dir():
-        return out
-    for env_dir in sorted(p for p in base.iterdir() if p.is_dir()):
-        for summary in sorted(env_dir.glob("*.csv")):
-            if summary.name.endswith("_episodes.csv") or summary.name.startswith("."):
-                continue
-            param = summary.stem
-            episodes_path = summary.with_name(f"{param}_episodes.csv")
-            df = _read_ours(summary, SWEEP_COLUMNS)
-            if df is None:
-                continue
-            ep = _read_ours(episodes_path, EPISODE_COLUMNS) if episodes_path.is_file() else None
-            out.append((env_dir.name, param, df, ep))
-    return out
-
-
-_WARNED: set[Path] = set()
-
-
-def _read_ours(path: Path, columns) -> pd.DataFrame | None:
-    """A CSV that ``robustbench sweep`` wrote, or None with one warning line on stderr (once per file)
-    for one it did not: another tool's file, unreadable, or without the sweep's columns."""
-    try:
-        df = pd.read_csv(path)
-        missing = [c for c in columns if c not in df.columns]
-    except (OSError, ValueError, pd.errors.ParserError) as e:
-        df, missing, why = None, [], f"unreadable ({type(e).__name__})"
-    else:
-        why = f"no column {', '.join(missing)}" if missing else ""
-    if df is not None and not missing:
-        return df
-    if path not in _WARNED:
-        _WARNED.add(path)
-        print(f"warning: skipped {path}: not a file robustbench sweep wrote ({why})", file=sys.stderr)
-    return None
 
 
 BOOTSTRAP_LEVEL = 0.95
@@ -180,8 +138,6 @@ def _seeds(n: int) -> str:
 
 def training_times(results_dir: Path) -> pd.DataFrame:
     """One row per complete run: env, algo, delta, options, seed, steps, minutes, unperturbed return."""
-    from robustbench_rl.cli import run_labels
-
     rows, configs = [], []
     base = Path(results_dir) / "runs"
     if base.is_dir():
@@ -203,7 +159,7 @@ def training_times(results_dir: Path) -> pd.DataFrame:
     labels = [""] * len(configs)
     for env in {c["env"] for c in configs}:  # an algorithm's delta shows only where one env has several
         idx = [i for i, c in enumerate(configs) if c["env"] == env]
-        for i, label in zip(idx, run_labels([configs[i] for i in idx])):
+        for i, label in zip(idx, store.run_labels([configs[i] for i in idx])):
             labels[i] = label
     df.insert(2, "label", labels)
     return df
@@ -244,14 +200,12 @@ def training_time_table(times: pd.DataFrame) -> pd.DataFrame:
 
 def learning_curves(results_dir: Path) -> pd.DataFrame:
     """Every run's evaluation points (``train --eval-every``): env, label, seed, delta, step, wall time, return."""
-    from robustbench_rl.cli import run_labels
-
     frames = []
     base = Path(results_dir) / "runs"
     for env_dir in sorted(p for p in base.iterdir() if p.is_dir()) if base.is_dir() else []:
         runs = [r for r in sorted(env_dir.iterdir()) if store.is_complete(r)]
         configs = [store.read_run_config(r) for r in runs]
-        for run, cfg, label in zip(runs, configs, run_labels(configs)):
+        for run, cfg, label in zip(runs, configs, store.run_labels(configs)):
             m = pd.read_csv(run / "metrics.csv")
             if "eval/return_mean" not in m.columns:
                 continue

@@ -280,6 +280,23 @@ def options_tag(options: dict | None) -> str:
     return ",".join(f"{k}={text(options[k])}" for k in sorted(options or {}))
 
 
+def run_labels(configs: list[dict]) -> list[str]:
+    """The algorithm name of each run, with its delta where an algorithm has runs of several deltas,
+    and its non-default options (ablations) in brackets: 'drsac-delta0.25', 'sac[use_v_network=False]'."""
+    deltas_of: dict[str, set] = {}
+    for c in configs:
+        deltas_of.setdefault(c["algo"], set()).add(c.get("delta"))
+    labels = []
+    for c in configs:
+        label = c["algo"]
+        if len(deltas_of[c["algo"]]) > 1 and c.get("delta") is not None:
+            label += f"-delta{fmt_number(c['delta'])}"
+        if c.get("options"):
+            label += f"[{options_tag(c['options'])}]"
+        labels.append(label)
+    return labels
+
+
 def run_name(algo: str, delta: float | None, seed: int, options: dict | None = None) -> str:
     tag = "" if delta is None else f"_delta{fmt_number(delta)}"
     if options:

@@ -191,7 +191,7 @@ def test_a_minari_dataset_of_gymnasium_pendulum_trains_and_one_of_an_unknown_env
 
 def test_minari_episodes_read_back_as_the_suites_transitions(tmp_path, monkeypatch):
     pytest.importorskip("minari")
-    from robustbench_rl.datasets import open_dataset
+    from robustbench_rl.minari_datasets import open_dataset
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     _plain_minari_dataset("plain/pendulum-v0", "Pendulum-v1", steps=4)

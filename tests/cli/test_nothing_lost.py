@@ -151,14 +151,14 @@ def test_a_non_finite_return_is_an_error_and_never_a_row(trained, tmp_path, monk
         return np.full_like(out, np.nan) if "ddpg" in str(getattr(policy, "run_path", "")) else out
 
     monkeypatch.setattr(evaluation, "evaluate", broken)
-    from robustbench_rl import training
+    from robustbench_rl import policy as run_policy
 
-    class Named(training.Policy):
+    class Named(run_policy.Policy):
         def __init__(self, run_path):
             super().__init__(run_path)
             self.run_path = run_path
 
-    monkeypatch.setattr(training, "Policy", Named)
+    monkeypatch.setattr(run_policy, "Policy", Named)
     out = invoke("sweep", "--env", "pendulum", "--param", "mass", "--levels", "1.0", "--episodes", "2",
                  "--results-dir", r, *QUICK, "--workers", "1")
     line = one_error_line(out)
