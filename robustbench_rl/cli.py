@@ -15,9 +15,10 @@ from typing import Optional
 
 import typer
 
-from robustbench_rl import store
+from robustbench_rl import pipeline, store
 from robustbench_rl.options import (MAX_EPISODES, MAX_STEPS, OptionError, check_choice, check_count, parse_deltas,
-                                    parse_floats, parse_ints, parse_options)
+                                    parse_ints, parse_options)
+from robustbench_rl.pipeline import BadInput, fail
 from robustbench_rl.presets import PRESET_NAMES, get_preset
 
 # torch, gymnasium and d3rlpy load inside the commands that use them, so that --help answers at once
@@ -73,14 +74,6 @@ PRESET = typer.Option("paper", "--preset", help="quick | paper")
 PROGRESS = typer.Option(True, "--progress/--no-progress", help="Show progress lines on stderr.")
 
 
-class BadInput(Exception):
-    pass
-
-
-def fail(message: str) -> None:
-    raise BadInput(message)
-
-
 _HOLDING: contextvars.ContextVar[contextlib.ExitStack] = contextvars.ContextVar("holding")
 
 
@@ -125,29 +118,11 @@ def command(name: str | None = None):
 _choice = check_choice  # one of the valid values, or bad input naming them
 
 
-def _algorithm(name: str) -> str:
-    """A registered algorithm's name; else bad input saying why a plugin of that name is left out,
-    or naming the valid algorithms."""
-    algorithms = _algorithms()
-    if name in algorithms.unavailable:
-        fail(algorithms.unavailable[name])
-    return _choice(name, algorithms, "algorithm")
-
-
-def _env(key: str) -> str:
-    return _choice(key, _envs().ENVS, "env")
-
-
-def _preset(preset: str, env: str):
-    _choice(preset, PRESET_NAMES, "preset")
-    try:
-        return get_preset(preset, env)
-    except ValueError as e:
-        fail(str(e))
+_algorithm, _env, _preset = pipeline.algorithm_name, pipeline.env_key, pipeline.preset_of
 
 
 # comma-separated lists and counts, checked (robustbench_rl.options); an OptionError is bad input
-_floats, _ints, _deltas = parse_floats, parse_ints, parse_deltas
+_ints, _deltas = parse_ints, parse_deltas
 
 
 def _positive(value: Optional[int], what: str, high: int = MAX_STEPS) -> None:
@@ -155,17 +130,7 @@ def _positive(value: Optional[int], what: str, high: int = MAX_STEPS) -> None:
     check_count(value, what, high)
 
 
-def _cmd(*words, preset: str | None = None, data_dir: Path | None = None, results_dir: Path | None = None) -> str:
-    """A full ``robustbench`` command line: ``words``, then those of --preset, --data-dir and
-    --results-dir that differ from their defaults, quoted for a shell."""
-    out = ["robustbench", *(str(w) for w in words)]
-    if preset is not None and preset != "paper":
-        out += ["--preset", preset]
-    if data_dir is not None and Path(data_dir) != Path("datasets"):
-        out += ["--data-dir", str(data_dir)]
-    if results_dir is not None and Path(results_dir) != Path("results"):
-        out += ["--results-dir", str(results_dir)]
-    return " ".join(shlex.quote(w) for w in out)
+_cmd = pipeline.command_line
 
 
 def _this_command(**changes) -> str:
@@ -199,67 +164,7 @@ def _this_command(**changes) -> str:
     return " ".join(shlex.quote(w) for w in words)
 
 
-def _gen_data_cmd(env: str, preset: str, data_dir: Path, seed: int = 0) -> str:
-    return _cmd("gen-data", env, *(["--seed", seed] if seed else []), preset=preset, data_dir=data_dir)
-
-
-def _preset_dataset(data_dir: Path, env: str, preset, seed: int = 0) -> Path:
-    """Where the preset's dataset of ``env`` lives (it may not exist yet)."""
-    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed,
-                              preset.data_protocol)
-    return store.dataset_dir(data_dir, env, name)
-
-
-def _resolve_dataset(data_dir: Path, env: str, preset, dataset: Optional[str], seed: int,
-                     preset_name: str = "paper", missing_ok: bool = False) -> Path | None:
-    """The dataset a training uses; with ``missing_ok``, None where the preset's is still to be made."""
-    from robustbench_rl.datasets import find_datasets
-
-    if dataset is not None:
-        path = Path(dataset)
-        if not path.is_dir():
-            path = store.dataset_dir(data_dir, env, dataset)
-        if not (path / "manifest.json").is_file():
-            available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
-            fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
-        return path
-    path = _preset_dataset(data_dir, env, preset, seed)
-    if (path / "manifest.json").is_file():
-        return path
-    found = find_datasets(data_dir, env)
-    if len(found) == 1:
-        return found[0]
-    if not found:
-        if missing_ok:
-            return None
-        fail(f"no dataset for {env} under {data_dir}; run: {_gen_data_cmd(env, preset_name, data_dir, seed)} "
-             f"&& {_this_command()}")
-    fail(f"several datasets for {env} under {data_dir}, none named {path.name}; choose one with --dataset: "
-         + ", ".join(p.name for p in found) + f"; e.g. {_this_command(dataset=found[0].name)}")
-    return path
-
-
-def _is_minari(dataset: Optional[str]) -> bool:
-    from robustbench_rl.minari_datasets import PREFIX
-
-    return dataset is not None and dataset.startswith(PREFIX)
-
-
-def _need_minari(what: str) -> None:
-    from robustbench_rl.minari_datasets import INSTALL
-
-    try:
-        import minari  # noqa: F401
-    except ImportError:
-        fail(f"{what} needs Minari; install it with: {INSTALL}")
-
-
-def _minari_dataset(dataset: str, env: Optional[str]):
-    """The dataset of ``--dataset minari:ID``, read as env ``env`` or the one its env spec names."""
-    from robustbench_rl.minari_datasets import PREFIX, load
-
-    _need_minari(f"--dataset {dataset}")
-    return load(dataset[len(PREFIX):], None if env is None else _env(env))
+_need_minari = pipeline.need_minari
 
 
 def _announce(line: str) -> None:
@@ -374,18 +279,13 @@ def train(
     progress: bool = PROGRESS,
 ):
     """Train an algorithm offline on the env's dataset; one run directory per (env, algo, delta, seed)."""
-    from robustbench_rl import costs
-    from robustbench_rl.datasets import load_dataset
-    from robustbench_rl.executors import EXECUTORS, execute
-    from robustbench_rl import training
-    from robustbench_rl.training import (TrainJob, build_config, planned_run_config, run_differences, run_options,
-                                         run_train_job)
+    from robustbench_rl.executors import EXECUTORS
 
     algo = _algorithm(algo)
-    minari_ds = _minari_dataset(dataset, env) if _is_minari(dataset) else None
-    env = minari_ds.manifest["env"] if minari_ds is not None else _env(env or "pendulum")
-    p = _preset(preset, env)
     spec = _algorithms()[algo]
+    if not pipeline.is_minari(dataset):
+        env = _env(env or "pendulum")
+    _choice(preset, PRESET_NAMES, "preset")
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
     _positive(workers, "--workers")
@@ -399,143 +299,28 @@ def train(
     if seed is not None:
         _ints(str(seed), "--seed")
     seed_list = _ints(seeds, "--seeds") if seeds is not None else [seed if seed is not None else 0]
-    if spec.robust:
-        deltas = _deltas(delta) if delta is not None else [p.delta]
-    else:
-        if delta is not None:
-            _deltas(delta)
+    deltas = None
+    if delta is not None:
+        deltas = tuple(_deltas(delta))
+        if not spec.robust:
             typer.echo(f"note: {algo} is not robust; --delta is ignored", err=True)
-        deltas = [None]
-    overrides = _parse_options(option, spec)
-    try:
-        for d in deltas:
-            build_config(spec, p, d, overrides)
-    except (ValueError, TypeError) as e:
-        fail(str(e))
-    ds, ds_ref = minari_ds, dataset
-    if minari_ds is None:
-        ds_path = _resolve_dataset(data_dir, env, p, dataset, dataset_seed, preset, missing_ok=dry_run)
-        ds_ref = None if ds_path is None else str(ds_path)
-        if ds_path is not None:
-            ds = load_dataset(ds_path)
-            if ds.manifest["env"] != env:
-                fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
-    if ds is not None:
-        training._LOADED[ds_ref] = ds  # verified: in-process jobs do not load it again
-    n_steps = steps or p.steps_for(algo)
-    warmup = getattr(build_config(spec, p, deltas[0], overrides), "warmup_steps", None)  # d3rlpy's PLAS, BEAR
-    if warmup is not None and warmup >= n_steps:
-        typer.echo(f"note: {algo} spends its first {warmup:,} gradient steps in its warm-up phase (warmup_steps), "
-                   f"so all {n_steps:,} of this run; --option warmup_steps=N shortens it", err=True)
-    name_options, timeouts = run_options(overrides, timeouts_as_terminals, p)
-    if not dry_run:  # before any work: the output directory and its space
-        need = len(seed_list) * len(deltas) * _run_bytes(spec, build_config(spec, p, deltas[0], overrides), ds, n_steps)
-        store.check_output_dir(store.runs_dir(results_dir, env), need, "--results-dir")
-    jobs = []
-    for d in deltas:
-        todo = []
-        for s in seed_list:
-            run_path = store.run_dir(results_dir, env, algo, d, s, name_options)
-            if store.is_complete(run_path) and not force:
-                # a foreign, old-format or corrupt run is refused, not overwritten
-                store.read_run_config(run_path)
-                store.verify_checkpoint(run_path)
-                if ds is not None:
-                    differs = run_differences(run_path, n_steps, ds.manifest, ds.path.name,
-                                              build_config(spec, p, d, overrides), eval_every, timeouts)
-                    if not differs:
-                        typer.echo(f"skip (complete): {run_path}")
-                        continue
-                    # a complete run is never replaced by other settings without --force
-                    if dry_run:
-                        typer.echo(f"run {run_path}: complete with other settings ({'; '.join(differs)}); "
-                                   f"refused without --force")
-                        continue
-                    fail(f"{run_path} is a complete run with other settings ({'; '.join(differs)}); "
-                         f"--force replaces it once the new run is complete, or choose another "
-                         f"--results-dir: {_this_command(force=True)}")
-            todo.append((run_path, {"env": env, "algo": algo, "delta": d, "seed": s, "preset": preset,
-                                    "options": name_options, "eval_every": eval_every}))
-        # the seeds of one (algo, delta) are one job (one vectorized model) where the algorithm has a
-        # seed axis; otherwise each seed is a job of its own
-        groups = [todo] if spec.seed_vectorized else [[run] for run in todo]
-        jobs += [[(str(path), cfg) for path, cfg in group] for group in groups if group]
-    if not dry_run:  # a lock per run to train, held until this command ends
-        planned_complete = {path for group in jobs for path, _ in group if store.is_complete(Path(path))}  # --force
-        for group in jobs:
-            for path, _ in group:
-                _hold(store.locked(Path(path), results_dir, "run"))
-        # a run that another process completed while this one planned is done
-        done = [path for group in jobs for path, _ in group
-                if path not in planned_complete and store.is_complete(Path(path))]
-        for path in done:
-            typer.echo(f"skip (completed meanwhile by another process): {path}")
-        jobs = [kept for kept in ([(path, cfg) for path, cfg in group if path not in done] for group in jobs) if kept]
-    parallel = executor == "ray" or (workers or 1) > 1
-    dataset_text = ds_ref if ds_ref is not None else (
-        f"{_preset_dataset(data_dir, env, p, dataset_seed)} (not there yet: "
-        f"{_gen_data_cmd(env, preset, data_dir, dataset_seed)} makes it)")
-    jobs = [TrainJob(tuple(runs), str(ds_ref), preset, n_steps, overrides, eval_episodes, eval_every,
-                     progress and not parallel, timeouts, checkpoint_every) for runs in jobs]
-    n_eval = p.episodes if eval_episodes is None else eval_episodes
-    pretrain = spec.cls.pretrain_steps(build_config(spec, p, deltas[0], overrides))
-    curve_points = -(-(n_steps + pretrain) // eval_every) if eval_every else 0
-    estimate = costs.Estimate()
-    for job in jobs:
-        estimate += costs.train_estimate(env, algo, preset, n_steps + pretrain,
-                                         len(job.runs) if spec.seed_vectorized else 1, n_eval, curve_points)
+    request = pipeline.TrainRequest(
+        algo, env, deltas, steps, tuple(seed_list), dataset, dataset_seed, _parse_options(option, spec), force,
+        eval_episodes, eval_every, timeouts_as_terminals, executor, workers, address, dry_run, checkpoint_every,
+        preset, data_dir, results_dir, progress)
+    grid = pipeline.plan_train(request, _this_command, typer.echo)
+    if not dry_run:
+        grid = pipeline.claim(grid, _hold, typer.echo)
     if dry_run:
-        for job in jobs:
-            for path, cfg in job.runs:
-                config = planned_run_config(cfg, spec, p, overrides, n_steps, eval_episodes, timeouts)
-                typer.echo(f"run {path}: would train")
-                typer.echo(f"  dataset: {dataset_text}")
-                for key, value in config.items():
-                    if key == "algo_config":
-                        value = ", ".join(f"{k}={v}" for k, v in value.items())
-                    typer.echo(f"  {key}: {value}")
-        for i, job in enumerate(jobs, 1):
-            seeds_text = ",".join(str(cfg["seed"]) for _, cfg in job.runs)
-            d = job.runs[0][1]["delta"]
-            typer.echo(f"job {i}/{len(jobs)}: {algo} {env}{'' if d is None else f' delta {d:g}'} seeds {seeds_text}"
-                       f"{' (one vectorized model)' if len(job.runs) > 1 else ''}: {n_steps + pretrain:,} gradient steps")
-    what = f"{algo}, {len(seed_list)} seed{'s' if len(seed_list) > 1 else ''} x {len(deltas)} delta" \
-        f"{'s' if len(deltas) > 1 else ''}, {n_steps + pretrain:,} gradient steps each"
-    if jobs or dry_run:
-        _announce(costs.plan_line(f"train {algo} on {env}", preset, len(jobs), what, estimate))
+        for line in grid.describe():
+            typer.echo(line)
+    if grid.jobs or dry_run:
+        _announce(grid.headline())
     if dry_run:
         return
-    # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
-    for job, paths in execute(run_train_job, jobs, executor, (workers or 1) if executor == "local" else workers, address):
-        if not overrides:
-            timing = store.read_json(Path(paths[0]) / "training_time.json")
-            costs.record(f"{costs.train_key(env, algo, preset)}/s{timing['seeds_in_model']}", timing["steps_per_s"],
-                         unit="gradient steps/s")
+    for paths in pipeline.run_train(grid):
         for run_path in paths:
             typer.echo(f"run: {run_path}")
-
-
-def _run_bytes(spec, config, ds, steps: int) -> int:
-    """About what one run writes: its checkpoint (a fresh model's state), as much again for the
-    resume checkpoint's optimizer state, twice for the staging copy, and its metrics rows."""
-    import torch
-
-    obs_dim = int(ds.observations.shape[1]) if ds is not None else 64
-    act_dim = int(ds.actions.shape[1]) if ds is not None else 8
-    state = spec.cls(obs_dim, act_dim, config, seed=0).state_dict()
-
-    def size(x) -> int:
-        if isinstance(x, torch.Tensor):
-            return x.numel() * x.element_size()
-        if isinstance(x, (bytes, bytearray)):
-            return len(x)
-        if isinstance(x, dict):
-            return sum(size(v) for v in x.values())
-        if isinstance(x, (list, tuple)):
-            return sum(size(v) for v in x)
-        return 64
-
-    return 4 * size(state) + (steps // 100 + 1) * 2048 + 2**20
 
 
 def _need_ray(executor: str) -> None:
@@ -544,32 +329,6 @@ def _need_ray(executor: str) -> None:
             import ray  # noqa: F401
         except ImportError:
             fail('--executor ray needs Ray; install it with: pip install -e ".[ray]"')
-
-
-def _infer_env(param: str) -> str:
-    envs = _envs()
-    candidates = envs.envs_with_param(param)
-    if len(candidates) == 1:
-        return candidates[0]
-    if not candidates:
-        names = sorted({p.name for s in envs.ENVS.values() for p in s.params} | set(envs.PERTURBATION_KINDS))
-        _choice(param, names, "parameter")
-    fail(f"parameter '{param}' exists in several envs; choose one with --env: {', '.join(candidates)}; "
-         f"e.g. {_this_command(env=candidates[0])}")
-    return ""
-
-
-def _train_first(env: str, algo: str, preset: str, data_dir: Path, results_dir: Path, seeds: str | None = None) -> str:
-    """The commands that make a first trained run of ``algo`` on ``env``: gen-data where the preset's
-    dataset (or any dataset of the env) is not there yet, then train."""
-    from robustbench_rl.datasets import find_datasets
-
-    p = get_preset(preset, env)
-    train_cmd = _cmd("train", algo, "--env", env, *(["--seeds", seeds] if seeds else []), preset=preset,
-                     data_dir=data_dir, results_dir=results_dir)
-    if (_preset_dataset(data_dir, env, p) / "manifest.json").is_file() or len(find_datasets(data_dir, env)) == 1:
-        return train_cmd
-    return f"{_gen_data_cmd(env, preset, data_dir)} && {train_cmd}"
 
 
 @command()
@@ -590,81 +349,21 @@ def sweep(
 ):
     """Evaluate every trained run of the env at each level of one perturbation (finished jobs are kept
     and skipped on a rerun)."""
-    import time
+    from robustbench_rl.executors import EXECUTORS
 
-    from robustbench_rl import costs
-    from robustbench_rl.evaluation import EvalJob, KnownRun, job_path, load_job_result, sweep_runs
-    from robustbench_rl.executors import EXECUTORS, default_workers
-
-    envs = _envs()
-    env = _env(env) if env is not None else _infer_env(param)
-    spec = envs.get_spec(env)
-    valid = [p.name for p in spec.params] + list(envs.PERTURBATION_KINDS)
-    param = _choice(param, valid, f"parameter of {env}")
-    p = _preset(preset, env)
-    if levels is not None:
-        level_list = _floats(levels, "--levels")
-    elif param in p.sweep_levels:
-        level_list = list(p.sweep_levels[param])
-    else:
-        fail(f"no default levels for {env} {param}; give --levels, e.g. {_this_command(levels='1.0,1.2,1.4')}")
-    for lv in level_list:
-        try:
-            spec.validate(envs.Perturbation.single(param, lv))
-        except ValueError as e:
-            fail(f"bad level {lv:g} for {param}: {e}")
     _positive(episodes, "--episodes", MAX_EPISODES)
     _positive(workers, "--workers")
     executor = _choice(executor, EXECUTORS, "executor")
     _need_ray(executor)
-    wanted = None
-    if algos is not None:
-        wanted = [a.strip() for a in algos.split(",") if a.strip()]
-        for a in wanted:
-            _algorithm(a)
-    run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
-    every = [(r, store.read_run_config(r)) for r in run_paths]
-    # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
-    labels = dict(zip((r for r, _ in every), store.run_labels([c for _, c in every])))
-    known = {r.name: KnownRun(labels[r], int(c["seed"]),
-                              store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
-    configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
-    for r, c in configs:  # before any job starts: a corrupt checkpoint, a missing plugin: one line
-        store.verify_checkpoint(r)
-        try:
-            _algorithms()[c["algo"]]
-        except KeyError as e:  # a plugin's run, the plugin no longer installed (or broken)
-            fail(f"{r}: its algorithm is not available: {e}; --algos sweeps the others")
-    if not configs:
-        fail(f"no trained runs for {env} under {store.runs_dir(results_dir, env)}"
-             f"{' for ' + algos if algos else ''}; run: "
-             f"{_train_first(env, (wanted or ['sac'])[0], preset, data_dir, results_dir)} && {_this_command()}")
-    n_episodes = episodes or p.episodes
-    jobs = []
-    for r, c in configs:
-        k = known[r.name]
-        jobs += [EvalJob(str(r), k.label, k.seed, env, param, float(lv), n_episodes, k.checkpoint_sha256)
-                 for lv in level_list]
-    todo = [j for j in jobs if load_job_result(job_path(results_dir, j), j) is None]
-    n_workers = min(workers or default_workers(), max(1, len(todo))) if executor == "local" else (workers or default_workers())
-    what = (f"{len(configs)} run{'s' if len(configs) != 1 else ''} x {len(level_list)} levels of {param}, "
-            f"{n_episodes} episodes each, {len(jobs) - len(todo)} done before, {n_workers} worker"
-            f"{'s' if n_workers != 1 else ''}")
-    _announce(costs.plan_line(f"sweep {env} {param}", preset, len(todo), what,
-                              costs.sweep_estimate(env, len(todo), n_episodes, n_workers)))
+    request = pipeline.SweepRequest(param, env, levels, episodes, algos, executor, workers, address, preset, data_dir,
+                                    results_dir, progress)
+    grid = pipeline.plan_sweep(request, _this_command)
+    _announce(grid.headline())
     if dry_run:
-        for r, c in configs:
-            typer.echo(f"  run {r}: levels {', '.join(store.fmt_number(lv) for lv in level_list)}")
+        for line in grid.describe():
+            typer.echo(line)
         return
-    summary_path = store.sweep_paths(results_dir, env, param)[0]
-    store.check_output_dir(summary_path.parent, 2 * len(jobs) * (n_episodes * 64 + 512) + 2**20, "--results-dir")
-    _hold(store.locked(summary_path, results_dir, "sweep"))
-    t0 = time.perf_counter()
-    summary, ep_path = sweep_runs(jobs, results_dir, executor, workers, address, progress, known)
-    if todo:
-        seconds = time.perf_counter() - t0
-        costs.record(costs.eval_key(env), len(todo) * n_episodes * spec.max_episode_steps / (seconds * n_workers),
-                     unit="env steps/s per worker")
+    summary, ep_path = pipeline.run_sweep(grid, _hold)
     typer.echo(f"sweep: {summary}")
     typer.echo(f"episodes: {ep_path}")
 
@@ -686,7 +385,7 @@ def report(
         env = "pendulum"
         param = get_preset(preset, env).figure_params[0]
         fail(f"nothing to report under {results_dir}: no runs or sweeps; run: "
-             f"{_train_first(env, 'sac', preset, data_dir, results_dir)} && "
+             f"{pipeline.first_training(env, 'sac', preset, data_dir, results_dir)} && "
              f"{_cmd('sweep', '--env', env, '--param', param, preset=preset, results_dir=results_dir)} && "
              f"{_this_command()}")
     store.check_output_dir(results_dir, 32 * 2**20, "--results-dir")  # figures, tables, index.html
@@ -696,51 +395,6 @@ def report(
         table = Path(results_dir) / "tables" / name
         if table.is_file():
             typer.echo(table.read_text(encoding="utf-8"))
-
-
-def _reproduce_plan(env: str, p, preset: str, seed_list: list[int], data_dir: Path, results_dir: Path):
-    """The stages reproduce would run, each with its job count and estimate: the dataset (unless it
-    exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet."""
-    from robustbench_rl import costs
-    from robustbench_rl.evaluation import EvalJob, job_path
-    from robustbench_rl.training import build_config
-
-    algorithms = _algorithms()
-    stages = []
-    ds = _preset_dataset(data_dir, env, p)
-    if not (ds / "manifest.json").is_file():
-        stages.append((f"gen-data {env}", 1, costs.gen_data_estimate(env, p.behavior, p.behavior_steps,
-                                                                             p.samples, p.data_protocol)))
-    runs = set()
-    for algo in p.algorithms:
-        spec = algorithms[algo]
-        d = p.delta if spec.robust else None
-        paths = [store.run_dir(results_dir, env, algo, d, s) for s in seed_list]
-        runs.update(paths)
-        todo = [path for path in paths if not store.is_complete(path)]
-        if todo:
-            pretrain = spec.cls.pretrain_steps(build_config(spec, p, d))
-            n_jobs = 1 if spec.seed_vectorized else len(todo)
-            est = costs.Estimate()
-            for _ in range(n_jobs):
-                est += costs.train_estimate(env, algo, preset, p.steps_for(algo) + pretrain,
-                                            len(todo) if spec.seed_vectorized else 1, p.episodes)
-            stages.append((f"train {algo} on {env}", n_jobs, est))
-    runs.update(r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r))
-    for param in p.figure_params:
-        levels = p.sweep_levels[param]
-        todo = 0
-        for run in runs:
-            for lv in levels:
-                job = EvalJob(str(run), "", 0, env, param, float(lv), p.episodes, "")
-                if not job_path(results_dir, job).is_file():
-                    todo += 1
-        if todo:
-            from robustbench_rl.executors import default_workers
-
-            stages.append((f"sweep {env} {param}", todo, costs.sweep_estimate(env, todo, p.episodes,
-                                                                               min(default_workers(), todo))))
-    return stages
 
 
 @command()
@@ -755,34 +409,20 @@ def reproduce(
 ):
     """The env's whole pipeline: gen-data, every algorithm of the paper, every sweep of its figures,
     report. Stages whose outputs exist and are complete are skipped."""
-    import pandas as pd
-
-    from robustbench_rl import costs
-
     env = _env(env)
-    p = _preset(preset, env)
     seed_list = _ints(seeds, "--seeds")
-    algorithms = _algorithms()
-    missing = [a for a in p.algorithms if a not in algorithms]
-    if missing:
-        fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(algorithms))}")
-    stages = _reproduce_plan(env, p, preset, seed_list, data_dir, results_dir)
-    total = costs.Estimate()
-    for _, _, est in stages:
-        total += est
-    what = ", ".join(f"{name}: {n}" for name, n, _ in stages) or "nothing left to do"
-    _announce(costs.plan_line(f"reproduce {env}", preset, sum(n for _, n, _ in stages), what, total))
-    name = store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)
-    ds_path = store.dataset_dir(data_dir, env, name)
-    if (ds_path / "manifest.json").is_file():
-        typer.echo(f"skip (exists): dataset {name}")
+    plan = pipeline.plan_reproduce(env, preset, seed_list, data_dir, results_dir)
+    p = plan.preset
+    _announce(plan.headline())
+    if (plan.dataset / "manifest.json").is_file():
+        typer.echo(f"skip (exists): dataset {plan.dataset.name}")
     else:
         gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0,
                  force=False, dry_run=dry_run, checkpoint_every=None, preset=preset, data_dir=data_dir,
                  progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
-              dataset=str(ds_path) if not dry_run else None, dataset_seed=0, option=[], force=False,
+              dataset=str(plan.dataset) if not dry_run else None, dataset_seed=0, option=[], force=False,
               eval_episodes=None, eval_every=None, timeouts_as_terminals=None, executor="local", workers=None,
               address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,
               progress=progress, checkpoint_every=1000)
@@ -792,14 +432,10 @@ def reproduce(
                        f"{p.episodes} episodes per level, every complete run")
         typer.echo(f"report: {_cmd('report', preset=preset, results_dir=results_dir)}")
         return
-    runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     for param in p.figure_params:
-        summary, _ = store.sweep_paths(results_dir, env, param)
-        if summary.is_file():
-            done = pd.read_csv(summary)
-            if len(done.groupby(["algo", "seed"])) >= len(runs) and set(done["level"]) >= set(p.sweep_levels[param]):
-                typer.echo(f"skip (exists): sweep {env} {param}")
-                continue
+        if pipeline.sweep_is_complete(results_dir, env, param, p.sweep_levels[param]):
+            typer.echo(f"skip (exists): sweep {env} {param}")
+            continue
         sweep(param=param, env=env, levels=None, episodes=None, algos=None, executor="local", workers=None,
               address=None, dry_run=False, preset=preset, data_dir=data_dir, results_dir=results_dir,
               progress=progress)

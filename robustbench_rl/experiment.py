@@ -575,7 +575,8 @@ def resolve(exp: Experiment, data_dir: Path, results_dir: Path) -> Resolved:
     """Every dataset, training and sweep of ``exp`` with the preset's values where the file has none,
     and every run directory, as the commands resolve them."""
     from algorithms import ALGORITHMS
-    from robustbench_rl.training import build_config, run_options
+    from robustbench_rl.pipeline import run_options
+    from robustbench_rl.training import build_config
 
     datasets, trainings, sweeps = [], [], []
     entry_of: dict[Path, int] = {}  # run directory -> the entry that trains it
@@ -713,7 +714,7 @@ def _gen_data_stage(r: Resolved, ds: DatasetPlan) -> Stage:
 
 def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> Stage:
     from algorithms import ALGORITHMS
-    from robustbench_rl.training import run_differences
+    from robustbench_rl.pipeline import group_jobs, run_differences
 
     exp, spec = r.experiment, ALGORITHMS[t.entry.name]
     manifest_path = ds.path / "manifest.json"
@@ -729,8 +730,7 @@ def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> St
             t.timeouts_as_terminals)
         if differs:
             refused.append(f"{path} ({'; '.join(differs)})")
-    # one job per delta for an algorithm that trains its seeds as one model, else one per run
-    jobs = [len(seeds) for seeds in todo.values()] if spec.seed_vectorized else [1] * sum(map(len, todo.values()))
+    jobs = [len(job) for seeds in todo.values() for job in group_jobs(spec.seed_vectorized, seeds)]
     n_eval = p.episodes if exp.train.eval_episodes is None else exp.train.eval_episodes
     curve_points = -(-t.gradient_steps // exp.train.eval_every) if exp.train.eval_every else 0
     est = costs.Estimate()

@@ -58,54 +58,6 @@ def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrid
     return spec.config_cls(**values)
 
 
-def planned_run_config(run_config: dict, spec: AlgoSpec, preset: EnvPreset, overrides: dict | None, steps: int,
-                       eval_episodes: int | None, timeouts_as_terminals: bool) -> dict:
-    """What a run's ``config.json`` will record of its settings, before it trains (a dry run): the
-    run config, its step counts, the resolved algorithm config and the nominal evaluation."""
-    config = build_config(spec, preset, run_config.get("delta"), overrides)
-    return {
-        **run_config,
-        "timeouts_as_terminals": timeouts_as_terminals,
-        "steps": steps,
-        "gradient_steps": steps + spec.cls.pretrain_steps(config),
-        "reward_transform": preset.reward_transform,
-        "eval_episodes": preset.episodes if eval_episodes is None else eval_episodes,
-        "algo_config": dataclasses.asdict(config),
-    }
-
-
-def run_options(overrides: dict, timeouts_as_terminals: bool | None, preset: EnvPreset) -> tuple[dict, bool]:
-    """The options a run is named and labelled by, and its time-out convention: the config overrides,
-    plus ``timeouts_as_terminals`` where it departs from the preset's (the algorithm's config takes
-    the overrides alone)."""
-    name_options = dict(overrides)
-    if timeouts_as_terminals is not None and timeouts_as_terminals != preset.timeouts_as_terminals:
-        name_options["timeouts_as_terminals"] = timeouts_as_terminals
-    return name_options, preset.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
-
-
-def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: str, config,
-                    eval_every: int | None = None, timeouts_as_terminals: bool | None = None) -> list[str]:
-    """What differs between the complete run at ``run_path`` and the one these settings would train
-    on the dataset of ``manifest``: 'steps 2000 -> 50', 'compile_step True -> False', ...; empty
-    when they are the same."""
-    try:
-        cfg = store.read_json(Path(run_path) / "config.json")
-    except store.StoreError:
-        return ["config.json unreadable"]
-    as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
-    out = [f"{what} {old} -> {new}" for what, old, new in (
-        ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
-        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals)) if old != new]
-    if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
-        out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
-    old_algo = cfg.get("algo_config") or {}
-    for k in sorted(set(old_algo) | set(as_json)):
-        if old_algo.get(k) != as_json.get(k):
-            out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
-    return out
-
-
 def tensors_from_dataset(ds: Dataset, reward_transform: str | None, timeouts_as_terminals: bool = False) -> Batch:
     """The whole dataset as tensors: actions normalized to [-1, 1], the preset's reward transform."""
     low = np.asarray(ds.manifest["action_low"], dtype=np.float32)

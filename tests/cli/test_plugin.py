@@ -163,10 +163,10 @@ def test_the_example_resumes_where_it_was_interrupted(example, data, tmp_path, m
 def test_reproduce_plans_a_preset_that_lists_the_plugin(example, data, tmp_path, monkeypatch):
     from dataclasses import replace
 
-    from robustbench_rl import cli, presets
+    from robustbench_rl import pipeline, presets
 
     quick = presets.get_preset("quick", "pendulum")
-    monkeypatch.setattr(cli, "get_preset", lambda name, env: replace(quick, algorithms=("sac", "bc-example")))
+    monkeypatch.setattr(pipeline, "get_preset", lambda name, env: replace(quick, algorithms=("sac", "bc-example")))
     r = invoke("reproduce", "pendulum", "--dry-run", "--data-dir", data, "--results-dir", tmp_path, *QUICK)
     assert r.exit_code == 0, r.output
     assert "train bc-example on pendulum" in r.stdout and "run " + str(tmp_path / "runs" / "pendulum" /

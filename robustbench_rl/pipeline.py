@@ -1,0 +1,687 @@
+"""The planning layer between the command line and the work.
+
+A command's checked values and the preset resolve here into what it does: one frozen
+:class:`RunSpec` per run of ``train`` (its env, algorithm, radius, seed, steps, resolved config,
+options, dataset, evaluation and time-out convention, run directory), grouped into the jobs that
+train together (:func:`group_jobs`); the evaluation jobs of ``sweep``; the stages of ``reproduce``.
+The command line parses, calls these, prints and exits; training and evaluation do the work.
+
+Bad input found while planning is a :class:`BadInput` whose message is one line. Messages that
+suggest the command again get its full command line from ``rerun(**changes)``, a function of the
+caller's (parameter name -> new value), so that this module knows nothing of the command-line parser.
+
+torch, gymnasium and d3rlpy load inside the functions that use them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shlex
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TypeVar
+
+from robustbench_rl import store
+from robustbench_rl.options import check_choice, parse_floats
+from robustbench_rl.presets import PRESET_NAMES, EnvPreset, get_preset
+
+Rerun = Callable[..., str]  # (parameter name -> value) -> the running command's line with those changes
+Say = Callable[..., None]  # say(line, err=False): one line on stdout, or on stderr
+T = TypeVar("T")
+
+
+class BadInput(Exception):
+    """Input that cannot be planned: the message is one line naming the valid choices or the command to run."""
+
+
+def fail(message: str) -> None:
+    raise BadInput(message)
+
+
+# -- names the command line takes ------------------------------------------------------------------
+def algorithm_name(name: str) -> str:
+    """A registered algorithm's name; else bad input saying why a plugin of that name is left out,
+    or naming the valid algorithms."""
+    from algorithms import ALGORITHMS
+
+    if name in ALGORITHMS.unavailable:
+        fail(ALGORITHMS.unavailable[name])
+    return check_choice(name, ALGORITHMS, "algorithm")
+
+
+def env_key(key: str) -> str:
+    import envs
+
+    return check_choice(key, envs.ENVS, "env")
+
+
+def preset_of(preset: str, env: str) -> EnvPreset:
+    check_choice(preset, PRESET_NAMES, "preset")
+    try:
+        return get_preset(preset, env)
+    except ValueError as e:
+        fail(str(e))
+
+
+# -- command lines a message suggests --------------------------------------------------------------
+def command_line(*words, preset: str | None = None, data_dir: Path | None = None,
+                 results_dir: Path | None = None) -> str:
+    """A full ``robustbench`` command line: ``words``, then those of --preset, --data-dir and
+    --results-dir that differ from their defaults, quoted for a shell."""
+    out = ["robustbench", *(str(w) for w in words)]
+    if preset is not None and preset != "paper":
+        out += ["--preset", preset]
+    if data_dir is not None and Path(data_dir) != Path("datasets"):
+        out += ["--data-dir", str(data_dir)]
+    if results_dir is not None and Path(results_dir) != Path("results"):
+        out += ["--results-dir", str(results_dir)]
+    return " ".join(shlex.quote(w) for w in out)
+
+
+def gen_data_command(env: str, preset: str, data_dir: Path, seed: int = 0) -> str:
+    return command_line("gen-data", env, *(["--seed", seed] if seed else []), preset=preset, data_dir=data_dir)
+
+
+def first_training(env: str, algo: str, preset: str, data_dir: Path, results_dir: Path, seeds: str | None = None) -> str:
+    """The commands that make a first trained run of ``algo`` on ``env``: gen-data where the preset's
+    dataset (or any dataset of the env) is not there yet, then train."""
+    from robustbench_rl.datasets import find_datasets
+
+    p = get_preset(preset, env)
+    train_cmd = command_line("train", algo, "--env", env, *(["--seeds", seeds] if seeds else []), preset=preset,
+                             data_dir=data_dir, results_dir=results_dir)
+    if (preset_dataset(data_dir, env, p) / "manifest.json").is_file() or len(find_datasets(data_dir, env)) == 1:
+        return train_cmd
+    return f"{gen_data_command(env, preset, data_dir)} && {train_cmd}"
+
+
+# -- datasets --------------------------------------------------------------------------------------
+def preset_dataset(data_dir: Path, env: str, preset: EnvPreset, seed: int = 0) -> Path:
+    """Where the preset's dataset of ``env`` lives (it may not exist yet)."""
+    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed,
+                              preset.data_protocol)
+    return store.dataset_dir(data_dir, env, name)
+
+
+def resolve_dataset(data_dir: Path, env: str, preset: EnvPreset, dataset: str | None, seed: int, preset_name: str,
+                    rerun: Rerun, missing_ok: bool = False) -> Path | None:
+    """The dataset a training uses; with ``missing_ok``, None where the preset's is still to be made."""
+    from robustbench_rl.datasets import find_datasets
+
+    if dataset is not None:
+        path = Path(dataset)
+        if not path.is_dir():
+            path = store.dataset_dir(data_dir, env, dataset)
+        if not (path / "manifest.json").is_file():
+            available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
+            fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
+        return path
+    path = preset_dataset(data_dir, env, preset, seed)
+    if (path / "manifest.json").is_file():
+        return path
+    found = find_datasets(data_dir, env)
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        if missing_ok:
+            return None
+        fail(f"no dataset for {env} under {data_dir}; run: {gen_data_command(env, preset_name, data_dir, seed)} "
+             f"&& {rerun()}")
+    fail(f"several datasets for {env} under {data_dir}, none named {path.name}; choose one with --dataset: "
+         + ", ".join(p.name for p in found) + f"; e.g. {rerun(dataset=found[0].name)}")
+    return path
+
+
+def is_minari(dataset: str | None) -> bool:
+    from robustbench_rl.minari_datasets import PREFIX
+
+    return dataset is not None and dataset.startswith(PREFIX)
+
+
+def need_minari(what: str) -> None:
+    from robustbench_rl.minari_datasets import INSTALL
+
+    try:
+        import minari  # noqa: F401
+    except ImportError:
+        fail(f"{what} needs Minari; install it with: {INSTALL}")
+
+
+def minari_dataset(dataset: str, env: str | None):
+    """The dataset of ``--dataset minari:ID``, read as env ``env`` or the one its env spec names."""
+    from robustbench_rl.minari_datasets import PREFIX, load
+
+    need_minari(f"--dataset {dataset}")
+    return load(dataset[len(PREFIX):], None if env is None else env_key(env))
+
+
+# -- training --------------------------------------------------------------------------------------
+def group_jobs(seed_vectorized: bool, runs: Sequence[T]) -> list[list[T]]:
+    """The jobs of the runs of one (env, algo, delta) that differ only in their seed: all of them as
+    one job (one vectorized model) where the algorithm has a seed axis, else one job per run."""
+    if not runs:
+        return []
+    return [list(runs)] if seed_vectorized else [[run] for run in runs]
+
+
+def run_options(overrides: dict, timeouts_as_terminals: bool | None, preset: EnvPreset) -> tuple[dict, bool]:
+    """The options a run is named and labelled by, and its time-out convention: the config overrides,
+    plus ``timeouts_as_terminals`` where it departs from the preset's (the algorithm's config takes
+    the overrides alone)."""
+    name_options = dict(overrides)
+    if timeouts_as_terminals is not None and timeouts_as_terminals != preset.timeouts_as_terminals:
+        name_options["timeouts_as_terminals"] = timeouts_as_terminals
+    return name_options, preset.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
+
+
+def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: str, config,
+                    eval_every: int | None = None, timeouts_as_terminals: bool | None = None) -> list[str]:
+    """What differs between the complete run at ``run_path`` and the one these settings would train
+    on the dataset of ``manifest``: 'steps 2000 -> 50', 'compile_step True -> False', ...; empty
+    when they are the same."""
+    import json
+
+    try:
+        cfg = store.read_json(Path(run_path) / "config.json")
+    except store.StoreError:
+        return ["config.json unreadable"]
+    as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
+    out = [f"{what} {old} -> {new}" for what, old, new in (
+        ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
+        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals)) if old != new]
+    if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
+        out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
+    old_algo = cfg.get("algo_config") or {}
+    for k in sorted(set(old_algo) | set(as_json)):
+        if old_algo.get(k) != as_json.get(k):
+            out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
+    return out
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run, resolved: everything that decides what it trains and where it is written."""
+
+    path: Path  # its run directory
+    env: str
+    algo: str
+    delta: float | None  # the KL radius of a robust algorithm, else None
+    seed: int
+    preset: str
+    options: dict  # what the run is named and labelled by: the config overrides, a departing time-out convention
+    steps: int  # gradient steps of the algorithm's own training
+    gradient_steps: int  # with its pre-training steps (a VAE's)
+    config: object  # the resolved algorithm config
+    reward_transform: str | None
+    eval_episodes: int  # nominal-env episodes after training (0: none)
+    eval_every: int | None  # the learning curve's period in gradient steps
+    timeouts_as_terminals: bool
+
+    def run_config(self) -> dict:
+        """What a training job records of the run as given (the head of its ``config.json``)."""
+        return {"env": self.env, "algo": self.algo, "delta": self.delta, "seed": self.seed, "preset": self.preset,
+                "options": dict(self.options), "eval_every": self.eval_every}
+
+    def planned_config(self) -> dict:
+        """What the run's ``config.json`` will record of its settings, before it trains."""
+        return {**self.run_config(), "timeouts_as_terminals": self.timeouts_as_terminals, "steps": self.steps,
+                "gradient_steps": self.gradient_steps, "reward_transform": self.reward_transform,
+                "eval_episodes": self.eval_episodes, "algo_config": dataclasses.asdict(self.config)}
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """The values of a ``train`` command, each checked on its own; :func:`plan_train` resolves the rest."""
+
+    algo: str
+    env: str | None
+    deltas: tuple[float, ...] | None  # None: the preset's radius (and a non-robust algorithm's)
+    steps: int | None
+    seeds: tuple[int, ...]
+    dataset: str | None
+    dataset_seed: int
+    overrides: dict
+    force: bool
+    eval_episodes: int | None
+    eval_every: int | None
+    timeouts_as_terminals: bool | None
+    executor: str
+    workers: int | None
+    address: str | None
+    dry_run: bool
+    checkpoint_every: int
+    preset: str
+    data_dir: Path
+    results_dir: Path
+    progress: bool
+
+
+@dataclass(frozen=True)
+class TrainGrid:
+    """A ``train`` command, planned: the runs it trains, grouped into jobs, and the dataset they train on."""
+
+    request: TrainRequest
+    env: str
+    preset: EnvPreset
+    deltas: tuple[float | None, ...]
+    dataset: object  # the loaded and verified Dataset; None in a dry run whose dataset is still to be made
+    dataset_ref: str | None  # its directory, or minari:ID
+    dataset_text: str  # the dataset as a dry run shows it
+    steps: int
+    pretrain_steps: int
+    timeouts_as_terminals: bool
+    jobs: tuple[tuple[RunSpec, ...], ...]
+
+    @property
+    def algo(self) -> str:
+        return self.request.algo
+
+    def estimate(self):
+        from robustbench_rl import costs
+
+        r, p = self.request, self.preset
+        spec = _spec(r.algo)
+        total_steps = self.steps + self.pretrain_steps
+        n_eval = p.episodes if r.eval_episodes is None else r.eval_episodes
+        curve_points = -(-total_steps // r.eval_every) if r.eval_every else 0
+        estimate = costs.Estimate()
+        for job in self.jobs:
+            estimate += costs.train_estimate(self.env, r.algo, r.preset, total_steps,
+                                             len(job) if spec.seed_vectorized else 1, n_eval, curve_points)
+        return estimate
+
+    def headline(self) -> str:
+        """The plan line printed before the work."""
+        from robustbench_rl import costs
+
+        n_seeds, n_deltas = len(self.request.seeds), len(self.deltas)
+        what = f"{self.algo}, {n_seeds} seed{'s' if n_seeds > 1 else ''} x {n_deltas} delta" \
+            f"{'s' if n_deltas > 1 else ''}, {self.steps + self.pretrain_steps:,} gradient steps each"
+        return costs.plan_line(f"train {self.algo} on {self.env}", self.request.preset, len(self.jobs), what,
+                               self.estimate())
+
+    def describe(self) -> list[str]:
+        """A dry run's lines: every run's resolved config, then every job."""
+        lines = []
+        for job in self.jobs:
+            for run in job:
+                lines += [f"run {run.path}: would train", f"  dataset: {self.dataset_text}"]
+                for key, value in run.planned_config().items():
+                    if key == "algo_config":
+                        value = ", ".join(f"{k}={v}" for k, v in value.items())
+                    lines.append(f"  {key}: {value}")
+        for i, job in enumerate(self.jobs, 1):
+            seeds_text = ",".join(str(run.seed) for run in job)
+            d = job[0].delta
+            lines.append(f"job {i}/{len(self.jobs)}: {self.algo} {self.env}{'' if d is None else f' delta {d:g}'} "
+                         f"seeds {seeds_text}{' (one vectorized model)' if len(job) > 1 else ''}: "
+                         f"{self.steps + self.pretrain_steps:,} gradient steps")
+        return lines
+
+
+def _spec(algo: str):
+    from algorithms import ALGORITHMS
+
+    return ALGORITHMS[algo]
+
+
+def run_bytes(spec, config, ds, steps: int) -> int:
+    """About what one run writes: its checkpoint (a fresh model's state), as much again for the
+    resume checkpoint's optimizer state, twice for the staging copy, and its metrics rows."""
+    import torch
+
+    obs_dim = int(ds.observations.shape[1]) if ds is not None else 64
+    act_dim = int(ds.actions.shape[1]) if ds is not None else 8
+    state = spec.cls(obs_dim, act_dim, config, seed=0).state_dict()
+
+    def size(x) -> int:
+        if isinstance(x, torch.Tensor):
+            return x.numel() * x.element_size()
+        if isinstance(x, (bytes, bytearray)):
+            return len(x)
+        if isinstance(x, dict):
+            return sum(size(v) for v in x.values())
+        if isinstance(x, (list, tuple)):
+            return sum(size(v) for v in x)
+        return 64
+
+    return 4 * size(state) + (steps // 100 + 1) * 2048 + 2**20
+
+
+def plan_train(r: TrainRequest, rerun: Rerun, say: Say) -> TrainGrid:
+    """The runs of ``r`` and their jobs. Checks, before any work: the configs, the dataset, (unless a
+    dry run) the output directory's space; each complete run is skipped, or refused where its
+    settings differ (without ``force``). ``say`` gets the notes and skips as they are found."""
+    from robustbench_rl.datasets import load_dataset
+    from robustbench_rl.training import build_config
+
+    spec = _spec(r.algo)
+    minari_ds = minari_dataset(r.dataset, r.env) if is_minari(r.dataset) else None
+    env = minari_ds.manifest["env"] if minari_ds is not None else env_key(r.env or "pendulum")
+    p = preset_of(r.preset, env)
+    deltas = (tuple(r.deltas) if r.deltas is not None else (p.delta,)) if spec.robust else (None,)
+    try:
+        configs = [build_config(spec, p, d, r.overrides) for d in deltas]
+    except (ValueError, TypeError) as e:
+        fail(str(e))
+    ds, ds_ref = minari_ds, r.dataset
+    if minari_ds is None:
+        ds_path = resolve_dataset(r.data_dir, env, p, r.dataset, r.dataset_seed, r.preset, rerun,
+                                  missing_ok=r.dry_run)
+        ds_ref = None if ds_path is None else str(ds_path)
+        if ds_path is not None:
+            ds = load_dataset(ds_path)
+            if ds.manifest["env"] != env:
+                fail(f"{ds_path}: dataset of env '{ds.manifest['env']}', not '{env}'")
+    n_steps = r.steps or p.steps_for(r.algo)
+    warmup = getattr(configs[0], "warmup_steps", None)  # d3rlpy's PLAS, BEAR
+    if warmup is not None and warmup >= n_steps:
+        say(f"note: {r.algo} spends its first {warmup:,} gradient steps in its warm-up phase (warmup_steps), "
+            f"so all {n_steps:,} of this run; --option warmup_steps=N shortens it", err=True)
+    name_options, timeouts = run_options(r.overrides, r.timeouts_as_terminals, p)
+    if not r.dry_run:  # before any work: the output directory and its space
+        need = len(r.seeds) * len(deltas) * run_bytes(spec, configs[0], ds, n_steps)
+        store.check_output_dir(store.runs_dir(r.results_dir, env), need, "--results-dir")
+    n_eval = p.episodes if r.eval_episodes is None else r.eval_episodes
+    jobs = []
+    for d, config in zip(deltas, configs):
+        todo = []
+        for s in r.seeds:
+            run = RunSpec(store.run_dir(r.results_dir, env, r.algo, d, s, name_options), env, r.algo, d, s, r.preset,
+                          name_options, n_steps, n_steps + spec.cls.pretrain_steps(config), config,
+                          p.reward_transform, n_eval, r.eval_every, timeouts)
+            if store.is_complete(run.path) and not r.force:
+                # a foreign, old-format or corrupt run is refused, not overwritten
+                store.read_run_config(run.path)
+                store.verify_checkpoint(run.path)
+                if ds is not None:
+                    differs = run_differences(run.path, n_steps, ds.manifest, ds.path.name, config, r.eval_every,
+                                              timeouts)
+                    if not differs:
+                        say(f"skip (complete): {run.path}")
+                        continue
+                    # a complete run is never replaced by other settings without --force
+                    if r.dry_run:
+                        say(f"run {run.path}: complete with other settings ({'; '.join(differs)}); "
+                            f"refused without --force")
+                        continue
+                    fail(f"{run.path} is a complete run with other settings ({'; '.join(differs)}); "
+                         f"--force replaces it once the new run is complete, or choose another "
+                         f"--results-dir: {rerun(force=True)}")
+            todo.append(run)
+        jobs += [tuple(group) for group in group_jobs(spec.seed_vectorized, todo)]
+    dataset_text = ds_ref if ds_ref is not None else (
+        f"{preset_dataset(r.data_dir, env, p, r.dataset_seed)} (not there yet: "
+        f"{gen_data_command(env, r.preset, r.data_dir, r.dataset_seed)} makes it)")
+    return TrainGrid(r, env, p, deltas, ds, ds_ref, dataset_text, n_steps, spec.cls.pretrain_steps(configs[0]),
+                     timeouts, tuple(jobs))
+
+
+def claim(grid: TrainGrid, hold: Callable, say: Say) -> TrainGrid:
+    """The grid less the runs another process completed while it was planned, each run to train
+    locked (``hold(lock)`` keeps a lock until the command ends)."""
+    runs = [run for job in grid.jobs for run in job]
+    planned_complete = {run.path for run in runs if store.is_complete(run.path)}  # --force
+    for run in runs:
+        hold(store.locked(run.path, grid.request.results_dir, "run"))
+    done = [run.path for run in runs if run.path not in planned_complete and store.is_complete(run.path)]
+    for path in done:
+        say(f"skip (completed meanwhile by another process): {path}")
+    jobs = tuple(kept for kept in (tuple(run for run in job if run.path not in done) for job in grid.jobs) if kept)
+    return dataclasses.replace(grid, jobs=jobs)
+
+
+def run_train(grid: TrainGrid) -> Iterator[list[str]]:
+    """Train every job of the grid with the request's executor; yields each job's run directories
+    as it completes, and records its rate (for the estimates) where it ran the preset's config."""
+    from robustbench_rl import costs, training
+    from robustbench_rl.executors import execute
+
+    r = grid.request
+    if grid.dataset is not None:
+        training._LOADED[grid.dataset_ref] = grid.dataset  # verified: in-process jobs do not load it again
+    parallel = r.executor == "ray" or (r.workers or 1) > 1
+    jobs = [training.TrainJob(tuple((str(run.path), run.run_config()) for run in job), str(grid.dataset_ref),
+                              r.preset, grid.steps, dict(r.overrides), r.eval_episodes, r.eval_every,
+                              r.progress and not parallel, grid.timeouts_as_terminals, r.checkpoint_every)
+            for job in grid.jobs]
+    # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
+    workers = (r.workers or 1) if r.executor == "local" else r.workers
+    for _, paths in execute(training.run_train_job, jobs, r.executor, workers, r.address):
+        if not r.overrides:
+            timing = store.read_json(Path(paths[0]) / "training_time.json")
+            costs.record(f"{costs.train_key(grid.env, r.algo, r.preset)}/s{timing['seeds_in_model']}",
+                         timing["steps_per_s"], unit="gradient steps/s")
+        yield paths
+
+
+# -- sweeps ----------------------------------------------------------------------------------------
+def infer_env(param: str, rerun: Rerun) -> str:
+    """The one env that has parameter ``param``; else bad input naming the parameters or the envs."""
+    import envs
+
+    candidates = envs.envs_with_param(param)
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        names = sorted({p.name for s in envs.ENVS.values() for p in s.params} | set(envs.PERTURBATION_KINDS))
+        check_choice(param, names, "parameter")
+    fail(f"parameter '{param}' exists in several envs; choose one with --env: {', '.join(candidates)}; "
+         f"e.g. {rerun(env=candidates[0])}")
+    return ""
+
+
+@dataclass(frozen=True)
+class SweepRequest:
+    """The values of a ``sweep`` command, each checked on its own; :func:`plan_sweep` resolves the rest."""
+
+    param: str
+    env: str | None
+    levels: str | None  # as given, e.g. "1.0,1.2"; None: the preset's grid
+    episodes: int | None
+    algos: str | None  # as given, e.g. "sac,drsac"; None: every algorithm
+    executor: str
+    workers: int | None
+    address: str | None
+    preset: str
+    data_dir: Path
+    results_dir: Path
+    progress: bool
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    """A ``sweep`` command, planned: its evaluation jobs (every run to sweep at every level) and
+    every complete run of the env as the summary labels it."""
+
+    request: SweepRequest
+    env: str
+    param: str
+    levels: tuple[float, ...]
+    episodes: int
+    runs: tuple[Path, ...]  # the runs swept
+    known: dict  # run name -> KnownRun, of every complete run of the env
+    jobs: tuple  # EvalJob, run by run and level by level
+    todo: int  # the jobs not done before
+    workers: int
+
+    def headline(self) -> str:
+        from robustbench_rl import costs
+
+        n = len(self.runs)
+        what = (f"{n} run{'s' if n != 1 else ''} x {len(self.levels)} levels of {self.param}, "
+                f"{self.episodes} episodes each, {len(self.jobs) - self.todo} done before, {self.workers} worker"
+                f"{'s' if self.workers != 1 else ''}")
+        return costs.plan_line(f"sweep {self.env} {self.param}", self.request.preset, self.todo, what,
+                               costs.sweep_estimate(self.env, self.todo, self.episodes, self.workers))
+
+    def describe(self) -> list[str]:
+        levels = ", ".join(store.fmt_number(lv) for lv in self.levels)
+        return [f"  run {run}: levels {levels}" for run in self.runs]
+
+
+def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
+    """The evaluation jobs of ``q``. Checks, before any work: the env, the parameter and its levels, the
+    algorithms, every run's checkpoint and algorithm; bad input where there is no run to sweep."""
+    import envs
+
+    from algorithms import ALGORITHMS
+    from robustbench_rl.evaluation import EvalJob, KnownRun, job_path, load_job_result
+    from robustbench_rl.executors import default_workers
+
+    env = env_key(q.env) if q.env is not None else infer_env(q.param, rerun)
+    spec = envs.get_spec(env)
+    param = check_choice(q.param, [p.name for p in spec.params] + list(envs.PERTURBATION_KINDS), f"parameter of {env}")
+    p = preset_of(q.preset, env)
+    if q.levels is not None:
+        levels = parse_floats(q.levels, "--levels")
+    elif param in p.sweep_levels:
+        levels = list(p.sweep_levels[param])
+    else:
+        fail(f"no default levels for {env} {param}; give --levels, e.g. {rerun(levels='1.0,1.2,1.4')}")
+    for lv in levels:
+        try:
+            spec.validate(envs.Perturbation.single(param, lv))
+        except ValueError as e:
+            fail(f"bad level {lv:g} for {param}: {e}")
+    wanted = None
+    if q.algos is not None:
+        wanted = [a.strip() for a in q.algos.split(",") if a.strip()]
+        for a in wanted:
+            algorithm_name(a)
+    run_paths = [r for r in sorted(store.runs_dir(q.results_dir, env).glob("*")) if store.is_complete(r)]
+    every = [(r, store.read_run_config(r)) for r in run_paths]
+    # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
+    labels = dict(zip((r for r, _ in every), store.run_labels([c for _, c in every])))
+    known = {r.name: KnownRun(labels[r], int(c["seed"]),
+                              store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
+    configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
+    for r, c in configs:  # before any job starts: a corrupt checkpoint, a missing plugin: one line
+        store.verify_checkpoint(r)
+        try:
+            ALGORITHMS[c["algo"]]
+        except KeyError as e:  # a plugin's run, the plugin no longer installed (or broken)
+            fail(f"{r}: its algorithm is not available: {e}; --algos sweeps the others")
+    if not configs:
+        fail(f"no trained runs for {env} under {store.runs_dir(q.results_dir, env)}"
+             f"{' for ' + q.algos if q.algos else ''}; run: "
+             f"{first_training(env, (wanted or ['sac'])[0], q.preset, q.data_dir, q.results_dir)} && {rerun()}")
+    episodes = q.episodes or p.episodes
+    jobs = [EvalJob(str(r), known[r.name].label, known[r.name].seed, env, param, float(lv), episodes,
+                    known[r.name].checkpoint_sha256) for r, _ in configs for lv in levels]
+    todo = sum(load_job_result(job_path(q.results_dir, j), j) is None for j in jobs)
+    workers = min(q.workers or default_workers(), max(1, todo)) if q.executor == "local" else (
+        q.workers or default_workers())
+    return SweepGrid(q, env, param, tuple(levels), episodes, tuple(r for r, _ in configs), known, tuple(jobs), todo,
+                     workers)
+
+
+def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
+    """Evaluate the grid's jobs not done before, the sweep's output locked (``hold``), and write its
+    summary and episode files; records the evaluation rate where jobs ran. Their paths."""
+    import envs
+
+    from robustbench_rl import costs
+    from robustbench_rl.evaluation import sweep_runs
+
+    q = grid.request
+    summary_path = store.sweep_paths(q.results_dir, grid.env, grid.param)[0]
+    store.check_output_dir(summary_path.parent, 2 * len(grid.jobs) * (grid.episodes * 64 + 512) + 2**20,
+                           "--results-dir")
+    hold(store.locked(summary_path, q.results_dir, "sweep"))
+    t0 = time.perf_counter()
+    summary, ep_path = sweep_runs(list(grid.jobs), q.results_dir, q.executor, q.workers, q.address, q.progress,
+                                  grid.known)
+    if grid.todo:
+        seconds = time.perf_counter() - t0
+        steps = grid.todo * grid.episodes * envs.get_spec(grid.env).max_episode_steps
+        costs.record(costs.eval_key(grid.env), steps / (seconds * grid.workers), unit="env steps/s per worker")
+    return summary, ep_path
+
+
+# -- reproduce -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Stage:
+    """One stage of ``reproduce`` with work left: its title, its job count and its estimate."""
+
+    title: str
+    jobs: int
+    estimate: object  # costs.Estimate
+
+
+@dataclass(frozen=True)
+class ReproducePlan:
+    """``reproduce`` of one env, planned: the preset's dataset, the stages with work left, the
+    figures' sweeps to run or skip."""
+
+    env: str
+    preset_name: str
+    preset: EnvPreset
+    seeds: tuple[int, ...]
+    dataset: Path  # the preset's dataset (seed 0)
+    stages: tuple[Stage, ...]
+
+    def headline(self) -> str:
+        from robustbench_rl import costs
+
+        total = costs.Estimate()
+        for stage in self.stages:
+            total += stage.estimate
+        what = ", ".join(f"{st.title}: {st.jobs}" for st in self.stages) or "nothing left to do"
+        return costs.plan_line(f"reproduce {self.env}", self.preset_name, sum(st.jobs for st in self.stages), what,
+                               total)
+
+
+def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, results_dir: Path) -> ReproducePlan:
+    """The stages reproduce would run, each with its job count and estimate: the dataset (unless it
+    exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet."""
+    from algorithms import ALGORITHMS
+    from robustbench_rl import costs
+    from robustbench_rl.evaluation import EvalJob, job_path
+    from robustbench_rl.executors import default_workers
+    from robustbench_rl.training import build_config
+
+    p = preset_of(preset, env)
+    missing = [a for a in p.algorithms if a not in ALGORITHMS]
+    if missing:
+        fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")
+    stages = []
+    ds = preset_dataset(data_dir, env, p)
+    if not (ds / "manifest.json").is_file():
+        stages.append(Stage(f"gen-data {env}", 1, costs.gen_data_estimate(env, p.behavior, p.behavior_steps,
+                                                                            p.samples, p.data_protocol)))
+    runs = set()
+    for algo in p.algorithms:
+        spec = ALGORITHMS[algo]
+        d = p.delta if spec.robust else None
+        paths = [store.run_dir(results_dir, env, algo, d, s) for s in seeds]
+        runs.update(paths)
+        jobs = group_jobs(spec.seed_vectorized, [path for path in paths if not store.is_complete(path)])
+        if jobs:
+            steps = p.steps_for(algo) + spec.cls.pretrain_steps(build_config(spec, p, d))
+            est = costs.Estimate()
+            for job in jobs:
+                est += costs.train_estimate(env, algo, preset, steps, len(job), p.episodes)
+            stages.append(Stage(f"train {algo} on {env}", len(jobs), est))
+    runs.update(r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r))
+    for param in p.figure_params:
+        todo = sum(not job_path(results_dir, EvalJob(str(run), "", 0, env, param, float(lv), p.episodes, "")).is_file()
+                   for run in runs for lv in p.sweep_levels[param])
+        if todo:
+            stages.append(Stage(f"sweep {env} {param}", todo,
+                                costs.sweep_estimate(env, todo, p.episodes, min(default_workers(), todo))))
+    return ReproducePlan(env, preset, p, tuple(seeds), ds, tuple(stages))
+
+
+def sweep_is_complete(results_dir: Path, env: str, param: str, levels: Sequence[float]) -> bool:
+    """Whether the summary of (env, param) has a row of every complete run of the env at every level."""
+    import pandas as pd
+
+    runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
+    summary, _ = store.sweep_paths(results_dir, env, param)
+    if not summary.is_file():
+        return False
+    done = pd.read_csv(summary)
+    return len(done.groupby(["algo", "seed"])) >= len(runs) and set(done["level"]) >= set(levels)
