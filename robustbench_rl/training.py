@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from algorithms import ALGORITHMS, AlgoSpec, UnknownAlgorithm
+from algorithms import ALGORITHMS, AlgoSpec
 from algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
+from robustbench_rl.policy import to_env_action
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
 from robustbench_rl.resume import global_rng_state, set_global_rng_state
@@ -55,54 +56,6 @@ def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrid
         values[k] = v
     values.update(dict(spec.fixed))
     return spec.config_cls(**values)
-
-
-def planned_run_config(run_config: dict, spec: AlgoSpec, preset: EnvPreset, overrides: dict | None, steps: int,
-                       eval_episodes: int | None, timeouts_as_terminals: bool) -> dict:
-    """What a run's ``config.json`` will record of its settings, before it trains (a dry run): the
-    run config, its step counts, the resolved algorithm config and the nominal evaluation."""
-    config = build_config(spec, preset, run_config.get("delta"), overrides)
-    return {
-        **run_config,
-        "timeouts_as_terminals": timeouts_as_terminals,
-        "steps": steps,
-        "gradient_steps": steps + spec.cls.pretrain_steps(config),
-        "reward_transform": preset.reward_transform,
-        "eval_episodes": preset.episodes if eval_episodes is None else eval_episodes,
-        "algo_config": dataclasses.asdict(config),
-    }
-
-
-def run_options(overrides: dict, timeouts_as_terminals: bool | None, preset: EnvPreset) -> tuple[dict, bool]:
-    """The options a run is named and labelled by, and its time-out convention: the config overrides,
-    plus ``timeouts_as_terminals`` where it departs from the preset's (the algorithm's config takes
-    the overrides alone)."""
-    name_options = dict(overrides)
-    if timeouts_as_terminals is not None and timeouts_as_terminals != preset.timeouts_as_terminals:
-        name_options["timeouts_as_terminals"] = timeouts_as_terminals
-    return name_options, preset.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
-
-
-def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: str, config,
-                    eval_every: int | None = None, timeouts_as_terminals: bool | None = None) -> list[str]:
-    """What differs between the complete run at ``run_path`` and the one these settings would train
-    on the dataset of ``manifest``: 'steps 2000 -> 50', 'compile_step True -> False', ...; empty
-    when they are the same."""
-    try:
-        cfg = store.read_json(Path(run_path) / "config.json")
-    except store.StoreError:
-        return ["config.json unreadable"]
-    as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
-    out = [f"{what} {old} -> {new}" for what, old, new in (
-        ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
-        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals)) if old != new]
-    if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
-        out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
-    old_algo = cfg.get("algo_config") or {}
-    for k in sorted(set(old_algo) | set(as_json)):
-        if old_algo.get(k) != as_json.get(k):
-            out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
-    return out
 
 
 def tensors_from_dataset(ds: Dataset, reward_transform: str | None, timeouts_as_terminals: bool = False) -> Batch:
@@ -523,41 +476,6 @@ def _note_diverged(run_path: Path) -> None:
         sys.stderr.write(f"note: {run_path} diverged at step {step} when last trained; training it again\n")
 
 
-def config_from_dict(cls, values: dict):
-    """A config back from its JSON form (JSON has no tuples: lists become tuples where the default is one)."""
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-    fixed = {k: tuple(v) if isinstance(v, list) and isinstance(defaults.get(k), tuple) else v for k, v in values.items()}
-    return cls(**fixed)
-
-
-class Policy:
-    """A trained run as a policy over env-space actions: ``policy(obs [N, S]) -> actions [N, A]``."""
-
-    def __init__(self, run_path: Path) -> None:
-        run_path = Path(run_path)
-        if not store.is_complete(run_path):
-            raise store.StoreError(f"{run_path}: incomplete run (no {store.COMPLETE} marker); rerun train")
-        self.config = store.read_run_config(run_path)
-        ckpt = store.verify_checkpoint(run_path)
-        try:
-            spec = ALGORITHMS[self.config["algo"]]
-        except UnknownAlgorithm as e:  # a plugin's run, the plugin no longer installed (or broken)
-            raise store.StoreError(f"{run_path}: its algorithm is not available: {e}") from None
-        config = config_from_dict(spec.config_cls, self.config["algo_config"])
-        self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])
-        self.algo.load_state_dict(torch.load(ckpt, weights_only=False))
-        self.low = np.asarray(self.config["action_low"], dtype=np.float32)
-        self.high = np.asarray(self.config["action_high"], dtype=np.float32)
-
-    def __call__(self, observations: np.ndarray) -> np.ndarray:
-        return to_env_action(self.algo.act(np.asarray(observations, dtype=np.float32)), self.low, self.high)
-
-
-def to_env_action(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """[-1, 1] -> the env's action box."""
-    return low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
-
-
 @dataclass(frozen=True)
 class TrainJob:
     """One unit of a training grid: the runs of one (env, algo, delta) that train together (all its
@@ -565,7 +483,7 @@ class TrainJob:
     ship it to a worker, which loads (and verifies) the dataset itself."""
 
     runs: tuple[tuple[str, dict], ...]  # (run directory, run config)
-    dataset: str  # a dataset directory, or minari:ID (datasets.open_dataset)
+    dataset: str  # a dataset directory, or minari:ID (minari_datasets.open_dataset)
     preset: str
     steps: int
     overrides: dict
@@ -585,7 +503,7 @@ _LOADED: dict[str, Dataset] = {}  # datasets this process has loaded and verifie
 
 
 def run_train_job(job: TrainJob) -> list[str]:
-    from robustbench_rl.datasets import open_dataset
+    from robustbench_rl.minari_datasets import open_dataset
     from robustbench_rl.presets import get_preset
 
     if job.dataset not in _LOADED:
