@@ -401,6 +401,8 @@ def report(
 def reproduce(
     env: str = typer.Argument(..., help="Env key, see `robustbench envs`."),
     seeds: str = typer.Option("0", help="Training seeds, e.g. 0,1,2."),
+    algos: Optional[str] = typer.Option(None, help="These algorithms instead of the preset's (plugins included), "
+                                        "e.g. sac,drsac,d3rlpy-iql."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print every stage's plan, every run's resolved config and the estimate; run nothing, write nothing."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
@@ -411,7 +413,8 @@ def reproduce(
     report. Stages whose outputs exist and are complete are skipped."""
     env = _env(env)
     seed_list = _ints(seeds, "--seeds")
-    plan = pipeline.plan_reproduce(env, preset, seed_list, data_dir, results_dir)
+    names = pipeline.algorithm_names(algos) if algos is not None else None
+    plan = pipeline.plan_reproduce(env, preset, seed_list, data_dir, results_dir, names)
     p = plan.preset
     _announce(plan.headline())
     if (plan.dataset / "manifest.json").is_file():
@@ -544,11 +547,7 @@ def bench(
             store.atomic_write_json(Path(json_path), report)
             typer.echo(str(json_path))
         return
-    names = None
-    if algos is not None:
-        names = [_algorithm(a.strip()) for a in algos.split(",") if a.strip()]
-        if not names:
-            fail("--algos names no algorithm; e.g. --algos sac,d3rlpy-iql (see `robustbench algos`)")
+    names = pipeline.algorithm_names(algos) if algos is not None else None
     size = dataclasses.replace(TINY if tiny else BenchSize(), repeats=repeats)
     report = run_bench(env, size, log=(lambda line: typer.echo(line, err=True)) if progress else None, algos=names)
     typer.echo(format_table(report))

@@ -51,6 +51,14 @@ def algorithm_name(name: str) -> str:
     return check_choice(name, ALGORITHMS, "algorithm")
 
 
+def algorithm_names(text: str) -> list[str]:
+    """``--algos a,b``: registered names (plugins included), each checked as :func:`algorithm_name` does."""
+    names = [algorithm_name(a.strip()) for a in text.split(",") if a.strip()]
+    if not names:
+        fail("--algos names no algorithm; e.g. --algos sac,drsac (see `robustbench algos`)")
+    return names
+
+
 def env_key(key: str) -> str:
     import envs
 
@@ -546,11 +554,7 @@ def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
             spec.validate(envs.Perturbation.single(param, lv))
         except ValueError as e:
             fail(f"bad level {lv:g} for {param}: {e}")
-    wanted = None
-    if q.algos is not None:
-        wanted = [a.strip() for a in q.algos.split(",") if a.strip()]
-        for a in wanted:
-            algorithm_name(a)
+    wanted = algorithm_names(q.algos) if q.algos is not None else None
     run_paths = [r for r in sorted(store.runs_dir(q.results_dir, env).glob("*")) if store.is_complete(r)]
     every = [(r, store.read_run_config(r)) for r in run_paths]
     # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
@@ -634,9 +638,12 @@ class ReproducePlan:
                                total)
 
 
-def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, results_dir: Path) -> ReproducePlan:
+def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, results_dir: Path,
+                   algorithms: Sequence[str] | None = None) -> ReproducePlan:
     """The stages reproduce would run, each with its job count and estimate: the dataset (unless it
-    exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet."""
+    exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet.
+    ``algorithms`` (registered names, plugins included) replace the preset's list; the plan's preset
+    carries the list it runs."""
     from algorithms import ALGORITHMS
     from robustbench_rl import costs
     from robustbench_rl.evaluation import EvalJob, job_path
@@ -644,6 +651,8 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
     from robustbench_rl.training import build_config
 
     p = preset_of(preset, env)
+    if algorithms:
+        p = dataclasses.replace(p, algorithms=tuple(algorithms))
     missing = [a for a in p.algorithms if a not in ALGORITHMS]
     if missing:
         fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")

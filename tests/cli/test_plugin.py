@@ -243,3 +243,13 @@ def test_bench_times_the_plugin_beside_a_built_in(example, tmp_path):
     assert set(rates) == {"bc-example", "d3rlpy-bc", "eval-env-steps", "raw-env-steps"}
     assert all(v > 0 for v in rates.values())
     assert invoke("bench", "--algos", "bc-exampel").exit_code == 2
+
+
+def test_reproduce_takes_the_plugin_in_place_of_the_presets_algorithms(example, data, tmp_path):
+    r = invoke("reproduce", "pendulum", "--algos", "sac,bc-example", "--dry-run", "--data-dir", data,
+               "--results-dir", tmp_path, *QUICK)
+    assert r.exit_code == 0, r.output
+    assert "train bc-example on pendulum" in r.stdout and "train sac on pendulum" in r.stdout
+    assert "train drsac on pendulum" not in r.stdout and not (tmp_path / "runs").exists()
+    bad = invoke("reproduce", "pendulum", "--algos", "bc-exampel", "--dry-run", *QUICK)
+    assert bad.exit_code == 2 and "did you mean 'bc-example'" in bad.output
