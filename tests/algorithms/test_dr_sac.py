@@ -1,4 +1,5 @@
-"""The KL dual of DR-SAC (eq. 18, Prop. 3.3) against the primal solved independently."""
+"""The KL dual of DR-SAC (eq. 18, Prop. 3.3) against the primal solved independently; the robust target
+of the algorithm against its exact value and its other target modes; the fp32 linear of the sample path."""
 
 import math
 
@@ -7,8 +8,9 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from algorithms.common import EnsembleMLP
-from algorithms.dr_sac import LOG_BETA_MAX, dual_gradients, dual_objective, dual_value, fit_dual, kl_robust_value_exact
+from algorithms.common import Batch, EnsembleMLP
+from algorithms.dr_sac import (LOG_BETA_MAX, DRSAC, DRSACConfig, dual_gradients, dual_objective, dual_value, fit_dual,
+                              fp32_linear, kl_robust_value_exact)
 from algorithms.sac import seed_mean
 
 
@@ -154,3 +156,83 @@ def test_fit_dual_by_hand_follows_the_autograd_fit():
     torch.testing.assert_close(by_hand, by_autograd, rtol=1e-3, atol=1e-5)
     for p, q in zip(nets[0].parameters(), nets[1].parameters()):
         torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-4)
+
+
+# -- the robust target inside the algorithm ---------------------------------------------------------
+
+
+def _bandit(n=600, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    s = torch.rand(n, 2, generator=g) * 2 - 1
+    a = torch.rand(n, 1, generator=g) * 2 - 1
+    return Batch(s, a, 1.0 - 4.0 * (a - 0.8 * s[:, :1]).pow(2), torch.rand(n, 2, generator=g) * 2 - 1,
+                 torch.zeros(n, 1))
+
+
+TINY_DR = dict(hidden=32, hidden_layers=2, lr=3e-3, batch_size=64, gamma=0.5, latent_dim=2, vae_hidden=32,
+               n_next_samples=8, train_precision="float32", sample_precision="float32")
+
+
+def _batch(data, seed, n=64):
+    idx = torch.randint(data.rewards.shape[0], (n,), generator=torch.Generator().manual_seed(seed))
+    return Batch(*(x[idx] for x in data))
+
+
+def test_target_modes_oracle_is_sacs_target_and_nominal_is_the_sample_mean():
+    data = _bandit()
+    batch = DRSAC(2, 1, DRSACConfig(**TINY_DR))._seed_batch(_batch(data, 0))
+    for target in ("robust", "nominal_vae", "oracle"):
+        algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, target=target), seed=0)
+        for t in range(3):
+            algo.update(_batch(data, 10 + t))
+        state = algo.generators[0].get_state()
+        y, _ = algo.q_target(batch)
+        algo.generators[0].set_state(state)
+        v_next = algo.robust_next_values(batch)
+        with torch.no_grad():
+            if target == "oracle":
+                want = batch.rewards + 0.5 * algo.value_target(batch.next_observations)
+            elif target == "nominal_vae":
+                want = batch.rewards + 0.5 * v_next.mean(-1, keepdim=True)
+            else:
+                want = batch.rewards + 0.5 * kl_robust_value_exact(v_next[0], algo.config.delta).reshape(1, -1, 1)
+        if target == "robust":  # the dual at the fitted g* lower-bounds the exact robust value
+            assert torch.all(y <= want + 1e-5)
+            assert torch.all(y < batch.rewards + 0.5 * v_next.mean(-1, keepdim=True))
+        else:
+            torch.testing.assert_close(y, want, rtol=1e-6, atol=1e-6)
+
+
+def test_diagnostics_leave_training_unchanged_and_report_what_they_say():
+    data = _bandit()
+    plain = DRSAC(2, 1, DRSACConfig(**TINY_DR), seed=(0, 1))
+    diag = DRSAC(2, 1, DRSACConfig(**TINY_DR, diagnose_every=2), seed=(0, 1))
+    diag.support = lambda x: x[..., 0] > 0.5  # a stand-in support: a fraction of the samples
+    batches = [Batch(*(torch.stack([x, x]) for x in _batch(data, t))) for t in range(6)]
+    m_plain = [plain.update(b) for b in batches]
+    m_diag = [diag.update(b) for b in batches]
+    for a, b in zip(m_plain, m_diag):
+        for sa, sb in zip(a, b):
+            assert {k: v for k, v in sb.items() if not k.startswith("diag/")} == sa
+    reported = [m for m in m_diag if "diag/dual_gap" in m[0]]
+    assert len(reported) == 3  # steps 2, 4, 6
+    for seed_metrics in reported[-1]:
+        assert 0.0 <= seed_metrics["diag/off_support"] <= 1.0
+        assert seed_metrics["diag/dual_gap"] <= 1e-4  # f(g*) is a lower bound of the exact dual
+        assert seed_metrics["diag/beta_q10"] <= seed_metrics["diag/beta_q50"] <= seed_metrics["diag/beta_q90"]
+        assert seed_metrics["diag/sample_abs_bias"] >= abs(seed_metrics["diag/sample_bias"])
+
+
+# -- the precision of the sample path ---------------------------------------------------------------
+
+
+def test_fp32_linear_in_blocks_equals_one_fp32_matmul():
+    """bf16 rows converted block by block (ragged last block) give the fp32 matmul of the whole."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1234, 64, generator=g).bfloat16()
+    weight, bias = torch.randn(64, 1, generator=g), torch.randn(1, generator=g)
+    want = torch.addmm(bias, x.float(), weight)
+    got = fp32_linear(x, bias, weight, block=100)
+    assert got.dtype == torch.float32 and got.shape == (1234, 1)
+    torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-5)
+    assert torch.equal(fp32_linear(x.float(), bias, weight), want)

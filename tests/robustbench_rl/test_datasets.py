@@ -1,4 +1,5 @@
-"""Datasets: epsilon-greedy collection, the manifest and its hashes, the d3rlpy conversion."""
+"""Datasets: epsilon-greedy collection, the manifest and its hashes, generation and its behavior policy,
+the authors' data protocol, the d3rlpy conversion."""
 
 import json
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from robustbench_rl import store
-from robustbench_rl.datasets import collect, load_dataset, to_mdp_dataset, write_dataset
+from robustbench_rl.datasets import Dataset, collect, generate_dataset, load_dataset, to_mdp_dataset, write_dataset
 
 
 def zero_policy(obs):
@@ -77,8 +78,6 @@ def test_d3rlpy_conversion_keeps_terminals_and_timeouts_apart(dataset):
 
 @pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "authors")])
 def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
-    from robustbench_rl.datasets import generate_dataset
-
     def manifest(root, seed):
         path = generate_dataset(tmp_path / root, "pendulum", behavior, 300, 400, 0.5, seed, False, protocol)
         return load_dataset(path).manifest
@@ -108,3 +107,32 @@ def test_behavior_training_is_d3rlpys_fit_online_step_for_step(behavior):
                     logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False, save_interval=10**9)
     assert ours.grad_step == algo.grad_step > 0
     assert _model_bytes(ours) == _model_bytes(algo)  # every weight and optimizer state, bit for bit
+
+
+def test_authors_data_protocol_keeps_the_behavior_actions_in_minus_one_one(tmp_path):
+    """No action scaler: TD3's tanh actions span [-1, 1] of Pendulum's [-2, 2]; the epsilon part
+    (action_space.sample) spans the whole range. The same seed gives the same arrays."""
+    greedy = load_dataset(generate_dataset(tmp_path / "a", "pendulum", "td3", 300, 400, 0.0, 3, False, "authors"))
+    assert np.abs(greedy.actions).max() <= 1.0
+    assert greedy.manifest["behavior"]["protocol"] == "authors"
+    assert greedy.manifest["behavior"]["fit_online"]["update_start_step"] == 10_000
+    assert greedy.path.name.endswith("_authors")
+    assert greedy.truncated.sum() == 2  # 200-step episodes, the last one whole
+    mixed = load_dataset(generate_dataset(tmp_path / "b", "pendulum", "td3", 300, 400, 0.5, 3, False, "authors"))
+    assert np.abs(mixed.actions).max() > 1.5
+    again = load_dataset(generate_dataset(tmp_path / "c", "pendulum", "td3", 300, 400, 0.5, 3, False, "authors"))
+    for k in ("observations", "actions", "rewards"):
+        np.testing.assert_array_equal(getattr(mixed, k), getattr(again, k))
+
+
+def test_d3rlpy_dataset_takes_time_outs_as_terminals_too():
+    n = 8
+    ds = Dataset(path=None, manifest={"action_low": [-2.0], "action_high": [2.0]},
+                 observations=np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32),
+                 actions=np.zeros((n, 1), np.float32), rewards=np.zeros(n, np.float32),
+                 next_observations=np.zeros((n, 3), np.float32),
+                 terminated=np.array([0, 0, 1, 0, 0, 0, 0, 0], bool), truncated=np.array([0, 0, 0, 0, 0, 1, 0, 1], bool))
+    apart = to_mdp_dataset(ds)
+    as_done = to_mdp_dataset(ds, timeouts_as_terminals=True)
+    assert [bool(e.terminated) for e in apart.episodes] == [True, False, False]
+    assert [bool(e.terminated) for e in as_done.episodes] == [True, True, True]

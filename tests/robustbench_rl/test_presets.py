@@ -1,0 +1,52 @@
+"""The paper preset against the tables of the paper it cites and the DR-SAC authors' configs."""
+
+import pytest
+
+from robustbench_rl.presets import PAPER, PRESETS
+
+# Table 2 of the paper: (lambda_psi, lambda_eta, critics, latent dim, best delta of C.2, VAE lr)
+TABLE_2 = {
+    "pendulum": (5e-4, 5e-5, 2, 5, 0.5, 5e-5),
+    "cartpole": (3e-4, 5e-4, 2, 5, 0.75, 5e-4),
+    "lunarlander": (5e-4, 5e-4, 2, 10, 0.25, 5e-4),
+    "halfcheetah": (3e-4, 5e-5, 5, 32, 0.2, 5e-4),
+    "reacher": (3e-4, 5e-5, 5, 10, 0.2, 5e-4),
+}
+# the authors' config/env/sac/<env>.yaml: max_train_steps of a robust run and gen_steps (VAE
+# pre-training), and g_lr where it differs from Table 2 (pendulum sets b_lr, so g_lr keeps its
+# default 5e-4)
+AUTHORS_ROBUST_STEPS = {"pendulum": (15_000, 5_000), "cartpole": (8_000, 0), "lunarlander": (50_000, 10_000),
+                        "halfcheetah": (600_000, 100_000), "reacher": (50_000, 5_000)}
+AUTHORS_G_LR = {"pendulum": 5e-4}
+# Table 3: behavior algorithm, its online steps, epsilon
+TABLE_3 = {"pendulum": ("td3", 50_000, 0.5), "cartpole": ("sac", 500_000, 0.5),
+           "lunarlander": ("td3", 300_000, 0.5), "halfcheetah": ("td3", 1_000_000, 0.3),
+           "reacher": ("td3", 1_000_000, 0.3)}
+
+
+@pytest.mark.parametrize("env", sorted(TABLE_2))
+def test_paper_preset_numbers_equal_the_tables_they_cite(env):
+    p = PAPER[env]
+    lr, dual_lr, critics, latent, delta, vae_lr = TABLE_2[env]
+    assert (p.lr, p.n_critics, p.latent_dim, p.delta, p.vae_lr) == (lr, critics, latent, delta, vae_lr)
+    # g's lr: the authors' code where it departs from Table 2, with the paper's value beside it
+    assert p.dual_lr == AUTHORS_G_LR.get(env, dual_lr)
+    assert p.paper_values.get("dual_lr", p.dual_lr) == dual_lr
+    assert (p.behavior, p.behavior_steps, p.epsilon) == TABLE_3[env]
+    assert p.samples == 1_000_000 and p.n_next_samples == 200 and p.batch_size == 256
+    assert p.vae_pretrain_steps == AUTHORS_ROBUST_STEPS[env][1]
+    # the authors' optimizer, initialisation, time-outs and data protocol
+    assert (p.weight_decay, p.init, p.log_std_min) == (0.01, "edac", -20.0)
+    assert p.timeouts_as_terminals and p.data_protocol == "authors"
+
+
+@pytest.mark.parametrize("env", sorted(AUTHORS_ROBUST_STEPS))
+def test_drsac_policy_steps_are_max_train_steps_minus_gen_steps(env):
+    max_train_steps, gen_steps = AUTHORS_ROBUST_STEPS[env]
+    assert PAPER[env].steps_for("drsac") == max_train_steps - gen_steps
+    quick = PRESETS["quick"][env]
+    assert quick.steps_for("drsac") == quick.robust_max_train_steps - quick.vae_pretrain_steps > 0
+
+
+def test_pendulum_drsac_runs_10k_policy_steps_as_table_5():
+    assert PAPER["pendulum"].steps_for("drsac") == 10_000 == PAPER["pendulum"].steps_for("sac")

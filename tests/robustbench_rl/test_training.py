@@ -1,0 +1,41 @@
+"""What training builds from a dataset and a preset: the support check, the tensors, the algorithm's config."""
+
+import dataclasses
+import math
+
+import numpy as np
+import torch
+
+from algorithms import ALGORITHMS
+from algorithms.common import Batch
+from algorithms.dr_sac import DRSAC
+from robustbench_rl.datasets import Dataset
+from robustbench_rl.presets import PAPER
+from robustbench_rl.training import build_config, support_check, tensors_from_dataset
+
+
+def test_support_check_flags_states_off_the_data_range_and_off_the_unit_circle():
+    theta = torch.linspace(-math.pi, math.pi, 51)
+    obs = torch.stack([theta.cos(), theta.sin(), torch.linspace(-8, 8, 51)], -1)
+    data = Batch(obs, torch.zeros(51, 1), torch.zeros(51, 1), obs.roll(1, 0), torch.zeros(51, 1))
+    outside = support_check("pendulum", data)
+    states = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 9.0], [0.9, 0.0, 0.0], [0.6, 0.8, -8.0]])
+    assert outside(states).tolist() == [False, True, True, False]
+    assert outside(states.reshape(2, 2, 3)).shape == (2, 2)
+
+
+def test_timeouts_as_terminals_marks_time_outs_done():
+    n = 6
+    ds = Dataset(path=None, manifest={"action_low": [-2.0], "action_high": [2.0]},
+                 observations=np.zeros((n, 3), np.float32), actions=np.zeros((n, 1), np.float32),
+                 rewards=np.zeros(n, np.float32), next_observations=np.zeros((n, 3), np.float32),
+                 terminated=np.array([0, 0, 1, 0, 0, 0], bool), truncated=np.array([0, 0, 0, 0, 0, 1], bool))
+    assert tensors_from_dataset(ds, None).terminals[:, 0].tolist() == [0, 0, 1, 0, 0, 0]
+    assert tensors_from_dataset(ds, None, True).terminals[:, 0].tolist() == [0, 0, 1, 0, 0, 1]
+
+
+def test_preset_configs_reach_the_algorithm():
+    config = build_config(ALGORITHMS["drsac"], PAPER["pendulum"], 0.5)
+    assert (config.weight_decay, config.init, config.log_std_min, config.dual_lr) == (0.01, "edac", -20.0, 5e-4)
+    algo = DRSAC(3, 1, dataclasses.replace(config, compile_step=False, n_next_samples=4), seed=0)
+    assert all(isinstance(o, torch.optim.AdamW) for o in (algo.optimizer, algo.vae_opt, algo.dual_opt))
