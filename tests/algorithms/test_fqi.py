@@ -26,6 +26,7 @@ def bandit_batch(gen: torch.Generator, b: int) -> Batch:
     return Batch(s, a, r, torch.rand(b, 2, generator=gen) * 2 - 1, torch.ones(b, 1))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [FQI, RFQI], ids=["fqi", "rfqi"])
 def test_learns_a_one_step_problem(cls, fqi_config) -> None:
     cfg = fqi_config(cls, critic_lr=3e-3)
@@ -61,6 +62,7 @@ def chain_batch(gen: torch.Generator, b: int) -> Batch:
     return Batch(s, a, 1.0 - first, s_next, 1.0 - first)
 
 
+@pytest.mark.slow
 def test_robust_and_nominal_values_of_a_two_step_chain(fqi_config) -> None:
     """Q(s_0) -> gamma V(s_1) = gamma for FQI; RFQI's per-(s, a) dual optimum eta = V(s_1) gives
     gamma (1 - rho) V(s_1) (a TV ball lets the adversary move mass rho to a state of value 0)."""

@@ -259,6 +259,7 @@ def train(model, steps: int, lr: float = 1e-3) -> float:
     return loss.item()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("cls", "steps"), [(TransitionDiffusion, 800), (TransitionFlow, 300)])
 def test_learns_a_conditional_gaussian(cls, steps):
     """s' = s + a / 2 + 0.1 eps: after a few hundred Adam steps the samples have the right mean and spread."""
@@ -272,6 +273,7 @@ def test_learns_a_conditional_gaussian(cls, steps):
     assert abs(std.mean().item() - 0.1) < 0.03, std.mean()
 
 
+@pytest.mark.slow
 def test_flow_likelihood_reaches_the_true_entropy():
     """The exact NLL of held-out transitions approaches the true conditional entropy, log(2 pi e 0.01)."""
     torch.manual_seed(0)

@@ -11,6 +11,8 @@ from robustbench_rl.cli import app
 NAMES = {"sac", "sac-eager", "sac-fp32", "sac-5seeds", "sac-5seeds-eager", "sac-5seeds-fp32", "drsac", "drsac-fp32", "d3rlpy-sac", "rfqi", "eval-env-steps", "raw-env-steps"}
 
 
+@pytest.mark.slow
+@pytest.mark.compile
 def test_bench_tiny_writes_every_entry(tmp_path):
     out = tmp_path / "sub" / "bench.json"
     r = CliRunner().invoke(app, ["bench", "--tiny", "--repeats", "2", "--json", str(out), "--no-progress"],
@@ -33,6 +35,7 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
     assert r.exit_code == 2 and "--repeats" in r.output
 
 
+@pytest.mark.slow
 def test_bench_contention_tiny_measures_both_policies_alone_and_two_at_once(tmp_path):
     out = tmp_path / "contention.json"
     r = CliRunner().invoke(app, ["bench", "--contention", "--tiny", "--repeats", "1", "--seconds", "0.5",

@@ -41,6 +41,7 @@ def grid(tmp_path_factory):
     return root, out.output
 
 
+@pytest.mark.slow
 def test_eval_every_writes_learning_curve_points(grid):
     root, _ = grid
     m = pd.read_csv(root / "r" / "runs" / "pendulum" / "sac_seed1" / "metrics.csv")
@@ -51,6 +52,7 @@ def test_eval_every_writes_learning_curve_points(grid):
     assert cfg["eval_every"] == 10
 
 
+@pytest.mark.slow
 def test_report_draws_learning_curves_and_lists_their_points(grid):
     root, _ = grid
     figures = root / "r" / "figures"
@@ -62,6 +64,7 @@ def test_report_draws_learning_curves_and_lists_their_points(grid):
     assert len(curves[curves["label"] == "sac"]) == 2 * 3  # two seeds, three points each
 
 
+@pytest.mark.slow
 def test_best_point_of_training_is_reported_apart_from_the_final_policy(grid):
     root, _ = grid
     best = pd.read_csv(root / "r" / "tables" / "learning_best.csv")
@@ -78,6 +81,7 @@ def test_best_point_of_training_is_reported_apart_from_the_final_policy(grid):
     assert "DR-SAC (δ=0.1; n_next_samples=8, vae_pretrain_steps=0)" in md
 
 
+@pytest.mark.slow
 def test_best_delta_is_the_grid_point_with_the_best_final_return(grid):
     root, output = grid
     table = pd.read_csv(root / "r" / "tables" / "best_delta.csv")
@@ -90,6 +94,7 @@ def test_best_delta_is_the_grid_point_with_the_best_final_return(grid):
     assert "Best delta" in output
 
 
+@pytest.mark.slow
 def test_sweep_statistics_carry_a_bootstrap_ci_across_seeds(grid):
     root, _ = grid
     table = pd.read_csv(root / "r" / "tables" / "pendulum_length_curve.csv")
@@ -129,6 +134,7 @@ def snapshot(root):
     return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
 
 
+@pytest.mark.slow
 def test_a_run_of_another_env_is_refused_and_nothing_is_written(grid, tmp_path):
     root, _ = grid
     results = tmp_path / "r"
@@ -142,6 +148,7 @@ def test_a_run_of_another_env_is_refused_and_nothing_is_written(grid, tmp_path):
     assert snapshot(results) == before and not (results / "sweeps").exists()
 
 
+@pytest.mark.slow
 def test_a_run_of_another_format_version_is_refused_not_overwritten(grid, tmp_path):
     root, _ = grid
     results = tmp_path / "r"
@@ -159,6 +166,7 @@ def test_a_run_of_another_format_version_is_refused_not_overwritten(grid, tmp_pa
     assert snapshot(results) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ddpg", "cql"])
 def test_d3rlpy_runs_train_from_the_mdp_dataset_deterministically_per_seed(grid, tmp_path, algo):
     root, _ = grid
@@ -176,6 +184,8 @@ def test_d3rlpy_runs_train_from_the_mdp_dataset_deterministically_per_seed(grid,
     assert not m_a.equals(m_c)  # the seed matters
 
 
+@pytest.mark.slow
+@pytest.mark.ray
 def test_training_grid_gives_the_same_runs_in_process_in_a_pool_and_on_ray(grid, tmp_path):
     """DDPG seeds 0,1 are two jobs, SAC seeds 0,1 one (one vectorized model): the same files either way."""
     root, _ = grid
@@ -202,6 +212,7 @@ def test_training_grid_gives_the_same_runs_in_process_in_a_pool_and_on_ray(grid,
         assert got == outputs["serial"], name
 
 
+@pytest.mark.slow
 def test_train_refuses_to_overwrite_a_corrupt_checkpoint(grid, tmp_path):
     root, _ = grid
     results = tmp_path / "r"

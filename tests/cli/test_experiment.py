@@ -67,6 +67,7 @@ def study(tmp_path_factory):
             "second": second, "before": before, "sac_checkpoint": sac_checkpoint}
 
 
+@pytest.mark.slow
 def test_run_trains_sweeps_reports_and_saves_the_resolved_experiment(study):
     results, first = study["results"], study["first"]
     lines = first.stdout.splitlines()
@@ -98,6 +99,7 @@ def test_run_trains_sweeps_reports_and_saves_the_resolved_experiment(study):
     assert resolved["sweeps"] == [{"param": "length", "levels": [1.0, 1.3], "episodes": 2}]
 
 
+@pytest.mark.slow
 def test_runs_of_robustbench_train_are_complete_for_run_and_the_other_way_round(study):
     first, results = study["first"], study["results"]
     sac = results / "runs" / "pendulum" / "sac_seed0"
@@ -110,6 +112,7 @@ def test_runs_of_robustbench_train_are_complete_for_run_and_the_other_way_round(
     assert "skip (complete): " in again.stdout and "plan: train" not in again.stdout
 
 
+@pytest.mark.slow
 def test_a_rerun_skips_everything_complete(study):
     second = study["second"]
     assert second.exit_code == 0, second.output
@@ -124,12 +127,14 @@ def test_a_rerun_skips_everything_complete(study):
     assert len(kept) > 10 and all(after[name] == study["before"][name] for name in kept)  # not one written again
 
 
+@pytest.mark.slow
 def test_the_saved_experiment_runs_again_with_nothing_left(study):
     dry = invoke("run", study["results"] / "experiments" / "tiny.yaml", "--dry-run")  # its dirs are in the file
     assert dry.exit_code == 0, dry.output
     assert dry.stdout.startswith("plan: run tiny, preset quick: 0 jobs")
 
 
+@pytest.mark.slow
 def test_a_complete_run_of_other_settings_stops_run_before_any_work(study):
     before = files_with_mtimes(study["root"])
     refused = invoke("run", study["exp"], "train.steps=41", *study["dirs"], "--no-progress")

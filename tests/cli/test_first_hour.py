@@ -62,6 +62,7 @@ def _run_suggested(commands: list[list[str]]):
 
 
 # -- the cost line -------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_every_stage_announces_preset_jobs_and_estimate_before_its_work(tiny_quick, tmp_path):
     d, r = tmp_path / "d", tmp_path / "r"
     out = invoke("gen-data", "pendulum", "--preset", "quick", "--data-dir", d, "--no-progress")
@@ -115,6 +116,7 @@ def test_progress_eta_leaves_out_the_warmup(monkeypatch, capsys):
 
 
 # -- dry runs ------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_train_dry_run_prints_the_resolved_config_writes_nothing_and_matches_the_run(tiny_quick, tmp_path):
     d, r = tmp_path / "d", tmp_path / "r"
     assert invoke("gen-data", "pendulum", "--preset", "quick", "--data-dir", d, "--no-progress").exit_code == 0
@@ -243,6 +245,7 @@ def test_help_answers_fast_without_the_heavy_libraries(args):
 
 
 # -- suggested commands work as printed ----------------------------------------------------------
+@pytest.mark.slow
 def test_train_without_a_dataset_suggests_gen_data_then_the_same_train(tiny_quick, tmp_path):
     d, r = tmp_path / "d", tmp_path / "r"
     first = invoke("train", "sac", "--preset", "quick", "--data-dir", d, "--results-dir", r, "--eval-episodes", 1)
@@ -255,6 +258,7 @@ def test_train_without_a_dataset_suggests_gen_data_then_the_same_train(tiny_quic
     assert (r / "runs" / "pendulum" / "sac_seed0" / "COMPLETE").is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["sweep", "report"])
 def test_sweep_and_report_without_runs_suggest_the_whole_chain(tiny_quick, tmp_path, command):
     d, r = tmp_path / "d", tmp_path / "r"
@@ -291,6 +295,7 @@ def test_ambiguous_parameter_suggests_a_sweep_with_env(tiny_quick, tmp_path):
     assert "choose one with --env" not in res.stderr and "no trained runs for cartpole" in res.stderr
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_suggests_the_retrain_that_fixes_it(tiny_quick, tmp_path):
     d, r = tmp_path / "d", tmp_path / "r"
     assert invoke("gen-data", "pendulum", "--preset", "quick", "--data-dir", d, "--no-progress").exit_code == 0
@@ -310,6 +315,7 @@ def test_corrupt_checkpoint_suggests_the_retrain_that_fixes_it(tiny_quick, tmp_p
     assert invoke(*sweep).exit_code == 0
 
 
+@pytest.mark.slow
 def test_reproduce_announces_the_whole_plan_runs_it_and_then_has_nothing_left(tiny_quick, tmp_path, monkeypatch):
     tiny_quick = replace(tiny_quick, algorithms=("sac", "ddpg"), figure_params=("length",))
     table = presets.PRESETS["quick"]

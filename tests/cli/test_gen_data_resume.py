@@ -61,6 +61,7 @@ def interrupt_at(monkeypatch, label: str, done: int) -> None:
     monkeypatch.setattr(Progress, "update", update_or_interrupt)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "project"), ("sac", "authors")])
 @pytest.mark.parametrize("stage,at,resumed", [("behavior", 290, "behavior training from step 280"),
                                               ("collect", 500, "collection from 480 transitions")])
@@ -82,6 +83,7 @@ def test_interrupted_then_rerun_gives_the_uninterrupted_dataset(uninterrupted, b
     assert all(np.array_equal(arrays[k], ref_arrays[k]) for k in ARRAYS)
 
 
+@pytest.mark.slow
 def test_a_corrupt_or_foreign_checkpoint_is_ignored_with_one_warning(uninterrupted, tmp_path, monkeypatch):
     with monkeypatch.context() as m:
         interrupt_at(m, "behavior", 290)
@@ -137,6 +139,7 @@ def _run_killed(data_dir, at: tuple[str, int, float]) -> bool:
     return code != 0
 
 
+@pytest.mark.slow
 def test_sigkill_at_ten_random_points_then_rerun_gives_the_uninterrupted_dataset(uninterrupted, tmp_path):
     rng = random.Random(0)
     # 6 points along behavior training (300 steps, its updates from step 257 on), then 4 along collection
@@ -153,6 +156,7 @@ def test_sigkill_at_ten_random_points_then_rerun_gives_the_uninterrupted_dataset
     assert dataset(tmp_path)[0] == uninterrupted["td3", "project"][0]
 
 
+@pytest.mark.slow
 def test_status_shows_a_resumable_dataset_and_the_command_that_resumes_it(uninterrupted, tmp_path, monkeypatch):
     import shlex
 

@@ -89,6 +89,7 @@ def test_export_prints_the_id_and_path_and_writes_episodes_spec_and_references(e
     assert metadata["robustbench"]["manifest"]["sha256"] == ds.manifest["sha256"]
 
 
+@pytest.mark.slow
 def test_round_trip_trains_to_exactly_the_metrics_of_the_original(exported, minari_path, tmp_path):
     from robustbench_rl import store
     from robustbench_rl.report import train_commands

@@ -126,6 +126,7 @@ def test_a_partial_sweep_keeps_the_other_algorithms_and_levels(trained, tmp_path
     assert len(episodes.groupby(["algo", "seed", "level"])) == 5
 
 
+@pytest.mark.slow
 def test_a_retrained_run_replaces_only_its_own_rows(trained, tmp_path):
     d, r = trained / "d", copy_results(trained, tmp_path)
     full = sweep(r, "--levels", "1.0,1.5")
@@ -214,6 +215,7 @@ def test_a_write_that_fails_later_is_one_line_and_keeps_what_was_there(trained, 
     assert (r / "sweeps" / "pendulum" / "mass.csv").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_report_skips_a_csv_it_did_not_write_with_one_warning(trained, tmp_path):
     r = copy_results(trained, tmp_path)
     sweep(r, "--levels", "1.0,1.5")
@@ -300,6 +302,7 @@ def test_a_second_process_on_the_same_run_exits_2_naming_the_holder_then_takes_o
     assert store.is_complete(run)
 
 
+@pytest.mark.slow
 def test_two_identical_trainings_at_once_train_once(trained, tmp_path):
     d, r = trained / "d", tmp_path / "r"
     cmd = [sys.executable, "-m", "robustbench_rl.cli", "train", "sac", "--steps", "400", "--eval-episodes", "0",
@@ -319,6 +322,7 @@ def test_two_identical_trainings_at_once_train_once(trained, tmp_path):
     assert store.is_complete(store.run_dir(r, "pendulum", "sac", None, 0))
 
 
+@pytest.mark.slow
 def test_training_done_when_the_disk_fills_is_kept_in_the_recovery_location_and_finished_by_a_rerun(
         trained, tmp_path, monkeypatch):
     import errno
@@ -351,6 +355,7 @@ def test_training_done_when_the_disk_fills_is_kept_in_the_recovery_location_and_
     pd.testing.assert_frame_equal(ours.drop(columns="wall_time"), theirs.drop(columns="wall_time"))
 
 
+@pytest.mark.slow
 def test_gen_data_when_the_disk_fills_keeps_its_behavior_policy_in_the_recovery_location(tmp_path, monkeypatch):
     import errno
 

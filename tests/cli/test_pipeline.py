@@ -35,6 +35,7 @@ def workdir(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_dataset_directory_and_manifest(workdir):
     (ds,) = list((workdir / "datasets" / "pendulum").iterdir())
     manifest = json.loads((ds / "manifest.json").read_text())
@@ -51,6 +52,7 @@ def test_dataset_directory_and_manifest(workdir):
     assert {"gymnasium", "d3rlpy", "torch", "numpy"} <= set(manifest["versions"])
 
 
+@pytest.mark.slow
 def test_train_records_the_time_out_convention_and_names_a_departure_apart(workdir, tmp_path):
     data = workdir / "datasets"
     args = ["train", "sac", "--steps", 20, "--data-dir", data, "--results-dir", tmp_path, "--preset", "quick",
@@ -68,6 +70,7 @@ def test_train_records_the_time_out_convention_and_names_a_departure_apart(workd
     assert again.exit_code == 0 and "skip (complete)" in again.output
 
 
+@pytest.mark.slow
 def test_run_directories(workdir):
     runs = workdir / "results" / "runs" / "pendulum"
     assert sorted(p.name for p in runs.iterdir()) == ["drsac_delta0.5_seed0", "sac_seed0"]
@@ -82,6 +85,7 @@ def test_run_directories(workdir):
     assert cfg["reward_transform"] == "pendulum" and cfg["preset"] == "quick"
 
 
+@pytest.mark.slow
 def test_sweep_csv_and_report(workdir):
     results = workdir / "results"
     df = pd.read_csv(results / "sweeps" / "pendulum" / "length.csv")
@@ -100,6 +104,7 @@ def test_sweep_csv_and_report(workdir):
     assert "| pendulum |" in (results / "tables" / "training_time.md").read_text()
 
 
+@pytest.mark.slow
 def test_same_seed_twice_gives_identical_metrics(workdir, tmp_path):
     data = workdir / "datasets"
     frames = []
@@ -112,6 +117,7 @@ def test_same_seed_twice_gives_identical_metrics(workdir, tmp_path):
     pd.testing.assert_frame_equal(frames[0], frames[1])
 
 
+@pytest.mark.slow
 def test_eval_is_deterministic_and_same_initial_states_for_every_algorithm(workdir, tmp_path):
     import shutil
 
@@ -124,6 +130,7 @@ def test_eval_is_deterministic_and_same_initial_states_for_every_algorithm(workd
                                   pd.read_csv(workdir / "results" / "sweeps" / "pendulum" / "length.csv"))
 
 
+@pytest.mark.slow
 def test_ablation_options_get_their_own_run_and_label(workdir, tmp_path):
     import shutil
 
@@ -151,6 +158,7 @@ def test_ablation_options_get_their_own_run_and_label(workdir, tmp_path):
     assert "| pendulum | mass |" in r.output
 
 
+@pytest.mark.slow
 def test_d3rlpy_baselines_train_sweep_and_report_like_any_algorithm(workdir, tmp_path):
     results, data = tmp_path / "results", workdir / "datasets"
     common = ["--preset", "quick", "--no-progress"]
@@ -185,6 +193,7 @@ def test_d3rlpy_baselines_train_sweep_and_report_like_any_algorithm(workdir, tmp
     assert dict(zip(board["label"], board["algorithm"])) == {"d3rlpy-iql": "IQL", "d3rlpy-td3plusbc": "TD3+BC"}
 
 
+@pytest.mark.slow
 def test_a_run_inside_its_warm_up_is_named_so(workdir, tmp_path):
     args = ["train", "d3rlpy-plas", "--dry-run", "--preset", "quick", "--data-dir", workdir / "datasets",
             "--results-dir", tmp_path]
@@ -194,12 +203,14 @@ def test_a_run_inside_its_warm_up_is_named_so(workdir, tmp_path):
     assert "note:" not in invoke(*args).stderr
 
 
+@pytest.mark.slow
 def test_existing_dataset_is_verified_and_skipped(workdir):
     r = invoke("gen-data", "pendulum", "--behavior-steps", 300, "--samples", 1200, "--data-dir",
                workdir / "datasets", "--preset", "quick", "--no-progress")
     assert r.exit_code == 0 and "skip (exists, verified)" in r.output
 
 
+@pytest.mark.slow
 def test_complete_run_is_skipped_on_rerun(workdir):
     r = invoke("train", "sac", "--steps", 60, "--data-dir", workdir / "datasets", "--results-dir",
                workdir / "results", "--preset", "quick", "--no-progress")
@@ -210,6 +221,7 @@ def _snapshot(root):
     return sorted((str(p.relative_to(root)), p.stat().st_mtime_ns) for p in root.rglob("*"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -261,6 +273,7 @@ def test_missing_inputs_name_the_command_to_run(tmp_path, args, needle):
     assert not (tmp_path / "results").exists() and not (tmp_path / "datasets").exists()
 
 
+@pytest.mark.slow
 def test_corrupt_dataset_is_refused_with_checksum(workdir, tmp_path):
     import shutil
 
@@ -313,6 +326,7 @@ def test_every_figure_param_of_every_env_has_default_levels():
                     spec.validate(envs.Perturbation.single(param, level))
 
 
+@pytest.mark.slow
 def test_seeds_trained_as_one_model_match_each_seed_trained_alone(workdir, tmp_path):
     """`train drsac --seeds 1,2` (one vectorized model) writes, for seed 2, what `--seed 2` alone writes."""
     common = ["--steps", 30, "--eval-episodes", 2, "--data-dir", workdir / "datasets", "--preset", "quick",
@@ -333,6 +347,7 @@ def test_seeds_trained_as_one_model_match_each_seed_trained_alone(workdir, tmp_p
     assert r.exit_code == 0 and r.output.count("skip (complete)") == 2, r.output
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_stops_a_sweep_with_checksum_and_writes_nothing(workdir, tmp_path):
     import shutil
 
@@ -348,6 +363,7 @@ def test_corrupt_checkpoint_stops_a_sweep_with_checksum_and_writes_nothing(workd
     assert not (results / "sweeps").exists()
 
 
+@pytest.mark.slow
 def test_report_measures_the_references_once_per_dataset_on_the_sweeps_episodes(workdir):
     results = workdir / "results"
     (ds,) = list((workdir / "datasets" / "pendulum").iterdir())
@@ -373,6 +389,7 @@ def test_report_measures_the_references_once_per_dataset_on_the_sweeps_episodes(
     assert not (results / "tables" / "rfqi_dual_steps.csv").exists()
 
 
+@pytest.mark.slow
 def test_report_with_runs_but_no_sweep_says_why_there_are_no_figures(workdir, tmp_path):
     import shutil
 

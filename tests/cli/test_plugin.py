@@ -86,6 +86,7 @@ def warnings_of(r) -> list[str]:
     return [line for line in r.stderr.splitlines() if line.startswith("warning:")]
 
 
+@pytest.mark.slow
 def test_the_example_trains_sweeps_and_reports_as_a_built_in_does(site, example, data, tmp_path):
     r = invoke("algos", "--preset", "quick")
     assert r.exit_code == 0 and r.stderr == "", r.output
@@ -160,6 +161,7 @@ def test_the_example_resumes_where_it_was_interrupted(example, data, tmp_path, m
     pd.testing.assert_frame_equal(*no_wall)
 
 
+@pytest.mark.slow
 def test_reproduce_plans_a_preset_that_lists_the_plugin(example, data, tmp_path, monkeypatch):
     from dataclasses import replace
 

@@ -100,6 +100,7 @@ def assert_same_runs(a, b):
                 assert (runs_a / name / f).read_bytes() == (runs_b / name / f).read_bytes(), f"{name}/{f}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_interrupted_training_resumes_to_the_uninterrupted_files(name, data, reference, tmp_path, monkeypatch):
     args, kills = CASES[name]
@@ -152,6 +153,7 @@ def checkpoint_step(runs) -> int | None:
     return None
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_points_then_rerun_gives_the_uninterrupted_files(data, tmp_path):
     """``robustbench train`` killed with SIGKILL at 10 random points, rerun after each: each kill a
     random delay after the checkpoint of a random step (the last after the last step, in the final
@@ -191,6 +193,7 @@ def test_sigkill_at_random_points_then_rerun_gives_the_uninterrupted_files(data,
     assert_same_runs(reference, results)
 
 
+@pytest.mark.slow
 def test_a_corrupt_or_foreign_resume_checkpoint_is_not_used(data, reference, tmp_path, monkeypatch):
     args = CASES["ddpg"][0]
     results = tmp_path / "results"
@@ -239,6 +242,7 @@ def test_divergence_stops_the_run_with_a_marker_and_no_complete_run(data, tmp_pa
     assert r.exit_code == 2 and f"note: {run} diverged at step 6 when last trained; training it again" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_checkpoint_after_checkpoint_seconds_whatever_the_steps(data, tmp_path, monkeypatch, capsys):
     from robustbench_rl.training import TrainJob, run_train_job
 
@@ -262,6 +266,7 @@ def test_checkpoint_every_must_be_positive(data, tmp_path):
     assert r.exit_code == 2 and "--checkpoint-every must be in [1, 100,000,000], got 0" in r.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["loss", "parameter"])
 def test_one_diverged_seed_of_a_vectorized_model_stops_the_job(where, data, tmp_path, monkeypatch):
     """Seed 1 of two: a NaN loss at step 7, or a NaN parameter after step 100 (a logging step, where

@@ -46,6 +46,7 @@ def fresh_results(trained, tmp_path):
     return out
 
 
+@pytest.mark.slow
 def test_resume_after_crashes_at_several_points(trained, tmp_path):
     reference = sweep(fresh_results(trained, tmp_path / "a"), "--workers", "1")
     assert len(reference) == 2 * 6
@@ -71,6 +72,7 @@ def test_resume_after_crashes_at_several_points(trained, tmp_path):
     pd.testing.assert_frame_equal(sweep(results, "--workers", "1"), reference)
 
 
+@pytest.mark.slow
 def test_sigkill_mid_sweep_then_rerun_gives_the_uninterrupted_rows(trained, tmp_path):
     reference = sweep(fresh_results(trained, tmp_path / "a"), "--workers", "1")
     results = fresh_results(trained, tmp_path / "b")
@@ -90,11 +92,14 @@ def test_sigkill_mid_sweep_then_rerun_gives_the_uninterrupted_rows(trained, tmp_
     pd.testing.assert_frame_equal(sweep(results, "--workers", "1"), reference)
 
 
+@pytest.mark.slow
 def test_process_pool_gives_the_same_rows_as_one_process(trained, tmp_path):
     reference = sweep(fresh_results(trained, tmp_path / "a"), "--workers", "1")
     pd.testing.assert_frame_equal(sweep(fresh_results(trained, tmp_path / "b"), "--workers", "2"), reference)
 
 
+@pytest.mark.slow
+@pytest.mark.ray
 def test_ray_gives_the_same_rows_as_the_local_executor(trained, tmp_path):
     """On a local Ray instance (the README's test command installs the ray extra)."""
     pytest.importorskip("ray")
@@ -109,6 +114,7 @@ def test_unknown_executor_is_refused(trained, tmp_path):
     assert r.exit_code == 2 and "valid: local, ray" in r.stderr
 
 
+@pytest.mark.slow
 def test_sigkill_at_ten_random_points_then_rerun_gives_the_uninterrupted_files(trained, tmp_path):
     import random
 

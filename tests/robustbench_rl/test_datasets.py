@@ -76,6 +76,7 @@ def test_d3rlpy_conversion_keeps_terminals_and_timeouts_apart(dataset):
     assert acts.min() >= -1.0 and acts.max() <= 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "authors")])
 def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
     def manifest(root, seed):
@@ -88,6 +89,7 @@ def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
     assert a["determinism"]["torch_threads"] >= 1 and a["determinism"]["d3rlpy"] == a["versions"]["d3rlpy"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("behavior", ["td3", "sac"])
 def test_behavior_training_is_d3rlpys_fit_online_step_for_step(behavior):
     import envs

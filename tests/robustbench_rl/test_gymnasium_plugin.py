@@ -64,6 +64,7 @@ def test_an_install_carries_the_pth_line():
     assert out["l"] == 1.2
 
 
+@pytest.mark.slow
 def test_the_wheel_puts_the_pth_line_at_the_top_of_site_packages(tmp_path):
     done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
                            "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True, timeout=600,

@@ -3,7 +3,10 @@
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow
 def test_tune_process_sets_the_heap_thresholds_and_flushes_denormals():
     code = (
         "import torch\n"
