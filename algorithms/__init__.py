@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 from algorithms.d3rlpy_algos import BASELINES, CONFIGS, CQL, DDPG, CQLConfig, D3RLPyAlgorithm, DDPGConfig
 from algorithms.dr_sac import DRSAC, DRSACConfig
+from algorithms.fast_dr_sac import FastDRSAC  # noqa: F401  (registers DR-SAC's fast layer)
+from algorithms.fast_sac import FastSAC  # noqa: F401  (registers SAC's fast layer)
 from algorithms.fqi import FQI, FQIConfig
 from algorithms.protocol import missing_members
 from algorithms.rfqi import RFQI, RFQIConfig
@@ -43,7 +45,7 @@ class AlgoSpec:
     seed_vectorized: bool = False  # cls(..., seed=[s0, s1, ...]) trains the seeds as one model (member(i))
 
 
-SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "compile_step", "weight_decay", "init", "log_std_min")
+SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "backend", "weight_decay", "init", "log_std_min")
 DRSAC_FIELDS = SAC_FIELDS + ("dual_lr", "latent_dim", "vae_lr", "vae_pretrain_steps", "n_next_samples")
 
 PLUGIN_GROUP = "robustbench_rl.algorithms"

@@ -35,6 +35,28 @@ def bf16_is_fast() -> bool:
     return any(check() for check in checks if check is not None)
 
 
+# the implementations of SAC's and DR-SAC's gradient step: "reference" (the losses through autograd,
+# one AdamW per network, fp32: algorithms.sac, algorithms.dr_sac), "fast" (gradients by hand, one
+# fused Adam, bf16 where the precision fields say: algorithms.fast_sac, algorithms.fast_dr_sac) and
+# "fast-compiled" ("fast" as one torch.compile graph)
+BACKENDS = ("reference", "fast", "fast-compiled")
+
+# algorithm class -> its fast layer, a class built as ``layer(algorithm)``; filled by the fast modules
+FAST_LAYERS: dict[type, type] = {}
+
+
+def resolve_backend_precision(field: str, value: str, backend: str) -> str:
+    """A precision field for ``backend``: the reference runs in fp32 ("auto" is float32 there)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend '{backend}'; valid: {', '.join(BACKENDS)}")
+    if backend != "reference":
+        return resolve_precision(field, value)
+    if resolve_precision(field, "float32" if value == "auto" else value) != "float32":
+        raise ValueError(f"{field} '{value}' runs on the fast backends only; valid with backend 'reference': "
+                         "auto, float32")
+    return "float32"
+
+
 def resolve_precision(field: str, value: str) -> str:
     """A config's precision field: "float32" or "bfloat16" as given, "auto" resolved for this CPU."""
     if value not in PRECISIONS:

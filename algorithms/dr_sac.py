@@ -12,62 +12,26 @@ The nominal distribution is the empirical measure of m next states drawn from a 
 exp output) by a few gradient steps on the batch mean of :math:`\tilde f` (eq. 20); the Q target is
 :math:`r + \gamma (1-d) \tilde f((s,a), g^*(s,a))`. DR-SAC-Accurate (section C.3.1) instead solves the
 scalar problem over :math:`\beta` for every (s, a): :func:`kl_robust_value_exact`.
+
+This file is the reference (autograd, the authors' AdamW per network, fp32 samples);
+:mod:`algorithms.fast_dr_sac` computes the same step faster (``backend``), held equal by a test.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-from algorithms.common import Batch, EnsembleMLP, TransitionVAE, resolve_precision
+from algorithms.common import Batch, EnsembleMLP, resolve_backend_precision
 from algorithms.generative import GENERATIVE_MODELS, make_generative_model
-from algorithms.sac import (
-    SAC, SACConfig, _compile, adam, adam_update, gradient_step, init_adam_state, run_compiled_adam, seed_mean,
-)
+from algorithms.sac import SAC, SACConfig, adam, gradient_step
+from algorithms.seeds import seed_mean
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
 TARGETS = ("robust", "nominal_vae", "oracle")
-
-
-def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:
-    """``x @ weight.T + bias``, then ReLU; in bf16 through oneDNN's fused linear + ReLU (bias and
-    activation applied in the matmul's epilogue, no extra pass over the output)."""
-    if x.dtype == torch.bfloat16 and _MKLDNN_LINEAR:
-        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu" if relu else "none", [], "")
-    y = torch.addmm(bias, x, weight.T)
-    return y.relu_() if relu else y
-
-
-def _onednn_runs_bf16() -> bool:
-    """Whether oneDNN has bf16 primitives on this CPU (avx512, native bf16 or not); on others, such as an
-    avx2-only CPU, it has none, and bf16 goes through torch's own matmul."""
-    check = getattr(getattr(torch, "cpu", None), "_is_avx512_supported", None)
-    return check is not None and check()
-
-
-_MKLDNN_LINEAR = (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
-                  and _onednn_runs_bf16())
-
-
-def fp32_linear(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor, block: int = 512) -> torch.Tensor:
-    """``bias + x @ weight`` in fp32 (weight ``[in, out]``) for x in any precision.
-
-    A bf16 x is converted ``block`` rows at a time into one reused buffer that stays in cache: converting
-    a whole 8000-row chunk at once writes 8 MB that the matmul then reads back from memory (measured:
-    0.57 ms instead of 0.90 ms per chunk, 1 thread).
-    """
-    if x.dtype == torch.float32:
-        return torch.addmm(bias, x, weight)
-    out = torch.empty((x.shape[0], weight.shape[1]))
-    buf = torch.empty((min(block, x.shape[0]), x.shape[1]))
-    for start in range(0, x.shape[0], block):
-        part = x[start : start + block]
-        torch.addmm(bias, buf[: part.shape[0]].copy_(part), weight, out=out[start : start + part.shape[0]])
-    return out
 
 
 def dual_objective(v_next: torch.Tensor, beta: torch.Tensor, delta: float) -> torch.Tensor:
@@ -137,87 +101,20 @@ def kl_robust_value_exact(
 
 
 def fit_dual(
-    dual_net: torch.nn.Module,
-    optimizer: torch.optim.Optimizer,
-    sa: torch.Tensor,
-    v_next: torch.Tensor,
-    delta: float,
-    steps: int,
-    compiled: bool = False,
+    dual_net: torch.nn.Module, optimizer: torch.optim.Optimizer, sa: torch.Tensor, v_next: torch.Tensor,
+    delta: float, steps: int,
 ) -> torch.Tensor:
-    """Eq. 20: a few gradient steps of g_eta on the batch mean of the dual objective; returns g*(s,a).
+    """Eq. 20: ``steps`` gradient steps of g_eta on the batch mean of the dual objective (eq. 18), by
+    autograd; returns g*(s, a).
 
     sa ``[S, B, .]``, v_next ``[S, B, m]`` (computed once by the caller, reused across the steps)
-    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds. An
-    :class:`EnsembleMLP` (DR-SAC's g) takes its gradients from :func:`dual_gradients`, by hand;
-    any other module through autograd. ``compiled`` (an EnsembleMLP whose optimizer state exists,
-    :func:`init_adam_state`) runs the steps, Adam written out, as one torch.compile graph.
+    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds.
     """
     v_next = v_next.detach()
-    global _dual_fit_compiles
-    if compiled and isinstance(dual_net, EnsembleMLP) and steps > 0 and _dual_fit_compiles:
-        beta = run_compiled_adam(_compiled_dual_fit(), optimizer, steps, dual_net, sa, v_next, delta)
-        if beta is not None:
-            return beta
-        _dual_fit_compiles = False
     for _ in range(steps):
-        if isinstance(dual_net, EnsembleMLP):
-            with torch.no_grad():
-                for p, grad in zip(dual_net.parameters(), dual_gradients(dual_net, sa, v_next, delta)):
-                    # torch's fused CPU Adam reads a gradient as flat memory, ignoring its strides: a sliced
-                    # view would feed it another element's gradient (a test catches it)
-                    p.grad = grad.contiguous()
-                optimizer.step()
-        else:
-            beta = dual_value(dual_net, sa)
-            gradient_step(optimizer, -seed_mean(dual_objective(v_next, beta, delta)).sum())
+        gradient_step(optimizer, -seed_mean(dual_objective(v_next, dual_value(dual_net, sa), delta)))
     with torch.no_grad():
         return dual_value(dual_net, sa)
-
-
-@torch.no_grad()
-def _dual_fit_steps(
-    net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, exp_avgs: list[torch.Tensor],
-    exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float, float],
-) -> torch.Tensor:
-    """fit_dual's steps (one per row of ``scales``, :func:`run_compiled_adam`) and g*(s, a), for torch.compile."""
-    params = list(net.parameters())
-    for k in range(scales.shape[0]):
-        adam_update(params, dual_gradients(net, sa, v_next, delta), exp_avgs, exp_avg_sqs, scales[k], *hyper)
-    return dual_value(net, sa)
-
-
-_dual_fit_compiles = True  # False once torch.compile has failed in this process
-
-
-@functools.cache
-def _compiled_dual_fit():
-    return _compile(_dual_fit_steps)
-
-
-@torch.no_grad()
-def dual_gradients(net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float) -> list[torch.Tensor]:
-    r"""Gradients of :math:`-\sum_{seeds} \mathrm{mean}_b \tilde f(v_b, g(s_b, a_b))` for every parameter of g.
-
-    The same loss as autograd differentiates in :func:`fit_dual`, by hand (a 256-row MLP is bound by
-    per-op overhead: no graph, no temporaries of the loss's own backward). With
-    :math:`z_j = -v_j/\beta` and :math:`p = \mathrm{softmax}(z)`,
-
-    .. math::
-        \partial \tilde f / \partial \beta = -(\mathrm{logsumexp}(z) - \log m + \delta) - E_p[v] / \beta,
-
-    then :math:`\beta = \exp(u)`, u the clamped output (no gradient outside the clamp's range), and
-    the ReLU layers. sa ``[S, B, in]``, v_next ``[S, B, m]``; the list follows ``net.parameters()``.
-    """
-    u, inputs = net.forward_saved(sa)  # [S, B, 1]
-    beta = u.clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()
-    z = v_next / beta.neg()
-    lse = torch.logsumexp(z, -1, keepdim=True)
-    expected_v = (torch.exp(z - lse) * v_next).sum(-1, keepdim=True)
-    df_dbeta = -(lse - math.log(v_next.shape[-1]) + delta) - expected_v / beta
-    inside = (u >= LOG_BETA_MIN) & (u <= LOG_BETA_MAX)
-    g = torch.where(inside, df_dbeta * beta, 0.0) / -v_next.shape[1]  # d loss / d u, [S, B, 1]
-    return net.backward_saved(inputs, g)[0]
 
 
 def dual_value(dual_net: torch.nn.Module, sa: torch.Tensor) -> torch.Tensor:
@@ -238,10 +135,10 @@ class DRSACConfig(SACConfig):
     vae_pretrain_steps: int = 0  # VAE-only updates before the first policy update
     accurate: bool = False  # DR-SAC-Accurate: solve the dual per (s, a) instead of fitting g_eta
     generative_model: str = "vae"  # vae | vae_means (the authors' VAE loss) | diffusion | flow (Figures 9, 10)
-    # the B x m sample path (generative model + V target on the samples), the cost of DR-SAC:
-    # "bfloat16": hidden layers in bf16 (AMX), V's output layer in fp32, within a tested tolerance of
-    # "float32"; "auto" (the default) is bfloat16 where the CPU has native bf16, else float32, and
-    # is recorded resolved in the run's config
+    # the fast layer's B x m sample path (generative model + V target on the samples), the cost of
+    # DR-SAC: "bfloat16": hidden layers in bf16 (AMX), V's output layer in fp32, within a tested
+    # tolerance of "float32"; "auto" (the default) is bfloat16 where the CPU has native bf16, else
+    # float32 (always float32 on the reference backend), and is recorded resolved in the run's config
     sample_precision: str = "auto"
     sample_chunk: int = 8192  # rows of B x m per pass, so activations stay in cache
     # the Q target's next-state value, for the diagnosis of DR-SAC against SAC: "robust" (Algorithm 1),
@@ -263,7 +160,8 @@ class DRSACConfig(SACConfig):
             raise ValueError(f"delta must be > 0, got {self.delta}")
         if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
             raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
-        object.__setattr__(self, "sample_precision", resolve_precision("sample_precision", self.sample_precision))
+        object.__setattr__(self, "sample_precision",
+                           resolve_backend_precision("sample_precision", self.sample_precision, self.backend))
         if self.sample_chunk < 1:
             raise ValueError(f"sample_chunk must be >= 1, got {self.sample_chunk}")
         if self.generative_model not in GENERATIVE_MODELS:
@@ -285,6 +183,7 @@ class DRSAC(SAC):
 
     def __init__(self, obs_dim: int, act_dim: int, config: DRSACConfig, seed: int | Sequence[int] = 0) -> None:
         super().__init__(obs_dim, act_dim, config, seed)
+        self.vae_steps = 0
         # the diagnostics' samples come from generators of their own: training's random numbers are unchanged
         self.diag_generators = [torch.Generator().manual_seed(10_009 * s + 7) for s in self.seeds]
 
@@ -307,110 +206,88 @@ class DRSAC(SAC):
         return {"vae": make_generative_model(c.generative_model, self.obs_dim, self.act_dim, c.latent_dim,
                                              c.vae_hidden, c.vae_hidden_layers)}
 
-    def _make_optimizers(self) -> None:
-        super()._make_optimizers()
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         c = self.config
-        self.vae_opt = adam(self.vae.parameters(), c.vae_lr, c.weight_decay)
-        self.dual_opt = adam(self.dual_net.parameters(), c.dual_lr, c.weight_decay)
-        init_adam_state(self.dual_opt)
-        self.vae_steps = 0
+        return {**super()._optimizers(), "vae_opt": adam(self.vae.parameters(), c.vae_lr, c.weight_decay),
+                "dual_opt": adam(self.dual_net.parameters(), c.dual_lr, c.weight_decay)}
+
+    def update(self, batch: Batch) -> dict[str, float] | list[dict[str, float]]:
+        """One step of Algorithm 1 (steps 3-10) for every seed; VAE steps only during pre-training."""
+        batch = self.seed_batch(batch)
+        if self.fast is not None:
+            return self.finish(self.fast.update(batch))
+        vae_loss = self.vae_update(batch)  # 3
+        if self.vae_steps <= self.config.vae_pretrain_steps:
+            return self.finish({"train/vae_loss": vae_loss})
+        target, metrics = self.q_target(batch)  # 4, 5 and the target of eq. 19
+        metrics.update(self.policy_steps(batch, target))  # 6-10
+        metrics["train/vae_loss"] = vae_loss
+        return self.finish(metrics)
 
     def vae_update(self, batch: Batch) -> torch.Tensor:
-        """One step of every seed's generative model (eq. 28); the losses ``[S]``."""
+        """Step 3: one step of every seed's generative model (eq. 28); the losses ``[S]``."""
         losses = torch.stack(
             [vae.loss(Batch(*(x[i] for x in batch)), g) for i, (vae, g) in enumerate(zip(self.vae, self.generators))]
         )
-        gradient_step(self.vae_opt, losses.sum())
+        gradient_step(self.optimizers["vae_opt"], losses)
         self.vae_steps += 1
         return losses
 
-    def robust_next_values(self, batch: Batch) -> torch.Tensor:
-        """Vbar at m sampled next states per (s, a): ``[S, B, m]``, evaluated once per step.
+    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Steps 4 and 5, then the robust target (:meth:`robust_target`), ``[S, B, 1]``."""
+        v_next = self.robust_next_values(batch)  # 4: [S, B, m]
+        beta = None
+        if not self.config.accurate:  # 5 (eq. 20)
+            c, sa = self.config, torch.cat([batch.observations, batch.actions], -1)
+            beta = fit_dual(self.dual_net, self.optimizers["dual_opt"], sa, v_next, c.delta, c.dual_steps)
+        return self.robust_target(batch, v_next, beta)
 
-        Rows are processed in chunks of about ``sample_chunk`` samples so that the activations stay
-        in cache. With ``sample_precision="bfloat16"`` the hidden layers run in bf16 (AMX on these
-        CPUs) and V's output layer in fp32; a test bounds the effect on the robust target. The
-        paper's configuration (VAE and V network) takes a direct path: weights cast once per step,
-        bias and ReLU applied in place on each chunk.
+    @torch.no_grad()
+    def robust_next_values(self, batch: Batch) -> torch.Tensor:
+        """Step 4: Vbar at m next states sampled per (s, a) from each seed's model, ``[S, B, m]``.
+
+        Sampled ``sample_chunk // m`` rows at a time, so that the activations stay in cache; the fast
+        layer draws the same random numbers in the same order.
         """
-        batch = self._seed_batch(batch)
-        c = self.config
-        m = c.n_next_samples
-        rows = max(1, c.sample_chunk // m)
-        bf16 = c.sample_precision == "bfloat16"
+        batch = self.seed_batch(batch)
+        m = self.config.n_next_samples
+        rows = max(1, self.config.sample_chunk // m)
         per_seed = []
-        with torch.no_grad():
-            for i, (vae, g) in enumerate(zip(self.vae, self.generators)):
-                obs, act = batch.observations[i], batch.actions[i]
-                if isinstance(vae, TransitionVAE) and self.value_target is not None:
-                    per_seed.append(self._vae_value_path(i, obs, act, m, rows, torch.bfloat16 if bf16 else torch.float32))
-                    continue
-                out = []
-                for s, a in zip(obs.split(rows), act.split(rows)):
-                    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                        samples = vae.sample_next(s, a, m, g)  # [r, m, D]
-                    flat = samples.float().reshape(1, -1, samples.shape[-1])
-                    out.append(self.next_state_value(flat, seed=i, low_precision=bf16).reshape(-1, m))
-                per_seed.append(torch.cat(out))
+        for i, (vae, g) in enumerate(zip(self.vae, self.generators)):
+            out = []
+            for s, a in zip(batch.observations[i].split(rows), batch.actions[i].split(rows)):
+                samples = vae.sample_next(s, a, m, g)  # [r, m, D]
+                out.append(self.next_state_value(samples.reshape(1, -1, samples.shape[-1]), seed=i).reshape(-1, m))
+            per_seed.append(torch.cat(out))
         return torch.stack(per_seed)
 
-    def _vae_value_path(
-        self, i: int, obs: torch.Tensor, act: torch.Tensor, m: int, rows: int, dtype: torch.dtype
-    ) -> torch.Tensor:
-        """Seed i's decoder then Vbar on its m samples per row, chunk by chunk: ``[B, m]``.
+    @torch.no_grad()
+    def robust_target(
+        self, batch: Batch, v_next: torch.Tensor, beta: torch.Tensor | None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20), ``[S, B, 1]``, and its metrics.
 
-        The same math as ``vae.sample_next`` followed by ``value_target`` (a test checks it), every
-        layer one fused linear (+ ReLU) over the chunk's rows [s, a, z]. Hidden layers and the
-        decoder output run in ``dtype``; V's output layer in fp32.
+        v_next ``[S, B, m]``, beta = g*(s, a) ``[S, B, 1]``, or None for DR-SAC-Accurate (the sup
+        over beta solved per row). ``config.target`` swaps the robust value for the diagnosis's.
         """
-        vae = self.vae[i]
-        dec = [layer for layer in vae.decoder if isinstance(layer, torch.nn.Linear)]
-        sa = torch.cat([obs, act], -1)
-        # (weight [out, in], bias, relu after) of every layer, decoder then V's hidden layers
-        layers = [(layer.weight.to(dtype).contiguous(), layer.bias.to(dtype), k < len(dec) - 1)
-                  for k, layer in enumerate(dec)]
-        v_layers = self.value_target.layers
-        layers += [(layer.weight[i].T.to(dtype).contiguous(), layer.bias[i, 0].to(dtype), True)
-                   for layer in v_layers[:-1]]
-        v_out = (v_layers[-1].bias[i, 0], v_layers[-1].weight[i])  # fp32
-        out = []
-        for start in range(0, obs.shape[0], rows):
-            r = min(rows, obs.shape[0] - start)
-            z = torch.randn((r, m, vae.latent_dim), generator=self.generators[i])
-            x = torch.cat([sa[start : start + r].unsqueeze(1).expand(-1, m, -1), z], -1)
-            h = x.reshape(r * m, -1).to(dtype)
-            for w, b, relu in layers:
-                h = linear(h, w, b, relu)
-            out.append(fp32_linear(h, *v_out).reshape(r, m))
-        return torch.cat(out)
-
-    def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """y = r + gamma (1 - terminated) f~((s, a), g*(s, a))  (eqs. 17-20), ``[S, B, 1]``."""
         c = self.config
-        v_next = self.robust_next_values(batch)  # [S, B, m]
         n_seeds, b, m = v_next.shape
         metrics = {"train/nominal_value": seed_mean(v_next)}
-        beta = None
-        if c.accurate:
+        if beta is None:
             robust = kl_robust_value_exact(v_next.reshape(-1, m), c.delta).reshape(n_seeds, b, 1)
         else:
-            sa = torch.cat([batch.observations, batch.actions], -1)
-            beta = fit_dual(self.dual_net, self.dual_opt, sa, v_next, c.delta, c.dual_steps, c.compile_step)
-            with torch.no_grad():
-                robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
+            robust = dual_objective(v_next, beta, c.delta).unsqueeze(-1)
             metrics["train/beta"] = seed_mean(beta)
         metrics["train/dual_value"] = seed_mean(robust)
         if c.diagnose_every and (self.step + 1) % c.diagnose_every == 0:
             metrics.update(self.diagnostics(batch, v_next, robust, beta))
-        with torch.no_grad():
-            if c.target == "oracle":
-                value = self.next_state_value(batch.next_observations)
-            elif c.target == "nominal_vae":
-                value = v_next.mean(-1, keepdim=True)
-            else:
-                value = robust
-            target = batch.rewards + c.gamma * (1.0 - batch.terminals) * value
-        return target, metrics
+        if c.target == "oracle":
+            value = self.next_state_value(batch.next_observations)
+        elif c.target == "nominal_vae":
+            value = v_next.mean(-1, keepdim=True)
+        else:
+            value = robust
+        return batch.rewards + c.gamma * (1.0 - batch.terminals) * value, metrics
 
     @torch.no_grad()
     def diagnostics(
@@ -448,15 +325,6 @@ class DRSAC(SAC):
             out.update({"diag/beta_q10": q[0], "diag/beta_q50": q[1], "diag/beta_q90": q[2]})
         return out
 
-    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        vae_loss = self.vae_update(batch)
-        if self.vae_steps <= self.config.vae_pretrain_steps:  # VAE pre-training phase
-            self.step += 1
-            return {"train/vae_loss": vae_loss}
-        metrics = super()._update(batch)
-        metrics["train/vae_loss"] = vae_loss
-        return metrics
-
     def member(self, i: int) -> DRSAC:
         single = super().member(i)
         single.diag_generators[0].set_state(self.diag_generators[i].get_state())
@@ -465,9 +333,6 @@ class DRSAC(SAC):
     def _copy_counters(self, single: SAC) -> None:
         super()._copy_counters(single)
         single.vae_steps = self.vae_steps
-
-    def _modules(self):
-        return {**super()._modules(), "vae_opt": self.vae_opt, "dual_opt": self.dual_opt}
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), "vae_steps": self.vae_steps,

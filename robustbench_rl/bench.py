@@ -9,7 +9,7 @@ network sizes, batch 256, on synthetic data (the cost of a step does not depend 
 Entries (``name``):
 
 - ``sac``, ``sac-5seeds`` (one step that advances 5 seeds) and ``drsac`` (m = 200), all of this
-  project as the paper preset trains them: the step compiled (``compile_step``), its hidden-layer
+  project as the paper preset trains them: the step compiled (backend ``fast-compiled``), its hidden-layer
   matmuls, and DR-SAC's sample path, in bf16 where the CPU has native bf16; ``sac-eager`` and
   ``sac-5seeds-eager``: the same step not compiled; ``sac-fp32``, ``sac-5seeds-fp32`` and
   ``drsac-fp32``: compiled, everything in fp32;
@@ -77,7 +77,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
     spec = envs.get_spec(env_key)
     obs_dim, act_dim = spec.obs_dim, spec.act_dim
     sizes = dict(hidden=size.hidden, hidden_layers=p.hidden_layers, n_critics=p.n_critics, lr=p.lr,
-                 batch_size=size.batch_size, compile_step=p.compile_step)
+                 batch_size=size.batch_size, backend=p.backend)
     batches = _synthetic_batches(obs_dim, act_dim, size.batch_size)
     five = [Batch(*(x.unsqueeze(0).expand(5, *x.shape).contiguous() for x in b)) for b in batches]
 
@@ -93,7 +93,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
 
     dr = dict(sizes, latent_dim=p.latent_dim, vae_hidden=size.hidden, n_next_samples=size.n_next_samples,
               delta=p.delta, dual_lr=p.dual_lr, vae_lr=p.vae_lr)
-    fp32, eager = dict(train_precision="float32"), dict(compile_step=False)
+    fp32, eager = dict(train_precision="float32"), dict(backend="fast")
     sac = SAC(obs_dim, act_dim, SACConfig(**sizes), seed=0)
     sac_eager = SAC(obs_dim, act_dim, SACConfig(**{**sizes, **eager}), seed=0)
     sac_fp32 = SAC(obs_dim, act_dim, SACConfig(**sizes, **fp32), seed=0)

@@ -120,7 +120,7 @@ def _worker(env_key: str, seconds: float, warmup: int, go: Path, ready: Path, ou
     hidden, batch = (16, 16) if tiny else (256, p.batch_size)
     sac = SAC(spec.obs_dim, spec.act_dim, SACConfig(hidden=hidden, hidden_layers=p.hidden_layers,
                                                     n_critics=p.n_critics, lr=p.lr, batch_size=batch,
-                                                    compile_step=p.compile_step and not tiny), seed=0)
+                                                    backend="fast" if tiny else p.backend), seed=0)
     batches = _synthetic_batches(spec.obs_dim, spec.act_dim, batch)
     for i in range(warmup):
         sac.update(batches[i % len(batches)])

@@ -59,10 +59,10 @@ class EnvPreset:
     # where this preset runs the authors' code's value and the paper states another: field -> the
     # paper's value (the preset's own field holds the code's)
     paper_values: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
-    # SAC's and DR-SAC's gradient step as one torch.compile graph (algorithms.sac.SACConfig): a
-    # compilation of 10-30 s per process that pays over the paper's 10k+ steps, not over the quick
-    # preset's 1-2k
-    compile_step: bool = True
+    # SAC's and DR-SAC's implementation of the step (algorithms.sac.SACConfig.backend), the fastest
+    # that the equivalence tests pass: "fast-compiled" (one torch.compile graph, a compilation of
+    # 10-30 s per process that pays over the paper's 10k+ steps) or "fast" (the quick preset's 1-2k)
+    backend: str = "fast-compiled"
     # algorithms of the paper's comparison for this env, the perturbations of its figures, and
     # config options per algorithm (e.g. fewer RFQI dual steps in the quick preset)
     algorithms: tuple[str, ...] = ("sac", "drsac", "fqi", "rfqi", "cql", "ddpg")
@@ -175,7 +175,7 @@ def _quick(p: EnvPreset) -> EnvPreset:
         samples=min(p.samples, 50_000),
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
-        compile_step=False,
+        backend="fast",
         robust_max_train_steps=QUICK_POLICY_STEPS + min(p.vae_pretrain_steps, 300),
         # the quick behavior policy trains for too few steps to learn on the authors' schedule
         # (no update before step 10k; 20k steps of it gave data of about -970 per episode)

@@ -86,7 +86,7 @@ def run_options(overrides: dict, timeouts_as_terminals: bool | None, preset: Env
 def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: str, config,
                     eval_every: int | None = None, timeouts_as_terminals: bool | None = None) -> list[str]:
     """What differs between the complete run at ``run_path`` and the one these settings would train
-    on the dataset of ``manifest``: 'steps 2000 -> 50', 'compile_step True -> False', ...; empty
+    on the dataset of ``manifest``: 'steps 2000 -> 50', 'backend fast-compiled -> fast', ...; empty
     when they are the same."""
     try:
         cfg = store.read_json(Path(run_path) / "config.json")

@@ -9,7 +9,8 @@ import torch
 
 from algorithms.common import Batch, EnsembleCritic, TanhGaussianActor, init_edac
 from algorithms.dr_sac import DRSAC, DRSACConfig, kl_robust_value_exact
-from algorithms.sac import SAC, SACConfig, adam, adam_scales, adam_update, decay_factor
+from algorithms.fast_sac import adam_scales, adam_update, decay_factor
+from algorithms.sac import SAC, SACConfig, adam
 from robustbench_rl.presets import PAPER, PRESETS
 
 # Table 2 of the paper: (lambda_psi, lambda_eta, critics, latent dim, best delta of C.2, VAE lr)
@@ -135,7 +136,7 @@ def _batch(data, seed, n=64):
 
 def test_target_modes_oracle_is_sacs_target_and_nominal_is_the_sample_mean():
     data = _bandit()
-    batch = DRSAC(2, 1, DRSACConfig(**TINY_DR))._seed_batch(_batch(data, 0))
+    batch = DRSAC(2, 1, DRSACConfig(**TINY_DR)).seed_batch(_batch(data, 0))
     for target in ("robust", "nominal_vae", "oracle"):
         algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, target=target), seed=0)
         for t in range(3):
@@ -209,8 +210,11 @@ def test_preset_configs_reach_the_algorithm():
 
     config = build_config(ALGORITHMS["drsac"], PAPER["pendulum"], 0.5)
     assert (config.weight_decay, config.init, config.log_std_min, config.dual_lr) == (0.01, "edac", -20.0, 5e-4)
-    algo = DRSAC(3, 1, dataclasses.replace(config, compile_step=False, n_next_samples=4), seed=0)
-    assert all(isinstance(o, torch.optim.AdamW) for o in (algo.optimizer, algo.vae_opt, algo.dual_opt))
+    assert config.backend == "fast-compiled"
+    for backend in ("reference", "fast"):
+        algo = DRSAC(3, 1, dataclasses.replace(config, backend=backend, n_next_samples=4), seed=0)
+        assert len(algo.optimizers) == (6 if backend == "reference" else 3)  # one per network, or one fused
+        assert all(isinstance(o, torch.optim.AdamW) for o in algo.optimizers.values())
 
 
 def test_d3rlpy_dataset_takes_time_outs_as_terminals_too():

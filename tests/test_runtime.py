@@ -5,7 +5,7 @@ import sys
 
 import torch
 
-from algorithms.dr_sac import fp32_linear
+from algorithms.fast_dr_sac import fp32_linear
 
 
 def test_tune_process_sets_the_heap_thresholds_and_flushes_denormals():

@@ -8,7 +8,8 @@ import torch
 from scipy.optimize import minimize
 
 from algorithms.common import EnsembleMLP
-from algorithms.dr_sac import LOG_BETA_MAX, dual_gradients, dual_objective, dual_value, fit_dual, kl_robust_value_exact
+from algorithms.dr_sac import LOG_BETA_MAX, dual_objective, dual_value, fit_dual, kl_robust_value_exact
+from algorithms.fast_dr_sac import dual_gradients, fit_dual_by_hand
 from algorithms.sac import seed_mean
 
 
@@ -139,17 +140,8 @@ def test_fit_dual_by_hand_follows_the_autograd_fit():
     nets = [EnsembleMLP(4, 1, 32, 2, 2) for _ in range(2)]
     nets[1].load_state_dict(nets[0].state_dict())
     opts = [torch.optim.Adam(n.parameters(), lr=1e-2, fused=True) for n in nets]
-    by_hand = fit_dual(nets[0], opts[0], sa, v, 0.5, steps=10)
-
-    class Plain(torch.nn.Module):  # the same function, not an EnsembleMLP: fit_dual takes autograd's path
-        def __init__(self, inner):
-            super().__init__()
-            self.inner = inner
-
-        def forward(self, x):
-            return self.inner(x)
-
-    by_autograd = fit_dual(Plain(nets[1]), opts[1], sa, v, 0.5, steps=10)
+    by_hand = fit_dual_by_hand(nets[0], opts[0], sa, v, 0.5, steps=10)
+    by_autograd = fit_dual(nets[1], opts[1], sa, v, 0.5, steps=10)
     # Adam's step is about lr * sign(grad) where the second moment is tiny: rounding shows as 1e-5
     torch.testing.assert_close(by_hand, by_autograd, rtol=1e-3, atol=1e-5)
     for p, q in zip(nets[0].parameters(), nets[1].parameters()):

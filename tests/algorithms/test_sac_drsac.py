@@ -9,7 +9,8 @@ import torch
 from algorithms import ALGORITHMS
 from algorithms.common import Batch
 from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
-from algorithms.dr_sac import DRSAC, DRSACConfig, dual_objective, kl_robust_value_exact
+from algorithms.dr_sac import DRSAC, DRSACConfig, dual_objective, fit_dual, kl_robust_value_exact
+from algorithms.fast_dr_sac import fit_dual_by_hand
 from algorithms.sac import SAC, SACConfig
 
 TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5)
@@ -51,14 +52,17 @@ def train(algo, data, steps, seed=0):
         lambda: SAC(2, 1, SACConfig(**TINY, train_precision="float32")),
         lambda: SAC(2, 1, SACConfig(**TINY, train_precision="bfloat16")),
         lambda: SAC(2, 1, SACConfig(**TINY, use_v_network=False)),
-        lambda: SAC(2, 1, SACConfig(**TINY, train_precision="bfloat16", compile_step=True)),
+        lambda: SAC(2, 1, SACConfig(**TINY, train_precision="bfloat16", backend="fast-compiled")),
+        lambda: SAC(2, 1, SACConfig(**TINY, backend="reference")),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1)),
         lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1, accurate=True)),
+        lambda: DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.1, backend="reference")),
         lambda: CQL(2, 1, CQLConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, temp_lr=3e-3, batch_size=128,
                                     gamma=0.5, conservative_weight=1.0)),
         lambda: DDPG(2, 1, DDPGConfig(hidden=64, actor_lr=3e-3, critic_lr=3e-3, batch_size=128, gamma=0.5)),
     ],
-    ids=["sac-fp32", "sac-bf16", "sac-no-v", "sac-bf16-compiled", "drsac", "drsac-accurate", "cql", "ddpg"],
+    ids=["sac-fp32", "sac-bf16", "sac-no-v", "sac-bf16-compiled", "sac-reference", "drsac", "drsac-accurate",
+         "drsac-reference", "cql", "ddpg"],
 )
 def test_learns_the_best_action_of_a_contextual_bandit(make):
     algo = make()
@@ -70,22 +74,28 @@ def test_learns_the_best_action_of_a_contextual_bandit(make):
     assert all(np.isfinite(v) for m in metrics for v in m.values())
 
 
-def test_drsac_robust_target_is_the_dual_at_the_fitted_g_and_masks_terminals():
+def layer(algo):
+    """The implementation ``algo.config.backend`` picks: the fast layer, or the reference itself."""
+    return algo.fast or algo
+
+
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_drsac_robust_target_is_the_dual_at_the_fitted_g_and_masks_terminals(backend):
     torch.manual_seed(0)
-    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5))
+    config = DRSACConfig(**TINY_DR, delta=0.5, backend=backend)
+    algo = DRSAC(2, 1, config)
     data = contextual_bandit(256)
     terminals = (torch.arange(256) % 3 == 0).float().unsqueeze(-1)
     batch = data._replace(terminals=terminals)
     state = algo.generators[0].get_state()
-    target, info = algo.q_target(algo._seed_batch(batch))
+    target, info = layer(algo).q_target(algo.seed_batch(batch))
     # recompute by hand from the same samples: r + gamma (1 - d) f~((s,a), g*(s,a))
-    algo2 = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5))
+    algo2 = DRSAC(2, 1, config)
     algo2.generators[0].set_state(state)
-    v_next = algo2.robust_next_values(batch)  # [1, B, m]: one seed
+    v_next = layer(algo2).robust_next_values(batch)  # [1, B, m]: one seed
     sa = torch.cat([batch.observations, batch.actions], -1).unsqueeze(0)
-    from algorithms.dr_sac import fit_dual
-
-    beta = fit_dual(algo2.dual_net, algo2.dual_opt, sa, v_next, 0.5, algo2.config.dual_steps)
+    fit = fit_dual if backend == "reference" else fit_dual_by_hand
+    beta = fit(algo2.dual_net, algo2.optimizers["dual_opt"], sa, v_next, 0.5, algo2.config.dual_steps)
     v_next, beta, target = v_next[0], beta[0], target[0]
     want = batch.rewards + 0.5 * (1 - terminals) * dual_objective(v_next, beta, 0.5).unsqueeze(-1)
     assert torch.allclose(target, want, atol=1e-6)
@@ -97,25 +107,32 @@ def test_drsac_robust_target_is_the_dual_at_the_fitted_g_and_masks_terminals():
     assert info["train/dual_value"].item() <= info["train/nominal_value"].item()
 
 
-def test_accurate_target_uses_the_exact_dual():
-    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5, accurate=True))
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_accurate_target_uses_the_exact_dual(backend):
+    algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, delta=0.5, accurate=True, backend=backend))
     batch = contextual_bandit(64)
     state = algo.generators[0].get_state()
-    target, _ = algo.q_target(algo._seed_batch(batch))
+    target, _ = layer(algo).q_target(algo.seed_batch(batch))
     algo.generators[0].set_state(state)
-    v_next = algo.robust_next_values(batch)[0]
+    v_next = layer(algo).robust_next_values(batch)[0]
     want = batch.rewards + 0.5 * kl_robust_value_exact(v_next, 0.5).unsqueeze(-1)
     assert torch.allclose(target[0], want, atol=1e-6)
 
 
 # the d3rlpy baselines train from d3rlpy's transition picker: tests/algorithms/test_d3rlpy_algos.py
-@pytest.mark.parametrize("name", sorted(n for n in ALGORITHMS if not n.startswith("d3rlpy-")))
-def test_contract_determinism_and_save_load(name, tmp_path):
+@pytest.mark.parametrize(
+    "name, backend",
+    [(n, None) for n in sorted(ALGORITHMS) if not n.startswith("d3rlpy-")]
+    + [(n, "reference") for n in ("sac", "drsac", "drsac-accurate")],
+)
+def test_contract_determinism_and_save_load(name, backend, tmp_path):
     spec = ALGORITHMS[name]
     fields = {f.name for f in dataclasses.fields(spec.config_cls)}
     kw = TINY_BY_ALGO.get(name) or {k: v for k, v in TINY_DR.items() if k in fields}
     if "vae_pretrain_steps" in fields:
         kw["vae_pretrain_steps"] = 3
+    if backend is not None:
+        kw["backend"] = backend
     config = spec.config_cls(**kw, **dict(spec.fixed))
     data = contextual_bandit(512)
     runs = []
@@ -156,18 +173,18 @@ def test_contract_determinism_and_save_load(name, tmp_path):
     ids=["sac", "sac-no-v-3-critics", "drsac", "sac-adamw-edac", "drsac-adamw-edac"],
 )
 def test_compiled_step_follows_the_eager_step(cls, config, tmp_path):
-    """compile_step (gradients, Adam written out, Polyak in one torch.compile graph) against the eager
-    step (fused torch Adam): parameters after one step within float rounding, 20 steps later the
+    """Backend fast-compiled (gradients, Adam written out, Polyak in one torch.compile graph) against
+    the eager fast step (fused torch Adam): parameters after one step within float rounding, 20 steps later the
     same metrics to 1% (Adam's rounding differs: at lr 3e-3 it grows over the steps); then a
     checkpoint resumes the compiled run exactly."""
     data = contextual_bandit(1000)
-    eager, compiled = cls(2, 1, config, seed=1), cls(2, 1, dataclasses.replace(config, compile_step=True), seed=1)
+    eager, compiled = cls(2, 1, config, seed=1), cls(2, 1, dataclasses.replace(config, backend="fast-compiled"), seed=1)
     steps = [data_batch(data, config.batch_size, seed=t) for t in range(21)]
     eager.update(steps[0]), compiled.update(steps[0])
     for net in ("actor", "critic", "critic_target"):
         for p, q in zip(getattr(eager, net).parameters(), getattr(compiled, net).parameters()):
             torch.testing.assert_close(q, p, rtol=1e-5, atol=1e-6)
-    for p, q in zip(eager.optimizer.state.values(), compiled.optimizer.state.values()):
+    for p, q in zip(eager.optimizers["optimizer"].state.values(), compiled.optimizers["optimizer"].state.values()):
         torch.testing.assert_close(q["exp_avg_sq"], p["exp_avg_sq"], rtol=1e-4, atol=1e-12)
         assert float(q["step"]) == float(p["step"]) == 1.0
     m_eager, m_compiled = [eager.update(b) for b in steps[1:]], [compiled.update(b) for b in steps[1:]]
@@ -181,32 +198,31 @@ def test_compiled_step_follows_the_eager_step(cls, config, tmp_path):
 
 @pytest.mark.parametrize("cls", [SACConfig, DRSACConfig], ids=["sac", "drsac"])
 def test_compiled_step_falls_back_to_the_eager_step_where_it_cannot_compile(cls, monkeypatch):
-    """Without a working torch.compile (e.g. no C++ compiler) a compile_step run warns once and goes on
+    """Without a working torch.compile (e.g. no C++ compiler) a fast-compiled run warns once and goes on
     eagerly, with exactly the eager run's numbers (Adam's step count not advanced twice)."""
-    import algorithms.sac as sac_module
+    import algorithms.fast_dr_sac as dr_sac_module
+    import algorithms.fast_sac as sac_module
 
     def broken_compile(fn):
         def run(*args, **kwargs):
             raise torch._inductor.exc.InductorError(RuntimeError("no C++ compiler"), None)
         return run
 
-    import algorithms.dr_sac as dr_sac_module
-
-    monkeypatch.setattr(sac_module, "_compile", broken_compile)
+    monkeypatch.setattr(sac_module, "compile_step", broken_compile)
     monkeypatch.setattr(dr_sac_module, "_compiled_dual_fit", lambda: broken_compile(None))
     monkeypatch.setattr(dr_sac_module, "_dual_fit_compiles", True)
     data = contextual_bandit(500)
     config = cls(**(TINY if cls is SACConfig else TINY_DR), train_precision="float32")
     make = SAC if cls is SACConfig else DRSAC
-    eager, fallback = make(2, 1, config, seed=2), make(2, 1, dataclasses.replace(config, compile_step=True), seed=2)
+    eager, fallback = make(2, 1, config, seed=2), make(2, 1, dataclasses.replace(config, backend="fast-compiled"), seed=2)
     batches = [data_batch(data, config.batch_size, seed=t) for t in range(3)]
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
         first = fallback.update(batches[0])
     assert first == eager.update(batches[0])
     assert [fallback.update(b) for b in batches[1:]] == [eager.update(b) for b in batches[1:]]
-    assert all(float(st["step"]) == 3.0 for st in fallback.optimizer.state.values())
+    assert all(float(st["step"]) == 3.0 for st in fallback.optimizers["optimizer"].state.values())
     if make is DRSAC:  # g's 5 dual steps per update, counted once
-        assert all(float(st["step"]) == 15.0 for st in fallback.dual_opt.state.values())
+        assert all(float(st["step"]) == 15.0 for st in fallback.optimizers["dual_opt"].state.values())
 
 
 def data_batch(data, batch_size, seed):
@@ -224,7 +240,7 @@ def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
         with torch.no_grad():  # V of the size of Pendulum's returns (up to ~100)
             algo.value_target.layers[-1].weight.mul_(300.0)
             algo.value_target.layers[-1].bias.fill_(-40.0)
-        v_next = algo.robust_next_values(batch)[0]
+        v_next = algo.fast.robust_next_values(batch)[0]
         values[precision] = (v_next, kl_robust_value_exact(v_next, 0.5))
     (v32, r32), (v16, r16) = values["float32"], values["bfloat16"]
     scale = v32.abs().mean()
@@ -257,9 +273,9 @@ def test_bf16_gradient_step_stays_within_tolerance_of_fp32():
     grads, metrics = {}, {}
     for precision in ("float32", "bfloat16"):
         algo = SAC(3, 1, SACConfig(train_precision=precision), seed=0)
-        b = algo._seed_batch(batch)
+        b = algo.seed_batch(batch)
         target, _ = algo.q_target(b)
-        step_metrics, grads[precision] = algo._gradients_by_hand(b, target, algo.noise((256, 1)))
+        step_metrics, grads[precision] = algo.fast.gradients_by_hand(b, target, algo.noise((256, 1)))
         metrics[precision] = {k: v.item() for k, v in step_metrics.items()}
     rel = torch.stack([(lo - hi).norm() / hi.norm() for lo, hi in zip(grads["bfloat16"], grads["float32"])])
     assert rel.max() < 0.10, rel
@@ -268,12 +284,13 @@ def test_bf16_gradient_step_stays_within_tolerance_of_fp32():
     assert metrics["bfloat16"] == pytest.approx(metrics["float32"], rel=1e-3, abs=1e-4)
 
 
-def test_chunking_does_not_change_the_sample_path_statistics():
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_chunking_does_not_change_the_sample_path_statistics(backend):
     batch = contextual_bandit(64)
     outs = []
     for chunk in (64 * 16, 16 * 3):
-        algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=chunk), seed=0)
-        outs.append(algo.robust_next_values(batch))
+        algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=chunk, backend=backend), seed=0)
+        outs.append(layer(algo).robust_next_values(batch))
     assert outs[0].shape == outs[1].shape == (1, 64, 16)
     # the same networks; only the order of the random draws differs
     assert torch.allclose(outs[0].mean(), outs[1].mean(), atol=0.02)
@@ -288,12 +305,15 @@ def test_chunking_does_not_change_the_sample_path_statistics():
         (DRSAC, DRSACConfig(**TINY_DR, vae_pretrain_steps=2)),
         (DRSAC, DRSACConfig(**TINY_DR, accurate=True, sample_precision="bfloat16", sample_chunk=100)),
         (DRSAC, DRSACConfig(**TINY_DR, generative_model="flow")),
-        (SAC, SACConfig(**TINY, train_precision="bfloat16", compile_step=True)),
-        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32", compile_step=True)),
-        (DRSAC, DRSACConfig(**TINY_DR, **AUTHORS, train_precision="float32", compile_step=True)),
+        (SAC, SACConfig(**TINY, train_precision="bfloat16", backend="fast-compiled")),
+        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32", backend="fast-compiled")),
+        (DRSAC, DRSACConfig(**TINY_DR, **AUTHORS, train_precision="float32", backend="fast-compiled")),
+        (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, backend="reference")),
+        (DRSAC, DRSACConfig(**TINY_DR, **AUTHORS, vae_pretrain_steps=2, backend="reference")),
     ],
     ids=["sac-fp32", "sac-bf16", "sac-no-v-5-critics", "drsac", "drsac-accurate-bf16", "drsac-flow",
-         "sac-bf16-compiled", "drsac-fp32-compiled", "drsac-adamw-edac-compiled"],
+         "sac-bf16-compiled", "drsac-fp32-compiled", "drsac-adamw-edac-compiled", "sac-no-v-reference",
+         "drsac-adamw-edac-reference"],
 )
 def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
     """Seeds 0, 3, 7 as one vectorized model: per seed, bit-identical metrics, actions and continuation."""
@@ -320,18 +340,17 @@ def test_several_seeds_in_one_model_equal_each_seed_trained_alone(cls, config):
 
 
 def test_fused_sample_path_equals_decoder_samples_then_v_target():
-    """The direct VAE -> Vbar path computes what vae.sample_next followed by value_target computes."""
+    """The fast layer's direct VAE -> Vbar path computes what the reference's vae.sample_next followed
+    by value_target computes, from the same random numbers."""
     batch = contextual_bandit(100)
     algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, sample_chunk=16 * 7, sample_precision="float32"), seed=0)
     state = algo.generators[0].get_state()
-    fast = algo.robust_next_values(batch)[0]
+    fast = algo.fast.robust_next_values(batch)[0]
     algo.generators[0].set_state(state)
-    rows, m, out = 7, 16, []
-    with torch.no_grad():
-        for s, a in zip(batch.observations.split(rows), batch.actions.split(rows)):
-            samples = algo.vae[0].sample_next(s, a, m, algo.generators[0])  # [r, m, D]
-            out.append(algo.value_target(samples.reshape(1, -1, 2)).reshape(-1, m))
-    torch.testing.assert_close(fast, torch.cat(out), rtol=1e-5, atol=1e-5)
+    reference = algo.robust_next_values(batch)[0]
+    assert fast.shape == reference.shape == (100, 16)
+    assert not torch.equal(fast, algo.robust_next_values(batch)[0])  # other draws give other samples
+    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("seeds", [0, (0, 3, 7)], ids=["one-seed", "three-seeds"])
@@ -347,40 +366,27 @@ def test_fused_sample_path_equals_decoder_samples_then_v_target():
     ids=["sac", "sac-no-v-3-critics", "drsac", "sac-4-layers-5-critics", "sac-adamw-edac"],
 )
 def test_gradients_by_hand_equal_autograd(cls, config, seeds):
-    """The chain rule of the SAC step against autograd: every gradient of one step, then 20 steps."""
+    """The fast layer's chain rule against the gradients the reference's steps 6-9 leave in ``.grad``."""
     data = contextual_bandit(1000)
     n = 1 if seeds == 0 else len(seeds)
-    g = torch.Generator().manual_seed(5)
+    idx = torch.randint(1000, (n, config.batch_size), generator=torch.Generator().manual_seed(5))
+    batch = Batch(*(x[idx] for x in data))
+    fast = cls(2, 1, config, seed=seeds)
+    reference = cls(2, 1, dataclasses.replace(config, backend="reference"), seed=seeds)
+    target, _ = reference.q_target(batch)  # the same in both: the same networks and generators
+    assert torch.equal(fast.q_target(batch)[0], target)
+    _, got = fast.fast.gradients_by_hand(batch, target, fast.noise((config.batch_size, 1)))
+    reference.policy_steps(batch, target)  # the same noise: the generators are in the same state
+    want = [p.grad for net in fast.fast.trained for p in getattr(reference, _name(fast, net)).parameters()]
+    want.append(reference.log_alpha.grad)
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-7)
+    assert all(g.abs().max() > 0 for g in got)
 
-    def batch():
-        idx = torch.randint(1000, (n, config.batch_size), generator=g)
-        b = Batch(*(x[idx] for x in data))
-        return Batch(*(x[0] for x in b)) if seeds == 0 else b
 
-    by_hand, by_autograd = cls(2, 1, config, seed=seeds), cls(2, 1, config, seed=seeds)
-    by_autograd.by_hand = False
-    first, grads = batch(), []
-    for algo in (by_hand, by_autograd):
-        b = algo._seed_batch(first)
-        target, _ = algo.q_target(b)  # the same in both: the same state and generators
-        eps = algo.noise((config.batch_size, 1))
-        if algo is by_hand:
-            grads.append(algo._gradients_by_hand(b, target, eps)[1])
-        else:
-            algo._gradients_by_autograd(b, target, eps)
-            grads.append([p.grad.clone() for p in algo.optimizer.param_groups[0]["params"]])
-    assert len(grads[0]) == len(grads[1])
-    for got, want in zip(*grads):
-        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
-    assert any(g.abs().max() > 0 for g in grads[0])
-    for _ in range(20):
-        b = batch()
-        m_hand, m_auto = by_hand.update(b), by_autograd.update(b)
-    for got, want in zip([m_hand] if seeds == 0 else m_hand, [m_auto] if seeds == 0 else m_auto):
-        assert got.keys() == want.keys()
-        assert got == pytest.approx(want, rel=1e-4, abs=1e-6)
-    for p, q in zip(by_hand.actor.parameters(), by_autograd.actor.parameters()):
-        torch.testing.assert_close(p, q, rtol=1e-3, atol=1e-5)
+def _name(algo, net):
+    return next(name for name in ("actor", "critic", "value") if getattr(algo, name) is net)
 
 
 @pytest.mark.parametrize("ensemble, out_dim, hidden_layers, shared_input",

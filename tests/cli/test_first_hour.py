@@ -164,8 +164,8 @@ def test_algos_shows_the_presets_resolved_values():
     q_drsac = quick.stdout.split("\ndrsac ", 1)[1].splitlines()[1]
     p_drsac = paper.stdout.split("\ndrsac ", 1)[1].splitlines()[1]
     qp, pp = presets.get_preset("quick", "pendulum"), presets.get_preset("paper", "pendulum")
-    assert f"n_next_samples={qp.n_next_samples}," in q_drsac and "compile_step=False" in q_drsac
-    assert "n_next_samples=200," in p_drsac and "compile_step=True" in p_drsac and "delta=0.5" in p_drsac
+    assert f"n_next_samples={qp.n_next_samples}," in q_drsac and "backend=fast," in q_drsac
+    assert "n_next_samples=200," in p_drsac and "backend=fast-compiled," in p_drsac and "delta=0.5" in p_drsac
     assert p_drsac.startswith(f"    steps={pp.steps_for('drsac')} (+{pp.vae_pretrain_steps} VAE pre-training)")
     assert invoke("algos", "--env", "hopper").exit_code == 2
 
