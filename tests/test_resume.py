@@ -16,6 +16,7 @@ import torch
 from typer.testing import CliRunner
 
 from algorithms.d3rlpy_algos import D3RLPyAlgorithm
+from algorithms.dr_sac import DRSAC
 from algorithms.sac import SAC
 from robustbench_rl import store
 from robustbench_rl.cli import app
@@ -34,7 +35,7 @@ CASES = {
     "d3rlpy-bear": (["d3rlpy-bear", "--steps", "60", *TINY, "--option", "warmup_steps=20",
                      "--option", "n_action_samples=10"], [17, 45]),
 }
-UPDATE = {"sac": SAC, "drsac": SAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm}  # whose update a kill interrupts
+UPDATE = {"sac": SAC, "drsac": DRSAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm}  # whose update a kill interrupts
 
 
 @pytest.fixture(scope="module")

@@ -82,3 +82,29 @@ def test_fast_backend_equals_the_reference(backend, algo, n_seeds):
     for got, want in zip([m_fast] if n_seeds == 1 else m_fast, [m_ref] if n_seeds == 1 else m_ref):
         assert got.keys() == want.keys()
         assert got == pytest.approx(want, rel=1e-2, abs=1e-4)
+
+
+@pytest.mark.parametrize("module", ["sac", "dr_sac", "seeds"])
+def test_the_reference_never_imports_the_fast_layer(module):
+    import ast
+    import pathlib
+
+    import algorithms
+
+    tree = ast.parse((pathlib.Path(algorithms.__file__).parent / f"{module}.py").read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert "algorithms.sac" in imported or module != "dr_sac"  # the walk sees the imports
+    assert not {m for m in imported if m and m.startswith("algorithms.fast")}, imported
+
+
+def test_the_backend_field_is_checked_and_the_reference_runs_in_fp32():
+    assert SACConfig(backend="reference", train_precision="auto").train_precision == "float32"
+    assert DRSACConfig(backend="reference").sample_precision == "float32"
+    with pytest.raises(ValueError, match="unknown backend 'eager'; valid: reference, fast, fast-compiled"):
+        SACConfig(backend="eager")
+    with pytest.raises(ValueError, match="runs on the fast backends only"):
+        DRSACConfig(backend="reference", sample_precision="bfloat16")
+    assert SAC(2, 1, SACConfig(**TINY, backend="reference")).fast is None
+    assert type(SAC(2, 1, SACConfig(**TINY, backend="fast")).fast).__name__ == "FastSAC"
+    assert type(DRSAC(2, 1, DRSACConfig(**TINY_DR, backend="fast-compiled")).fast).__name__ == "FastDRSAC"
