@@ -208,6 +208,10 @@ def parse_value(name: str, tp, text: str):
         raise bad() from None
 
 
+# options of earlier versions -> what replaced them
+REPLACED = {"compile_step": "backend=fast-compiled (true) or backend=fast (false)"}
+
+
 def parse_options(items: list[str], config_cls, algo: str) -> dict:
     """``--option key=value`` items as typed values of the config ``config_cls`` of ``algo``."""
     types_ = field_types(config_cls)
@@ -221,6 +225,8 @@ def parse_options(items: list[str], config_cls, algo: str) -> dict:
 
             close = difflib.get_close_matches(key, list(types_), n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
+            if key in REPLACED and REPLACED[key].split("=")[0] in types_:
+                hint = f" (replaced by {REPLACED[key]})"
             raise OptionError(f"unknown option '{key}' for {algo}{hint}; valid: {', '.join(sorted(types_))}")
         if key in out:
             raise OptionError(f"--option {key} given twice")

@@ -108,3 +108,13 @@ def test_the_backend_field_is_checked_and_the_reference_runs_in_fp32():
     assert SAC(2, 1, SACConfig(**TINY, backend="reference")).fast is None
     assert type(SAC(2, 1, SACConfig(**TINY, backend="fast")).fast).__name__ == "FastSAC"
     assert type(DRSAC(2, 1, DRSACConfig(**TINY_DR, backend="fast-compiled")).fast).__name__ == "FastDRSAC"
+
+
+def test_the_command_line_takes_backend_and_says_what_replaced_compile_step():
+    from robustbench_rl.options import OptionError, parse_options
+
+    assert parse_options(["backend=reference"], SACConfig, "sac") == {"backend": "reference"}
+    with pytest.raises(OptionError, match="backend takes one of reference, fast, fast-compiled"):
+        parse_options(["backend=eager"], SACConfig, "sac")
+    with pytest.raises(OptionError, match=r"'compile_step' for drsac \(replaced by backend=fast-compiled"):
+        parse_options(["compile_step=true"], DRSACConfig, "drsac")
