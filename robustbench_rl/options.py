@@ -36,13 +36,14 @@ class OptionError(ValueError):
 
 # text fields of the configs and their valid values
 def _choices() -> dict[str, tuple[str, ...]]:
-    from algorithms.common import INITS, PRECISIONS
+    from algorithms.common import BACKENDS, INITS, PRECISIONS
     from algorithms.d3rlpy_algos import TEXT_CHOICES
     from algorithms.dr_sac import TARGETS
     from algorithms.generative import GENERATIVE_MODELS
 
     return {"init": tuple(INITS), "target": tuple(TARGETS), "generative_model": tuple(GENERATIVE_MODELS),
-            "train_precision": tuple(PRECISIONS), "sample_precision": tuple(PRECISIONS), **TEXT_CHOICES}
+            "train_precision": tuple(PRECISIONS), "sample_precision": tuple(PRECISIONS), "backend": tuple(BACKENDS),
+            **TEXT_CHOICES}
 
 
 # (low, high, low inclusive, high inclusive) of numeric fields, by name; a learning rate or an
@@ -207,6 +208,10 @@ def parse_value(name: str, tp, text: str):
         raise bad() from None
 
 
+# options of earlier versions -> what replaced them
+REPLACED = {"compile_step": "backend=fast-compiled (true) or backend=fast (false)"}
+
+
 def parse_options(items: list[str], config_cls, algo: str) -> dict:
     """``--option key=value`` items as typed values of the config ``config_cls`` of ``algo``."""
     types_ = field_types(config_cls)
@@ -220,6 +225,8 @@ def parse_options(items: list[str], config_cls, algo: str) -> dict:
 
             close = difflib.get_close_matches(key, list(types_), n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
+            if key in REPLACED and REPLACED[key].split("=")[0] in types_:
+                hint = f" (replaced by {REPLACED[key]})"
             raise OptionError(f"unknown option '{key}' for {algo}{hint}; valid: {', '.join(sorted(types_))}")
         if key in out:
             raise OptionError(f"--option {key} given twice")

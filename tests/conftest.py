@@ -40,3 +40,20 @@ def unmarked_tests_neither_compile_nor_start_ray(request, monkeypatch):
         pytest.fail("this test runs torch.compile: mark it @pytest.mark.compile", pytrace=False)
     if "ray" not in marked and not ray_was_imported and "ray" in sys.modules:
         pytest.fail("this test starts Ray: mark it @pytest.mark.ray", pytrace=False)
+
+
+# SAC's and DR-SAC's tests by name: a compiled backend or step in the name runs torch.compile; the
+# learning tests and the bf16 sample path take seconds each
+COMPILE_IN_NAME = ("compiled",)
+SLOW_IN_NAME = ("test_learns_the_best_action_of_a_contextual_bandit", "test_bf16_sample_path_keeps",
+                "test_fast_backend_equals_the_reference")
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.path.name not in ("test_sac_drsac.py", "test_fast_backend.py"):
+            continue
+        if any(word in item.nodeid for word in COMPILE_IN_NAME):
+            item.add_marker(pytest.mark.compile)
+        if any(word in item.nodeid for word in SLOW_IN_NAME):
+            item.add_marker(pytest.mark.slow)

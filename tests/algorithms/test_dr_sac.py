@@ -9,9 +9,9 @@ import torch
 from scipy.optimize import minimize
 
 from algorithms.common import Batch, EnsembleMLP
-from algorithms.dr_sac import (LOG_BETA_MAX, DRSAC, DRSACConfig, dual_gradients, dual_objective, dual_value, fit_dual,
-                              fp32_linear, kl_robust_value_exact)
-from algorithms.sac import seed_mean
+from algorithms.dr_sac import LOG_BETA_MAX, DRSAC, DRSACConfig, dual_objective, dual_value, fit_dual, kl_robust_value_exact
+from algorithms.fast_dr_sac import dual_gradients, fit_dual_by_hand, fp32_linear
+from algorithms.seeds import seed_mean
 
 
 def primal_kl_worst_case(v: np.ndarray, p0: np.ndarray, delta: float) -> float:
@@ -141,17 +141,8 @@ def test_fit_dual_by_hand_follows_the_autograd_fit():
     nets = [EnsembleMLP(4, 1, 32, 2, 2) for _ in range(2)]
     nets[1].load_state_dict(nets[0].state_dict())
     opts = [torch.optim.Adam(n.parameters(), lr=1e-2, fused=True) for n in nets]
-    by_hand = fit_dual(nets[0], opts[0], sa, v, 0.5, steps=10)
-
-    class Plain(torch.nn.Module):  # the same function, not an EnsembleMLP: fit_dual takes autograd's path
-        def __init__(self, inner):
-            super().__init__()
-            self.inner = inner
-
-        def forward(self, x):
-            return self.inner(x)
-
-    by_autograd = fit_dual(Plain(nets[1]), opts[1], sa, v, 0.5, steps=10)
+    by_hand = fit_dual_by_hand(nets[0], opts[0], sa, v, 0.5, steps=10)
+    by_autograd = fit_dual(nets[1], opts[1], sa, v, 0.5, steps=10)
     # Adam's step is about lr * sign(grad) where the second moment is tiny: rounding shows as 1e-5
     torch.testing.assert_close(by_hand, by_autograd, rtol=1e-3, atol=1e-5)
     for p, q in zip(nets[0].parameters(), nets[1].parameters()):
@@ -180,7 +171,7 @@ def _batch(data, seed, n=64):
 
 def test_target_modes_oracle_is_sacs_target_and_nominal_is_the_sample_mean():
     data = _bandit()
-    batch = DRSAC(2, 1, DRSACConfig(**TINY_DR))._seed_batch(_batch(data, 0))
+    batch = DRSAC(2, 1, DRSACConfig(**TINY_DR)).seed_batch(_batch(data, 0))
     for target in ("robust", "nominal_vae", "oracle"):
         algo = DRSAC(2, 1, DRSACConfig(**TINY_DR, target=target), seed=0)
         for t in range(3):

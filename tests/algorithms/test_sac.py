@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from algorithms.sac import adam, adam_scales, adam_update, decay_factor
+from algorithms.fast_sac import adam_scales, adam_update, decay_factor
+from algorithms.sac import adam
 
 
 def test_written_out_adamw_equals_torch_adamw():

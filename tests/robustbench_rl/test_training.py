@@ -37,5 +37,8 @@ def test_timeouts_as_terminals_marks_time_outs_done():
 def test_preset_configs_reach_the_algorithm():
     config = build_config(ALGORITHMS["drsac"], PAPER["pendulum"], 0.5)
     assert (config.weight_decay, config.init, config.log_std_min, config.dual_lr) == (0.01, "edac", -20.0, 5e-4)
-    algo = DRSAC(3, 1, dataclasses.replace(config, compile_step=False, n_next_samples=4), seed=0)
-    assert all(isinstance(o, torch.optim.AdamW) for o in (algo.optimizer, algo.vae_opt, algo.dual_opt))
+    assert config.backend == "fast-compiled"
+    for backend in ("reference", "fast"):
+        algo = DRSAC(3, 1, dataclasses.replace(config, backend=backend, n_next_samples=4), seed=0)
+        assert len(algo.optimizers) == (6 if backend == "reference" else 3)  # one per network, or one fused
+        assert all(isinstance(o, torch.optim.AdamW) for o in algo.optimizers.values())
