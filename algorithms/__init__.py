@@ -17,14 +17,14 @@ import sys
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
-from algorithms.d3rlpy_algos import BASELINES, CONFIGS, CQL, DDPG, CQLConfig, D3RLPyAlgorithm, DDPGConfig
-from algorithms.dr_sac import DRSAC, DRSACConfig
-from algorithms.fast_dr_sac import FastDRSAC  # noqa: F401  (registers DR-SAC's fast layer)
-from algorithms.fast_sac import FastSAC  # noqa: F401  (registers SAC's fast layer)
-from algorithms.fqi import FQI, FQIConfig
-from algorithms.protocol import missing_members
-from algorithms.rfqi import RFQI, RFQIConfig
-from algorithms.sac import SAC, SACConfig
+from robustbench_rl.algorithms.d3rlpy_algos import BASELINES, CONFIGS, CQL, DDPG, CQLConfig, D3RLPyAlgorithm, DDPGConfig
+from robustbench_rl.algorithms.dr_sac import DRSAC, DRSACConfig
+from robustbench_rl.algorithms.fast_dr_sac import FastDRSAC  # noqa: F401  (registers DR-SAC's fast layer)
+from robustbench_rl.algorithms.fast_sac import FastSAC  # noqa: F401  (registers SAC's fast layer)
+from robustbench_rl.algorithms.fqi import FQI, FQIConfig
+from robustbench_rl.algorithms.protocol import missing_members
+from robustbench_rl.algorithms.rfqi import RFQI, RFQIConfig
+from robustbench_rl.algorithms.sac import SAC, SACConfig
 
 
 @dataclass(frozen=True)

@@ -32,8 +32,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from algorithms.common import Batch, save_state
-from algorithms.protocol import AlgorithmDefaults
+from robustbench_rl.algorithms.common import Batch, save_state
+from robustbench_rl.algorithms.protocol import AlgorithmDefaults
 
 
 def import_d3rlpy():

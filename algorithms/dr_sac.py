@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import torch
 
-from algorithms.common import Batch, EnsembleMLP, resolve_backend_precision
-from algorithms.generative import GENERATIVE_MODELS, make_generative_model
-from algorithms.sac import SAC, SACConfig, adam, gradient_step
-from algorithms.seeds import seed_mean
+from robustbench_rl.algorithms.common import Batch, EnsembleMLP, resolve_backend_precision
+from robustbench_rl.algorithms.generative import GENERATIVE_MODELS, make_generative_model
+from robustbench_rl.algorithms.sac import SAC, SACConfig, adam, gradient_step
+from robustbench_rl.algorithms.seeds import seed_mean
 
 LOG_BETA_MIN, LOG_BETA_MAX = -12.0, 12.0
 TARGETS = ("robust", "nominal_vae", "oracle")

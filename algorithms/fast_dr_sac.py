@@ -14,10 +14,10 @@ import math
 
 import torch
 
-from algorithms.common import FAST_LAYERS, Batch, EnsembleMLP, TransitionVAE
-from algorithms.dr_sac import DRSAC, LOG_BETA_MAX, LOG_BETA_MIN, dual_value
-from algorithms.fast_sac import FastSAC, adam_update, compile_step, init_adam_state, run_compiled_adam
-from algorithms.sac import adam
+from robustbench_rl.algorithms.common import FAST_LAYERS, Batch, EnsembleMLP, TransitionVAE
+from robustbench_rl.algorithms.dr_sac import DRSAC, LOG_BETA_MAX, LOG_BETA_MIN, dual_value
+from robustbench_rl.algorithms.fast_sac import FastSAC, adam_update, compile_step, init_adam_state, run_compiled_adam
+from robustbench_rl.algorithms.sac import adam
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, relu: bool) -> torch.Tensor:

@@ -20,9 +20,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from algorithms.common import FAST_LAYERS, LOG_STD_MAX, Batch, polyak_update
-from algorithms.sac import SAC, actor_loss, adam, alpha_loss, q_loss, v_loss
-from algorithms.seeds import seed_mean
+from robustbench_rl.algorithms.common import FAST_LAYERS, LOG_STD_MAX, Batch, polyak_update
+from robustbench_rl.algorithms.sac import SAC, actor_loss, adam, alpha_loss, q_loss, v_loss
+from robustbench_rl.algorithms.seeds import seed_mean
 
 
 def compile_step(fn):

@@ -33,8 +33,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from algorithms.common import Batch, EnsembleLinear, frozen_copy, polyak_update
-from algorithms.protocol import AlgorithmDefaults
+from robustbench_rl.algorithms.common import Batch, EnsembleLinear, frozen_copy, polyak_update
+from robustbench_rl.algorithms.protocol import AlgorithmDefaults
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # the public code's clamp of the encoder's log std
 LATENT_CLIP = 0.5  # z ~ N(0, I) clipped to [-0.5, 0.5] when sampling from the prior

@@ -24,7 +24,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from algorithms.common import Batch, TransitionVAE, TransitionVAEMeans, mlp
+from robustbench_rl.algorithms.common import Batch, TransitionVAE, TransitionVAEMeans, mlp
 
 
 class ResidualNormalizer(nn.Module):

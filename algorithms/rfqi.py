@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from algorithms.common import Batch
-from algorithms.fqi import FQI, FQIConfig
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.fqi import FQI, FQIConfig
 
 
 def tv_dual_objective(v_next: torch.Tensor, eta: torch.Tensor, rho: float) -> torch.Tensor:

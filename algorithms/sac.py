@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms.common import (
+from robustbench_rl.algorithms.common import (
     FAST_LAYERS,
     INITS,
     LOG_STD_MAX,
@@ -41,7 +41,7 @@ from algorithms.common import (
     polyak_update,
     resolve_backend_precision,
 )
-from algorithms.seeds import SeedStack, seed_mean
+from robustbench_rl.algorithms.seeds import SeedStack, seed_mean
 
 
 @dataclass(frozen=True)

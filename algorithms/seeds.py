@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms.common import Batch
-from algorithms.protocol import AlgorithmDefaults
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.protocol import AlgorithmDefaults
 
 
 def seed_mean(x: torch.Tensor) -> torch.Tensor:

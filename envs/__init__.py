@@ -3,7 +3,7 @@
 ``make(key, Perturbation(...), seed)`` builds an env; ``ENVS`` / ``describe()`` list them.
 """
 
-from envs.registry import (
+from robustbench_rl.envs.registry import (
     ENVS,
     PERTURBATION_KINDS,
     EnvSpec,

@@ -16,7 +16,7 @@ from typing import Literal, NoReturn
 import gymnasium as gym
 from gymnasium.envs.registration import EnvSpec as GymEnvSpec
 
-from envs.wrappers import DefaultSeed, ObservationNoise, RandomAction
+from robustbench_rl.envs.wrappers import DefaultSeed, ObservationNoise, RandomAction
 
 PERTURBATION_KINDS: tuple[str, ...] = ("obs_noise", "obs_cauchy", "random_action")
 """Perturbations every env supports; the level is an absolute std, scale or probability."""
@@ -247,11 +247,11 @@ ENVS: dict[str, EnvSpec] = {
 # Strings, so that listing envs imports neither Box2D nor MuJoCo, and so that ``env.spec`` records
 # the parameters and ``env.spec.make()`` rebuilds the same perturbed env.
 _ENTRY_POINTS: dict[str, str] = {
-    "pendulum": "envs.pendulum:pendulum_env",
-    "cartpole": "envs.cartpole:ContinuousCartPoleEnv",
-    "lunarlander": "envs.lunarlander:PerInstanceLunarLander",
-    "reacher": "envs.mujoco_envs:reacher_env",
-    "halfcheetah": "envs.mujoco_envs:halfcheetah_env",
+    "pendulum": "robustbench_rl.envs.pendulum:pendulum_env",
+    "cartpole": "robustbench_rl.envs.cartpole:ContinuousCartPoleEnv",
+    "lunarlander": "robustbench_rl.envs.lunarlander:PerInstanceLunarLander",
+    "reacher": "robustbench_rl.envs.mujoco_envs:reacher_env",
+    "halfcheetah": "robustbench_rl.envs.mujoco_envs:halfcheetah_env",
 }
 
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-import envs
-from algorithms.common import Batch
+from robustbench_rl import envs
+from robustbench_rl.algorithms.common import Batch
 from robustbench_rl.presets import get_preset
 
 # the speed targets, as ratios to a reference measured in the same run: (entry, reference, at least)
@@ -68,10 +68,10 @@ def _synthetic_batches(obs_dim: int, act_dim: int, batch_size: int, n: int = 4) 
 
 def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable[[int], None], int]]:
     """name -> (run k steps, steps per repeat)."""
-    from algorithms.d3rlpy_algos import import_d3rlpy
-    from algorithms.dr_sac import DRSAC, DRSACConfig
-    from algorithms.rfqi import RFQI, RFQIConfig
-    from algorithms.sac import SAC, SACConfig
+    from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
+    from robustbench_rl.algorithms.dr_sac import DRSAC, DRSACConfig
+    from robustbench_rl.algorithms.rfqi import RFQI, RFQIConfig
+    from robustbench_rl.algorithms.sac import SAC, SACConfig
 
     p = get_preset("paper", env_key)
     spec = envs.get_spec(env_key)
@@ -140,7 +140,7 @@ def _gradient_entries(env_key: str, size: BenchSize) -> dict[str, tuple[Callable
 def _synthetic_mdp_dataset(obs_dim: int, act_dim: int, n: int = 2_000):
     """A d3rlpy MDPDataset of ``n`` random transitions in episodes of 200, for algorithms that draw
     their minibatches with d3rlpy's transition picker."""
-    from algorithms.d3rlpy_algos import import_d3rlpy
+    from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
 
     rng = np.random.default_rng(0)
     timeouts = np.zeros(n, np.float32)
@@ -159,7 +159,7 @@ def algorithm_entries(env_key: str, names: list[str], seconds: float = 2.0
     many as its first update says take about ``seconds``. Timed from the algorithm's first update, so
     an algorithm's pre-training steps, where it has them, are what is timed. Also each one's first
     update in seconds (which compiles a compiled step)."""
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl.training import build_config
 
     p = get_preset("paper", env_key)
@@ -190,7 +190,7 @@ def algorithm_entries(env_key: str, names: list[str], seconds: float = 2.0
 
 def _env_entries(env_key: str, size: BenchSize) -> dict[str, Callable[[], tuple[int, float]]]:
     """name -> run once, returning (env steps, seconds)."""
-    from algorithms.sac import SAC, SACConfig
+    from robustbench_rl.algorithms.sac import SAC, SACConfig
     from robustbench_rl.evaluation import evaluate
     from robustbench_rl.policy import to_env_action
 

@@ -25,13 +25,13 @@ from robustbench_rl.presets import PRESET_NAMES, get_preset
 
 
 def _envs():
-    import envs
+    from robustbench_rl import envs
 
     return envs
 
 
 def _algorithms():
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
 
     return ALGORITHMS
 

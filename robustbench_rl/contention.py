@@ -110,8 +110,8 @@ def _worker(env_key: str, seconds: float, warmup: int, go: Path, ready: Path, ou
     share_cores()
     import torch
 
-    import envs
-    from algorithms.sac import SAC, SACConfig
+    from robustbench_rl import envs
+    from robustbench_rl.algorithms.sac import SAC, SACConfig
     from robustbench_rl.bench import _synthetic_batches
     from robustbench_rl.presets import get_preset
 

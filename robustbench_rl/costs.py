@@ -146,7 +146,7 @@ def plan_line(stage: str, preset: str, jobs: int, what: str, estimate: Estimate,
 
 # -- the estimate of each stage, as its command prints it ------------------------------------------
 def _episode_steps(env: str) -> int:
-    import envs
+    from robustbench_rl import envs
 
     return envs.get_spec(env).max_episode_steps
 

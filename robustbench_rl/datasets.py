@@ -22,8 +22,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import envs
-from algorithms.d3rlpy_algos import import_d3rlpy
+from robustbench_rl import envs
+from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
 from robustbench_rl import store
 from robustbench_rl.progress import Progress
 from robustbench_rl.resume import (

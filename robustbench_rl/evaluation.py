@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-import envs
+from robustbench_rl import envs
 from robustbench_rl import store
 from robustbench_rl.progress import Progress
 

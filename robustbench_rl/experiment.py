@@ -433,8 +433,8 @@ def _typed_options(raw: dict, spec, path: str) -> dict:
 
 def _check(exp: Experiment) -> Experiment:
     """The experiment with its names checked against the registries and its options typed."""
-    import envs as env_registry
-    from algorithms import ALGORITHMS
+    from robustbench_rl import envs as env_registry
+    from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS
     from robustbench_rl.executors import EXECUTORS
     from robustbench_rl.report import artifact_names
@@ -574,7 +574,7 @@ class Resolved:
 def resolve(exp: Experiment, data_dir: Path, results_dir: Path) -> Resolved:
     """Every dataset, training and sweep of ``exp`` with the preset's values where the file has none,
     and every run directory, as the commands resolve them."""
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl.pipeline import run_options
     from robustbench_rl.training import build_config
 
@@ -713,7 +713,7 @@ def _gen_data_stage(r: Resolved, ds: DatasetPlan) -> Stage:
 
 
 def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> Stage:
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl.pipeline import group_jobs, run_differences
 
     exp, spec = r.experiment, ALGORITHMS[t.entry.name]

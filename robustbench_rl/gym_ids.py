@@ -15,9 +15,9 @@ from typing import Any
 
 import gymnasium as gym
 
-import envs
-from envs.registry import PERTURBATION_KINDS, unknown_choice
-from envs.wrappers import noisy_observation_space
+from robustbench_rl import envs
+from robustbench_rl.envs.registry import PERTURBATION_KINDS, unknown_choice
+from robustbench_rl.envs.wrappers import noisy_observation_space
 from robustbench_rl import gymnasium_plugin
 from robustbench_rl.gymnasium_plugin import register
 from robustbench_rl.presets import get_preset

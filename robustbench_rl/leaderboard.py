@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-import envs
+from robustbench_rl import envs
 from robustbench_rl import references, scores, store
 from robustbench_rl.evaluation import load_sweeps
 from robustbench_rl.publish import display_name, sort_key, split_label

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-import envs
+from robustbench_rl import envs
 from robustbench_rl import store
 from robustbench_rl.datasets import Dataset, load_dataset
 

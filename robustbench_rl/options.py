@@ -36,10 +36,10 @@ class OptionError(ValueError):
 
 # text fields of the configs and their valid values
 def _choices() -> dict[str, tuple[str, ...]]:
-    from algorithms.common import BACKENDS, INITS, PRECISIONS
-    from algorithms.d3rlpy_algos import TEXT_CHOICES
-    from algorithms.dr_sac import TARGETS
-    from algorithms.generative import GENERATIVE_MODELS
+    from robustbench_rl.algorithms.common import BACKENDS, INITS, PRECISIONS
+    from robustbench_rl.algorithms.d3rlpy_algos import TEXT_CHOICES
+    from robustbench_rl.algorithms.dr_sac import TARGETS
+    from robustbench_rl.algorithms.generative import GENERATIVE_MODELS
 
     return {"init": tuple(INITS), "target": tuple(TARGETS), "generative_model": tuple(GENERATIVE_MODELS),
             "train_precision": tuple(PRECISIONS), "sample_precision": tuple(PRECISIONS), "backend": tuple(BACKENDS),

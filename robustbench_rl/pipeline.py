@@ -44,7 +44,7 @@ def fail(message: str) -> None:
 def algorithm_name(name: str) -> str:
     """A registered algorithm's name; else bad input saying why a plugin of that name is left out,
     or naming the valid algorithms."""
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
 
     if name in ALGORITHMS.unavailable:
         fail(ALGORITHMS.unavailable[name])
@@ -60,7 +60,7 @@ def algorithm_names(text: str) -> list[str]:
 
 
 def env_key(key: str) -> str:
-    import envs
+    from robustbench_rl import envs
 
     return check_choice(key, envs.ENVS, "env")
 
@@ -330,7 +330,7 @@ class TrainGrid:
 
 
 def _spec(algo: str):
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
 
     return ALGORITHMS[algo]
 
@@ -468,7 +468,7 @@ def run_train(grid: TrainGrid) -> Iterator[list[str]]:
 # -- sweeps ----------------------------------------------------------------------------------------
 def infer_env(param: str, rerun: Rerun) -> str:
     """The one env that has parameter ``param``; else bad input naming the parameters or the envs."""
-    import envs
+    from robustbench_rl import envs
 
     candidates = envs.envs_with_param(param)
     if len(candidates) == 1:
@@ -533,9 +533,9 @@ class SweepGrid:
 def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
     """The evaluation jobs of ``q``. Checks, before any work: the env, the parameter and its levels, the
     algorithms, every run's checkpoint and algorithm; bad input where there is no run to sweep."""
-    import envs
+    from robustbench_rl import envs
 
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl.evaluation import EvalJob, KnownRun, job_path, load_job_result
     from robustbench_rl.executors import default_workers
 
@@ -585,7 +585,7 @@ def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
 def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
     """Evaluate the grid's jobs not done before, the sweep's output locked (``hold``), and write its
     summary and episode files; records the evaluation rate where jobs ran. Their paths."""
-    import envs
+    from robustbench_rl import envs
 
     from robustbench_rl import costs
     from robustbench_rl.evaluation import sweep_runs
@@ -644,7 +644,7 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
     exists), every algorithm's runs not complete yet, every figure's sweep jobs not done yet.
     ``algorithms`` (registered names, plugins included) replace the preset's list; the plan's preset
     carries the list it runs."""
-    from algorithms import ALGORITHMS
+    from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl import costs
     from robustbench_rl.evaluation import EvalJob, job_path
     from robustbench_rl.executors import default_workers

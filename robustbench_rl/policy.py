@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from algorithms import ALGORITHMS, UnknownAlgorithm
+from robustbench_rl.algorithms import ALGORITHMS, UnknownAlgorithm
 from robustbench_rl import store
 
 

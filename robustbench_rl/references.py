@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-import envs
+from robustbench_rl import envs
 from robustbench_rl import store
 from robustbench_rl.evaluation import EVAL_SEED, evaluate
 
@@ -37,7 +37,7 @@ def behavior_policy(dataset_dir: Path, manifest: dict):
     """The dataset's behavior policy (d3rlpy's saved model) acting as it did at collection, without
     the epsilon-random actions: the ``authors`` protocol passes its action to the env as it is, the
     ``project`` protocol maps it from [-1, 1] to the env's action box."""
-    from algorithms.d3rlpy_algos import import_d3rlpy
+    from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
     from robustbench_rl.policy import to_env_action
 
     path = Path(dataset_dir) / BEHAVIOR_FILE

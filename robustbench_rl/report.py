@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-import envs
+from robustbench_rl import envs
 from robustbench_rl import leaderboard, scores, store
 from robustbench_rl.evaluation import level_label, load_sweeps
 from robustbench_rl.publish import Artifact, display_name, legend_outside, save_figure, sort_key, write_index, write_table

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from algorithms import ALGORITHMS, AlgoSpec
-from algorithms.common import Batch, save_state
+from robustbench_rl.algorithms import ALGORITHMS, AlgoSpec
+from robustbench_rl.algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
 from robustbench_rl.policy import to_env_action
@@ -78,7 +78,7 @@ def support_check(env_key: str, data: Batch, circle_tolerance: float = 0.01):
     """``outside(states [..., D]) -> bool [...]``: a state outside the data's support, i.e. outside
     the dataset's per-dimension range of states and next states, or, for an env's (cos, sin) pairs,
     off the unit circle by more than ``circle_tolerance`` (relative, in cos^2 + sin^2)."""
-    import envs
+    from robustbench_rl import envs
 
     states = torch.cat([data.observations, data.next_observations])
     low, high = states.min(0).values, states.max(0).values

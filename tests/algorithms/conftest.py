@@ -3,9 +3,9 @@
 import pytest
 import torch
 
-from algorithms.common import Batch
-from algorithms.fqi import FQIConfig
-from algorithms.rfqi import RFQI, RFQIConfig
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.fqi import FQIConfig
+from robustbench_rl.algorithms.rfqi import RFQI, RFQIConfig
 
 TINY = dict(actor_hidden=(32, 32), critic_hidden=(32, 32), vae_hidden=(32, 32), batch_size=64, n_act_samples=20)
 

@@ -2,8 +2,8 @@
 
 import torch
 
-from algorithms.common import EnsembleCritic, TanhGaussianActor, init_edac
-from algorithms.sac import SAC, SACConfig
+from robustbench_rl.algorithms.common import EnsembleCritic, TanhGaussianActor, init_edac
+from robustbench_rl.algorithms.sac import SAC, SACConfig
 
 
 def test_edac_init_matches_the_authors_bounds():

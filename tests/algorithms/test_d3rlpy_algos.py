@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms import ALGORITHMS
-from algorithms.common import Batch, save_state
-from algorithms.d3rlpy_algos import BASELINES, CONFIGS, TEXT_CHOICES, D3RLPyAlgorithm, d3rlpy_field, import_d3rlpy
+from robustbench_rl.algorithms import ALGORITHMS
+from robustbench_rl.algorithms.common import Batch, save_state
+from robustbench_rl.algorithms.d3rlpy_algos import BASELINES, CONFIGS, TEXT_CHOICES, D3RLPyAlgorithm, d3rlpy_field, import_d3rlpy
 from robustbench_rl.datasets import REWARD_TRANSFORMS, collect, load_dataset, to_mdp_dataset, write_dataset
 from robustbench_rl.options import OptionError, parse_options
 

@@ -8,10 +8,10 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from algorithms.common import Batch, EnsembleMLP
-from algorithms.dr_sac import LOG_BETA_MAX, DRSAC, DRSACConfig, dual_objective, dual_value, fit_dual, kl_robust_value_exact
-from algorithms.fast_dr_sac import dual_gradients, fit_dual_by_hand, fp32_linear
-from algorithms.seeds import seed_mean
+from robustbench_rl.algorithms.common import Batch, EnsembleMLP
+from robustbench_rl.algorithms.dr_sac import LOG_BETA_MAX, DRSAC, DRSACConfig, dual_objective, dual_value, fit_dual, kl_robust_value_exact
+from robustbench_rl.algorithms.fast_dr_sac import dual_gradients, fit_dual_by_hand, fp32_linear
+from robustbench_rl.algorithms.seeds import seed_mean
 
 
 def primal_kl_worst_case(v: np.ndarray, p0: np.ndarray, delta: float) -> float:

@@ -5,9 +5,9 @@ import dataclasses
 import pytest
 import torch
 
-from algorithms.common import Batch
-from algorithms.dr_sac import DRSAC, DRSACConfig
-from algorithms.sac import SAC, SACConfig
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.dr_sac import DRSAC, DRSACConfig
+from robustbench_rl.algorithms.sac import SAC, SACConfig
 
 TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5, train_precision="float32")
 TINY_DR = dict(TINY, latent_dim=2, vae_hidden=64, vae_lr=3e-3, n_next_samples=16, dual_lr=1e-2,
@@ -89,13 +89,13 @@ def test_the_reference_never_imports_the_fast_layer(module):
     import ast
     import pathlib
 
-    import algorithms
+    from robustbench_rl import algorithms
 
     tree = ast.parse((pathlib.Path(algorithms.__file__).parent / f"{module}.py").read_text())
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert "algorithms.sac" in imported or module != "dr_sac"  # the walk sees the imports
-    assert not {m for m in imported if m and m.startswith("algorithms.fast")}, imported
+    assert "robustbench_rl.algorithms.sac" in imported or module != "dr_sac"  # the walk sees the imports
+    assert not {m for m in imported if m and m.startswith("robustbench_rl.algorithms.fast")}, imported
 
 
 def test_the_backend_field_is_checked_and_the_reference_runs_in_fp32():

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms.common import Batch
-from algorithms.fqi import FQI, FQIConfig
-from algorithms.rfqi import RFQI, RFQIConfig
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.fqi import FQI, FQIConfig
+from robustbench_rl.algorithms.rfqi import RFQI, RFQIConfig
 
 
 # -- learning ----------------------------------------------------------------------------------------

@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
-from algorithms.common import Batch
-from algorithms.dr_sac import DRSAC, DRSACConfig
-from algorithms.generative import (
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.dr_sac import DRSAC, DRSACConfig
+from robustbench_rl.algorithms.generative import (
     GENERATIVE_MODELS,
     TransitionDiffusion,
     TransitionFlow,

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms import ALGORITHMS, AlgoSpec, Registry
-from algorithms.common import Batch
-from algorithms.d3rlpy_algos import import_d3rlpy
-from algorithms.protocol import Algorithm, AlgorithmDefaults, missing_members
+from robustbench_rl.algorithms import ALGORITHMS, AlgoSpec, Registry
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
+from robustbench_rl.algorithms.protocol import Algorithm, AlgorithmDefaults, missing_members
 
 OBS, ACT = 3, 2
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.optimize import linprog
 
-from algorithms.rfqi import RFQI, EtaNetwork, tv_dual_objective, tv_robust_value_exact
+from robustbench_rl.algorithms.rfqi import RFQI, EtaNetwork, tv_dual_objective, tv_robust_value_exact
 
 
 # -- the TV dual ------------------------------------------------------------------------------------

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from algorithms.fast_sac import adam_scales, adam_update, decay_factor
-from algorithms.sac import adam
+from robustbench_rl.algorithms.fast_sac import adam_scales, adam_update, decay_factor
+from robustbench_rl.algorithms.sac import adam
 
 
 def test_written_out_adamw_equals_torch_adamw():

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms import ALGORITHMS
-from algorithms.common import Batch
-from algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
-from algorithms.dr_sac import DRSAC, DRSACConfig, dual_objective, fit_dual, kl_robust_value_exact
-from algorithms.fast_dr_sac import fit_dual_by_hand
-from algorithms.sac import SAC, SACConfig
+from robustbench_rl.algorithms import ALGORITHMS
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.d3rlpy_algos import CQL, DDPG, CQLConfig, DDPGConfig
+from robustbench_rl.algorithms.dr_sac import DRSAC, DRSACConfig, dual_objective, fit_dual, kl_robust_value_exact
+from robustbench_rl.algorithms.fast_dr_sac import fit_dual_by_hand
+from robustbench_rl.algorithms.sac import SAC, SACConfig
 
 TINY = dict(hidden=64, hidden_layers=2, lr=3e-3, batch_size=128, gamma=0.5)
 TINY_DR = dict(TINY, latent_dim=2, vae_hidden=64, vae_lr=3e-3, n_next_samples=16, dual_lr=1e-2)
@@ -210,8 +210,8 @@ def test_compiled_step_follows_the_eager_step(cls, config, tmp_path):
 def test_compiled_step_falls_back_to_the_eager_step_where_it_cannot_compile(cls, monkeypatch):
     """Without a working torch.compile (e.g. no C++ compiler) a fast-compiled run warns once and goes on
     eagerly, with exactly the eager run's numbers (Adam's step count not advanced twice)."""
-    import algorithms.fast_dr_sac as dr_sac_module
-    import algorithms.fast_sac as sac_module
+    import robustbench_rl.algorithms.fast_dr_sac as dr_sac_module
+    import robustbench_rl.algorithms.fast_sac as sac_module
 
     def broken_compile(fn):
         def run(*args, **kwargs):
@@ -260,7 +260,7 @@ def test_bf16_sample_path_keeps_the_robust_target_within_tolerance():
 
 
 def test_auto_precision_resolves_to_a_concrete_one():
-    from algorithms.common import bf16_is_fast
+    from robustbench_rl.algorithms.common import bf16_is_fast
 
     native = "bfloat16" if bf16_is_fast() else "float32"
     assert DRSACConfig().sample_precision == native
@@ -405,7 +405,7 @@ def _name(algo, net):
 def test_ensemble_mlp_backward_by_hand_equals_autograd(ensemble, out_dim, hidden_layers, shared_input):
     """forward_saved gives forward's numbers; backward_saved gives autograd's gradients (weights and
     input) in fp32, and in bf16 stays near them."""
-    from algorithms.common import EnsembleMLP
+    from robustbench_rl.algorithms.common import EnsembleMLP
 
     torch.manual_seed(0)
     net = EnsembleMLP(6, out_dim, 64, hidden_layers, ensemble)

@@ -13,7 +13,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import envs
+from robustbench_rl import envs
 from robustbench_rl import store
 from robustbench_rl.cli import app
 from robustbench_rl.datasets import ARRAYS, load_dataset

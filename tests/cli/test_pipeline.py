@@ -312,7 +312,7 @@ def test_sweep_infers_the_env_from_a_parameter_only_one_env_has(tmp_path):
 
 
 def test_every_figure_param_of_every_env_has_default_levels():
-    import envs
+    from robustbench_rl import envs
     from robustbench_rl.presets import PRESETS
 
     for preset in PRESETS.values():

@@ -16,9 +16,9 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from algorithms import ALGORITHMS, PLUGIN_GROUP
-from algorithms.common import Batch
-from algorithms.protocol import Algorithm
+from robustbench_rl.algorithms import ALGORITHMS, PLUGIN_GROUP
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.protocol import Algorithm
 from robustbench_rl import store
 from robustbench_rl.cli import app
 

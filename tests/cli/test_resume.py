@@ -15,9 +15,9 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from algorithms.d3rlpy_algos import D3RLPyAlgorithm
-from algorithms.dr_sac import DRSAC
-from algorithms.sac import SAC
+from robustbench_rl.algorithms.d3rlpy_algos import D3RLPyAlgorithm
+from robustbench_rl.algorithms.dr_sac import DRSAC
+from robustbench_rl.algorithms.sac import SAC
 from robustbench_rl import store
 from robustbench_rl.cli import app
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from envs import Perturbation, make
+from robustbench_rl.envs import Perturbation, make
 
 
 def euler_step(state, force, *, gravity=9.8, masscart=1.0, masspole=0.1, half_length=0.5, tau=0.02):

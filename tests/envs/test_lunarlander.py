@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium.envs.box2d import lunar_lander
 
-from envs import Perturbation, make
+from robustbench_rl.envs import Perturbation, make
 
 ACTIONS = np.random.default_rng(0).uniform(-1, 1, size=(60, 2)).astype(np.float32)
 MAIN = np.array([1.0, 0.0], dtype=np.float32)  # main engine full, side engines off

@@ -4,8 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from envs import Perturbation, make
-from envs.mujoco_envs import dof_address, joint_id
+from robustbench_rl.envs import Perturbation, make
+from robustbench_rl.envs.mujoco_envs import dof_address, joint_id
 
 
 def run(env, seed=0, steps=20):
@@ -75,7 +75,7 @@ def test_nominal_equals_gymnasium_and_perturbation_is_isolated(key, gym_id, para
 
 
 def test_gymnasium_xml_deprecation_is_not_printed_per_env(capfd):
-    import envs as registry
+    from robustbench_rl import envs as registry
 
     for _ in range(3):
         registry.make("halfcheetah").close()

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from envs import Perturbation, make
+from robustbench_rl.envs import Perturbation, make
 
 
 def rollout(env: gym.Env, seed: int, actions: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from envs import ENVS, PERTURBATION_KINDS, Perturbation, describe, envs_with_param, get_spec, make
+from robustbench_rl.envs import ENVS, PERTURBATION_KINDS, Perturbation, describe, envs_with_param, get_spec, make
 
 
 def test_registry_lists_the_five_envs_with_consistent_dims():
@@ -102,7 +102,7 @@ def test_perturbation_asdict_is_json_and_round_trips():
 
 
 def test_gymnasium_ids_map_back_to_env_keys():
-    from envs import key_of_gym_id
+    from robustbench_rl.envs import key_of_gym_id
 
     for key in ENVS:
         assert key_of_gym_id(make(key).spec.id) == key

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from envs import Perturbation, make
-from envs.wrappers import ObservationNoise, RandomAction
+from robustbench_rl.envs import Perturbation, make
+from robustbench_rl.envs.wrappers import ObservationNoise, RandomAction
 
 ACTIONS = np.random.default_rng(1).uniform(-2, 2, size=(30, 1)).astype(np.float32)
 

@@ -92,8 +92,8 @@ def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("behavior", ["td3", "sac"])
 def test_behavior_training_is_d3rlpys_fit_online_step_for_step(behavior):
-    import envs
-    from algorithms.d3rlpy_algos import import_d3rlpy
+    from robustbench_rl import envs
+    from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
     from robustbench_rl.datasets import (_behavior_algo, _model_bytes, _normalized_env, fit_online_settings,
                                          train_behavior_policy)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from envs import ENVS, PERTURBATION_KINDS, Perturbation, make
+from robustbench_rl.envs import ENVS, PERTURBATION_KINDS, Perturbation, make
 from robustbench_rl.gym_ids import GYM_IDS, nominal_params, uncertainty_set
 from robustbench_rl.presets import PAPER
 

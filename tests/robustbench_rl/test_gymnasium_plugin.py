@@ -7,13 +7,12 @@ import os
 import site
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import gymnasium as gym
 import pytest
 
-import envs
+from robustbench_rl import envs
 import robustbench_rl
 from robustbench_rl import gymnasium_plugin
 from robustbench_rl.gym_ids import nominal_params
@@ -65,15 +64,6 @@ def test_an_install_carries_the_pth_line():
 
 
 @pytest.mark.slow
-def test_the_wheel_puts_the_pth_line_at_the_top_of_site_packages(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                           "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True, timeout=600,
-                          cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
-    (wheel,) = tmp_path.glob("*.whl")
-    assert PTH.name in zipfile.ZipFile(wheel).namelist()
-
-
 def test_the_ids_time_limits_are_the_env_registrys():
     for key, (gym_id, max_steps) in gymnasium_plugin.GYM_IDS.items():
         assert gym.spec(gym_id).max_episode_steps == max_steps == envs.get_spec(key).max_episode_steps

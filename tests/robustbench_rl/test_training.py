@@ -6,9 +6,9 @@ import math
 import numpy as np
 import torch
 
-from algorithms import ALGORITHMS
-from algorithms.common import Batch
-from algorithms.dr_sac import DRSAC
+from robustbench_rl.algorithms import ALGORITHMS
+from robustbench_rl.algorithms.common import Batch
+from robustbench_rl.algorithms.dr_sac import DRSAC
 from robustbench_rl.datasets import Dataset
 from robustbench_rl.presets import PAPER
 from robustbench_rl.training import build_config, support_check, tensors_from_dataset

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms import AlgoSpec
-from algorithms.protocol import AlgorithmDefaults
+from robustbench_rl.algorithms import AlgoSpec
+from robustbench_rl.algorithms.protocol import AlgorithmDefaults
 
 
 @dataclass(frozen=True)
