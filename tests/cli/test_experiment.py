@@ -170,7 +170,7 @@ def test_overrides_change_the_plan_and_a_dry_run_writes_nothing(tmp_path):
     (TINY, ["envs=pendulm"], "envs.0: unknown env 'pendulm' (did you mean 'pendulum'?); valid: cartpole"),
     (TINY, ["algorithms=sac,sack"], "algorithms.1.name: unknown algorithm 'sack' (did you mean 'sac'?); valid: cql"),
     (TINY, ["options.drsac.latent_dim=2.5"], "options.drsac.latent_dim: latent_dim takes an integer"),
-    (TINY, ["options.sac.lr_q=0.1"], "options.sac.lr_q: unknown key (did you mean 'lr'?); valid: batch_size"),
+    (TINY, ["options.sac.lr_q=0.1"], "options.sac.lr_q: unknown key (did you mean 'lr'?); valid: backend, batch_size"),
     (TINY, ["dataset.epsilon=1.5"], "dataset.epsilon: takes a number in [0, 1] or null, got '1.5' (command line)"),
     (TINY, ["sweeps.0.levels=1.0,-1"], "sweeps.0.levels: length: factor must be > 0"),
     (TINY, ["sweeps.mass.levels=1.0"], "no entry 'mass' in sweeps; entries: length"),
