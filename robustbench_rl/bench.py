@@ -22,6 +22,7 @@ Entries (``name``):
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import time
 from collections.abc import Callable
@@ -172,9 +173,7 @@ def algorithm_entries(env_key: str, names: list[str], seconds: float = 2.0
         if algo.uses_mdp_dataset:
             draw = algo.minibatches(_synthetic_mdp_dataset(spec.obs_dim, spec.act_dim))
         else:
-            batches = _synthetic_batches(spec.obs_dim, spec.act_dim, algo.batch_size)
-            count = iter(range(10**12))
-            draw = lambda batches=batches, count=count: batches[next(count) % len(batches)]  # noqa: E731
+            draw = itertools.cycle(_synthetic_batches(spec.obs_dim, spec.act_dim, algo.batch_size)).__next__
         t0 = time.perf_counter()
         algo.update(draw())
         first = time.perf_counter() - t0
