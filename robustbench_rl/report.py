@@ -192,10 +192,11 @@ def rfqi_dual_steps_table(times: pd.DataFrame) -> pd.DataFrame:
 
 
 def training_time_table(times: pd.DataFrame) -> pd.DataFrame:
-    """Table 1's layout: minutes per algorithm (columns, ablations by label) per env (rows), mean over seeds."""
+    """Table 1's layout: minutes per algorithm (columns, ablations by label) per env (rows), mean over seeds,
+    unrounded (a run of a few seconds is not 0)."""
     if times.empty:
         return pd.DataFrame()
-    return times.pivot_table(index="env", columns="label", values="minutes", aggfunc="mean").round(2)
+    return times.pivot_table(index="env", columns="label", values="minutes", aggfunc="mean")
 
 
 def learning_curves(results_dir: Path) -> pd.DataFrame:
@@ -448,7 +449,7 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
     store.atomic_write_text(tables / "training_runs.csv", times.to_csv(index=False))
     data_files.append(tables / "training_runs.csv")
     if len(table):
-        shown = table.rename(columns={c: display_name(c) for c in table.columns})
+        shown = table.round(2).rename(columns={c: display_name(c) for c in table.columns})
         artifacts.append(write_table(tables, "training_time", shown, "Training time (minutes)", train_cmds,
                                      "Mean over seeds.", csv=table.reset_index()))
     for name, title, fn in (("functional_vs_accurate", "DR-SAC functional vs accurate (Table 5)", functional_vs_accurate_table),
