@@ -352,7 +352,7 @@ def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_i
     # seeds trained as one model share its wall-clock time
     store.atomic_write_json(
         tmp / "training_time.json",
-        {"seconds": round(seconds, 3), "minutes": round(seconds / 60, 4), "gradient_steps": total,
+        {"seconds": round(seconds, 6), "minutes": round(seconds / 60, 8), "gradient_steps": total,
          "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf,
          "seeds_in_model": seeds_in_model},
     )
