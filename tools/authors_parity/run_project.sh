@@ -10,6 +10,9 @@
 #   diagnosis  DR-SAC with SAC's target (oracle), with the VAE samples' mean (nominal_vae), at
 #              delta 0.01, with the authors' VAE loss (vae_means), and with each of the authors'
 #              settings switched off in turn
+#   figure1a   Figure 1(a)'s four algorithms (SAC, DR-SAC, FQI, DDPG) on SEEDS (e.g. 0,1,2,3,4),
+#              final policies only, then the length sweep x1.0..x1.6; ALGOS (default all four,
+#              comma-separated) picks some, e.g. ALGOS=drsac to add DR-SAC's seeds to a sweep
 # Completed runs are skipped, so a rerun continues where a killed one stopped.
 set -euo pipefail
 DATA=$1; DS=$2; RES=$3; SEEDS=${4:-0,1,2}; WHAT=${5:-parity}
@@ -42,5 +45,13 @@ case $WHAT in
     train drsac "${DIAG[@]}" "${OFF_ADAMW[@]}"
     train drsac "${DIAG[@]}" --option dual_lr=5e-5
     ;;
-  *) echo "WHAT: parity | sac-facts | diagnosis" >&2; exit 2 ;;
+  figure1a)
+    IFS=, read -ra PICK <<< "${ALGOS:-sac,drsac,fqi,ddpg}"
+    for algo in "${PICK[@]}"; do
+      robustbench train "$algo" --preset paper --data-dir "$DATA" --dataset "$DS" --results-dir "$RES" \
+        --seeds "$SEEDS" --no-progress
+    done
+    robustbench sweep --env pendulum --param length --preset paper --data-dir "$DATA" --results-dir "$RES" --no-progress
+    ;;
+  *) echo "WHAT: parity | sac-facts | diagnosis | figure1a" >&2; exit 2 ;;
 esac
