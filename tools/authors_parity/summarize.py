@@ -2,6 +2,7 @@
 
     python tools/authors_parity/summarize.py parity AUTHORS_SWEEP.csv PROJECT_SWEEP.csv[:label] ...
     python tools/authors_parity/summarize.py diagnosis RUNS_DIR[:label] ... [--sweep SWEEP.csv]
+    python tools/authors_parity/summarize.py figure OUT.png PROJECT_SWEEP.csv ... [--title TITLE]
 
 ``parity``: per (code, algorithm) and length, the mean over seeds of each seed's mean return
 (50 episodes) with a 95% t interval over the seeds. AUTHORS_SWEEP is evaluate_authors.py's output,
@@ -10,6 +11,10 @@ each PROJECT_SWEEP a ``robustbench sweep`` CSV (results/sweeps/<env>/length.csv)
 ``diagnosis``: per group of runs (a results/runs/<env> directory or a glob of run directories),
 the learning curve (eval/return_mean at each evaluation, mean over seeds) and the means over
 training of the diagnostics DR-SAC logs with ``--option diagnose_every=N``.
+
+``figure``: Figure 1(a)'s layout from ``robustbench sweep`` CSVs: per algorithm, the mean over seeds
+of each seed's mean return at each length, with its 95% t interval as a band; the legend gives each
+algorithm's seed count.
 """
 
 from __future__ import annotations
@@ -100,6 +105,32 @@ def diagnosis(specs: list[str]) -> str:
     return "\n".join(lines)
 
 
+def figure(out: str, sweeps: list[str], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from robustbench_rl.publish import display_name
+
+    df = pd.concat([pd.read_csv(path) for path in sweeps])
+    fig, ax = plt.subplots(figsize=(5.2, 3.6))
+    for algo, g in sorted(df.groupby("algo"), key=lambda kv: kv[0]):
+        levels = sorted(g["level"].unique())
+        stats = [t_interval(g[g["level"] == lv]["return_mean"]) for lv in levels]
+        mean = [m for m, _, _ in stats]
+        line, = ax.plot(levels, mean, marker="o", ms=3, label=f"{display_name(algo)} ({g['seed'].nunique()} seeds)")
+        ax.fill_between(levels, [lo for _, lo, _ in stats], [hi for _, _, hi in stats], color=line.get_color(),
+                        alpha=0.15, lw=0)
+    ax.set_xlabel("pendulum length (x nominal)")
+    ax.set_ylabel("return (50 episodes per seed)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.savefig(out, dpi=200, bbox_inches="tight")
+    plt.close(fig)
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="what", required=True)
@@ -108,8 +139,15 @@ def main() -> None:
     a.add_argument("project", nargs="+")
     d = sub.add_parser("diagnosis")
     d.add_argument("runs", nargs="+")
+    f = sub.add_parser("figure")
+    f.add_argument("out")
+    f.add_argument("sweeps", nargs="+")
+    f.add_argument("--title", default="Pendulum, length sweep: mean and 95% interval over seeds")
     args = p.parse_args()
-    print(parity(args.authors_csv, args.project) if args.what == "parity" else diagnosis(args.runs))
+    if args.what == "figure":
+        figure(args.out, args.sweeps, args.title)
+    else:
+        print(parity(args.authors_csv, args.project) if args.what == "parity" else diagnosis(args.runs))
 
 
 if __name__ == "__main__":
