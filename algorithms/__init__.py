@@ -182,7 +182,7 @@ register(
 D3RLPY_FIELDS = ("hidden_layers", "batch_size")
 register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)", preset_fields=D3RLPY_FIELDS))
 register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline", preset_fields=D3RLPY_FIELDS))
-register(AlgoSpec("fqi", FQI, FQIConfig, False, "FQI (BCQ-based, Panaganti et al. 2022), RFQI without the dual"))
+register(AlgoSpec("fqi", FQI, FQIConfig, False, "FQI (BCQ-based, Panaganti et al. 2022); the paper preset runs the authors' PQL-BCQ"))
 register(AlgoSpec("rfqi", RFQI, RFQIConfig, True, "RFQI: TV-robust FQI, eta network fitted per (s, a); radius rho = delta"))
 # the other d3rlpy baselines (algorithms.d3rlpy_algos.BASELINES): d3rlpy's defaults, the preset's width and batch size
 for baseline in BASELINES:

@@ -21,6 +21,22 @@ Three learned pieces, as in the public RFQI code (github zaiyan-x/RFQI):
 
 Acting: n actions per state from the VAE, perturbed, the argmax of :math:`Q_1`. RFQI
 (:mod:`algorithms.rfqi`) replaces :math:`V(s')` in the target by its total-variation robust dual.
+
+The FQI of the public code's ``train_fqi.py``, which the DR-SAC authors ran as their FQI baseline, is
+PQL-BCQ (its ``fqi.py``, Liu et al. 2020): two options of this class give it.
+
+- ``backup="ql"``: the candidates of :math:`V(s')` are the VAE's actions with Gaussian noise,
+  :math:`a_j = \mathrm{clip}(G_\omega(s', z_j) + \sigma \epsilon_j, -1, 1)`, :math:`\sigma` = ``ql_noise``,
+  in place of the target actor's perturbation (``backup="bcq"``, the default).
+- ``state_filter=True``: a VAE of the states (750-750, latent :math:`2\dim S`), trained alone for the
+  first ``state_vae_steps`` updates (one step on the batch's s, one on its s', as the public code)
+  and frozen after, scores each next state by the mean over n latent draws of
+  :math:`-\tfrac1S\|s' - \hat s'_j\|^2 - \tfrac12 \mathrm{KL}` (the KL a mean over latent dimensions) and
+  weights the bootstrap by :math:`w = \sigma(100\,(\mathrm{score} - \beta))`:
+
+  .. math:: y = r + \gamma (1 - d) \big( w\, V(s') + (1 - w)\, v_{min} \big).
+
+  A next state the VAE reconstructs worse than :math:`\beta` is treated as off the data, valued :math:`v_{min}`.
 """
 
 from __future__ import annotations
@@ -39,6 +55,8 @@ from robustbench_rl.algorithms.protocol import AlgorithmDefaults
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # the public code's clamp of the encoder's log std
 LATENT_CLIP = 0.5  # z ~ N(0, I) clipped to [-0.5, 0.5] when sampling from the prior
 TARGET_CHUNK = 1000  # rows per pass in the target's B x n candidate actions
+BACKUPS = ("bcq", "ql")
+FILTER_SHARPNESS = 100.0  # w = sigmoid(100 (score - beta)), the public code's constant
 
 
 @dataclass(frozen=True)
@@ -58,9 +76,23 @@ class FQIConfig:
     gamma: float = 0.99
     tau: float = 0.005
     batch_size: int = 1000
+    # PQL-BCQ, the public code's train_fqi.py (module docstring); the defaults are BCQ's target, no filter
+    backup: str = "bcq"  # "bcq": V(s')'s candidates perturbed by the target actor; "ql": VAE actions + noise
+    ql_noise: float = 0.0  # std of the "ql" candidates' Gaussian noise (actions in [-1, 1])
+    state_filter: bool = False  # weight the bootstrap by the state VAE's score of s'
+    beta: float = -0.4  # the filter's threshold on the score
+    vmin: float = 0.0  # the value given to a filtered-out next state
+    state_vae_steps: int = 0  # state-VAE-only updates before the first critic update (with state_filter)
+    state_vae_hidden: tuple[int, ...] = (750, 750)
 
     def __post_init__(self) -> None:
-        for name in ("actor_hidden", "critic_hidden", "vae_hidden"):
+        if self.backup not in BACKUPS:
+            raise ValueError(f"backup must be one of {', '.join(BACKUPS)}, got {self.backup!r}")
+        if self.ql_noise < 0.0:
+            raise ValueError(f"ql_noise must be >= 0, got {self.ql_noise}")
+        if self.state_vae_steps < 0 or (self.state_vae_steps and not self.state_filter):
+            raise ValueError(f"state_vae_steps must be >= 0 and needs state_filter, got {self.state_vae_steps}")
+        for name in ("actor_hidden", "critic_hidden", "vae_hidden", "state_vae_hidden"):
             widths = tuple(int(w) for w in getattr(self, name))  # lists from JSON become tuples
             object.__setattr__(self, name, widths)
             if not widths or min(widths) < 1:
@@ -123,6 +155,45 @@ class BehaviorVAE(nn.Module):
         recon_loss = F.mse_loss(recon, act)
         kl = -0.5 * (1.0 + 2.0 * log_std - mu.pow(2) - std.pow(2)).mean()
         return recon_loss + 0.5 * kl
+
+
+class StateVAE(nn.Module):
+    """PQL's VAE of the states: q(z|s) and a decoder z -> s (linear output), for the next-state filter."""
+
+    def __init__(self, obs_dim: int, latent_dim: int, widths: tuple[int, ...]) -> None:
+        super().__init__()
+        self.encoder = mlp_widths(obs_dim, 2 * latent_dim, widths)  # -> (mu, log sigma)
+        self.decoder = mlp_widths(latent_dim, obs_dim, widths)
+        self.latent_dim = latent_dim
+
+    def posterior(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, log_std = self.encoder(obs).chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def loss(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """recon + 0.5 KL, each a mean over batch and dimensions (the public code's scaling)."""
+        mu, log_std = self.posterior(obs)
+        std = log_std.exp()
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        recon = self.decoder(mu + std * eps)
+        kl = -0.5 * (1.0 + 2.0 * log_std - mu.pow(2) - std.pow(2)).mean()
+        return F.mse_loss(recon, obs) + 0.5 * kl
+
+    @torch.no_grad()
+    def score(self, obs: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Mean over n posterior draws of -(recon error, a mean over dims) - 0.5 KL (a mean over latent
+        dims), per row: ``[B, S] -> [B, 1]``. The public code draws them on n copies of each row; the
+        encoder is deterministic, so it runs once per row here, the decoder on the B * n draws."""
+        mu, log_std = self.posterior(obs)
+        std = log_std.exp()
+        kl = -0.5 * (1.0 + 2.0 * log_std - mu.pow(2) - std.pow(2)).mean(-1, keepdim=True)  # [B, 1]
+        eps = torch.randn((obs.shape[0], n, self.latent_dim), generator=generator, dtype=obs.dtype, device=obs.device)
+        z = (mu.unsqueeze(1) + std.unsqueeze(1) * eps).reshape(-1, self.latent_dim)  # [B * n, L], a row's n adjacent
+        target = torch.repeat_interleave(obs, n, dim=0)
+        err = obs.new_empty(z.shape[0])
+        for i in range(0, z.shape[0], TARGET_CHUNK):
+            err[i : i + TARGET_CHUNK] = (self.decoder(z[i : i + TARGET_CHUNK]) - target[i : i + TARGET_CHUNK]).pow(2).mean(-1)
+        return -err.reshape(obs.shape[0], n).mean(-1, keepdim=True) - 0.5 * kl
 
 
 class PerturbationActor(nn.Module):
@@ -193,20 +264,29 @@ class FQI(AlgorithmDefaults):
             self.vae = BehaviorVAE(obs_dim, act_dim, latent, c.vae_hidden)
             self.actor = PerturbationActor(obs_dim, act_dim, c.actor_hidden, c.phi)
             self.critic = TwinCritic(obs_dim, act_dim, c.critic_hidden)
+            self.state_vae = StateVAE(obs_dim, 2 * obs_dim, c.state_vae_hidden) if c.state_filter else None
             self._build_extra()
         self.actor_target = frozen_copy(self.actor)
         self.critic_target = frozen_copy(self.critic)
         self.vae_opt = torch.optim.Adam(self.vae.parameters(), lr=c.vae_lr)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, eps=c.adam_eps)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr, eps=c.adam_eps)
+        if self.state_vae is not None:
+            self.state_vae_opt = torch.optim.Adam(self.state_vae.parameters(), lr=c.vae_lr)
         self.step = 0
+
+    @classmethod
+    def pretrain_steps(cls, config: FQIConfig) -> int:
+        """The state VAE's updates, before the critic's (PQL-BCQ's ``max_vae_trn_step``)."""
+        return config.state_vae_steps
 
     def _build_extra(self) -> None:
         """Hook for subclasses to build more networks under the same seeded init."""
 
     @torch.no_grad()
     def next_state_value(self, next_obs: torch.Tensor) -> torch.Tensor:
-        """V(s') = max over n VAE actions (perturbed by the target actor) of the soft-clipped twin Qbar: ``[B, 1]``.
+        """V(s') = max over n VAE actions (perturbed by the target actor, or noised: ``backup``) of the
+        soft-clipped twin Qbar: ``[B, 1]``.
 
         The B * n candidate rows go through the networks in chunks of TARGET_CHUNK rows, so that the
         750-wide activations stay in cache (row by row the same computation; the latents are drawn first).
@@ -218,19 +298,45 @@ class FQI(AlgorithmDefaults):
         q = obs.new_empty(obs.shape[0], 1)
         for i in range(0, obs.shape[0], TARGET_CHUNK):
             o = obs[i : i + TARGET_CHUNK]
-            act = self.actor_target(o, self.vae.decode(o, z[i : i + TARGET_CHUNK]))
+            act = self.vae.decode(o, z[i : i + TARGET_CHUNK])
+            if self.config.backup == "bcq":
+                act = self.actor_target(o, act)
+            elif self.config.ql_noise > 0.0:
+                noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype)
+                act = (act + self.config.ql_noise * noise).clamp_(-1.0, 1.0)
             q[i : i + TARGET_CHUNK] = soft_clipped_q(self.critic_target(o, act), self.config.lmbda)
         return q.reshape(next_obs.shape[0], n).max(-1, keepdim=True).values
 
     def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """y = r + gamma (1 - terminated) V(s')."""
+        """y = r + gamma (1 - terminated) V(s'); with the state filter, V(s') weighted against vmin."""
+        c = self.config
         v_next = self.next_state_value(batch.next_observations)
-        target = batch.rewards + self.config.gamma * (1.0 - batch.terminals) * v_next
-        return target, {"train/nominal_value": v_next.mean().item()}
+        metrics = {"train/nominal_value": v_next.mean().item()}
+        if c.state_filter:
+            score = self.state_vae.score(batch.next_observations, c.n_target_actions, self.generator)
+            w = torch.sigmoid(FILTER_SHARPNESS * (score - c.beta))
+            v_next = w * v_next + (1.0 - w) * c.vmin
+            metrics.update({"train/state_score": score.mean().item(), "train/filter_weight": w.mean().item()})
+        target = batch.rewards + c.gamma * (1.0 - batch.terminals) * v_next
+        return target, metrics
+
+    def _state_vae_update(self, batch: Batch) -> dict[str, float]:
+        """One step on the batch's states, one on its next states (PQL-BCQ's ``train_vae``)."""
+        losses = []
+        for obs in (batch.observations, batch.next_observations):
+            loss = self.state_vae.loss(obs, self.generator)
+            self.state_vae_opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.state_vae_opt.step()
+            losses.append(loss.item())
+        self.step += 1
+        return {"train/state_vae_loss": sum(losses) / 2}
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One step of the VAE, the critics and the actor, then the target networks (the public code's order)."""
         c = self.config
+        if self.step < c.state_vae_steps:
+            return self._state_vae_update(batch)
         loss_vae = self.vae.loss(batch.observations, batch.actions, self.generator)
         self.vae_opt.zero_grad(set_to_none=True)
         loss_vae.backward()
@@ -288,7 +394,7 @@ class FQI(AlgorithmDefaults):
         return act.reshape(n_obs, n, -1)[torch.arange(n_obs), best].numpy()
 
     def _modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
-        return {
+        modules = {
             "vae": self.vae,
             "actor": self.actor,
             "critic": self.critic,
@@ -298,6 +404,9 @@ class FQI(AlgorithmDefaults):
             "actor_opt": self.actor_opt,
             "critic_opt": self.critic_opt,
         }
+        if self.state_vae is not None:
+            modules.update({"state_vae": self.state_vae, "state_vae_opt": self.state_vae_opt})
+        return modules
 
     def state_dict(self) -> dict:
         state = {k: m.state_dict() for k, m in self._modules().items()}

@@ -213,6 +213,8 @@ class RFQIConfig(FQIConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.state_filter:
+            raise ValueError("state_filter is FQI's (PQL-BCQ's) next-state filter: RFQI's target has none")
         if not 0.0 < self.rho <= 1.0:
             raise ValueError(f"rho must be in (0, 1], got {self.rho}")
         if self.dual_steps < 0 or self.dual_hidden < 1:

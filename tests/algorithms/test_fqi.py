@@ -1,5 +1,5 @@
 """FQI, and RFQI as the FQI it extends: learning on tiny problems, the nominal and robust values of a chain,
-determinism, save/load, config validation."""
+PQL-BCQ's backup and state filter against direct computations, determinism, save/load, config validation."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ import pytest
 import torch
 
 from robustbench_rl.algorithms.common import Batch
-from robustbench_rl.algorithms.fqi import FQI, FQIConfig
+from robustbench_rl.algorithms.fqi import FQI, LATENT_CLIP, FQIConfig, StateVAE, soft_clipped_q
 from robustbench_rl.algorithms.rfqi import RFQI, RFQIConfig
+
+PQL = {"backup": "ql", "ql_noise": 0.15, "state_filter": True, "state_vae_steps": 2}  # the authors' FQI, tiny
 
 
 # -- learning ----------------------------------------------------------------------------------------
@@ -27,9 +29,10 @@ def bandit_batch(gen: torch.Generator, b: int) -> Batch:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cls", [FQI, RFQI], ids=["fqi", "rfqi"])
-def test_learns_a_one_step_problem(cls, fqi_config) -> None:
-    cfg = fqi_config(cls, critic_lr=3e-3)
+@pytest.mark.parametrize("cls, overrides", [(FQI, {}), (RFQI, {}), (FQI, {**PQL, "state_vae_steps": 0})],
+                         ids=["fqi", "rfqi", "pql-bcq"])
+def test_learns_a_one_step_problem(cls, overrides, fqi_config) -> None:
+    cfg = fqi_config(cls, critic_lr=3e-3, **overrides)
     torch.manual_seed(123)  # the algorithm must not depend on it
     algo = cls(2, 1, cfg, seed=0)
     gen = torch.Generator().manual_seed(6)
@@ -86,9 +89,9 @@ def test_robust_and_nominal_values_of_a_two_step_chain(fqi_config) -> None:
 # -- determinism, save/load, config ------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("cls", [FQI, RFQI], ids=["fqi", "rfqi"])
-def test_same_seed_same_metrics(cls, fqi_config, random_batch) -> None:
-    cfg = fqi_config(cls)
+@pytest.mark.parametrize("cls, overrides", [(FQI, {}), (RFQI, {}), (FQI, PQL)], ids=["fqi", "rfqi", "pql-bcq"])
+def test_same_seed_same_metrics(cls, overrides, fqi_config, random_batch) -> None:
+    cfg = fqi_config(cls, **overrides)
     runs = []
     for global_seed in (0, 1):
         torch.manual_seed(global_seed)  # the global RNG plays no part
@@ -100,7 +103,8 @@ def test_same_seed_same_metrics(cls, fqi_config, random_batch) -> None:
     assert other != runs[0][0]
 
 
-@pytest.mark.parametrize("cls, overrides", [(FQI, {}), (RFQI, {"reset_dual": False})], ids=["fqi", "rfqi"])
+@pytest.mark.parametrize("cls, overrides", [(FQI, {}), (RFQI, {"reset_dual": False}), (FQI, PQL)],
+                         ids=["fqi", "rfqi", "pql-bcq"])
 def test_save_load_gives_the_same_actions(cls, overrides, fqi_config, random_batch) -> None:
     cfg = fqi_config(cls, **overrides)
     gen = torch.Generator().manual_seed(10)
@@ -131,4 +135,114 @@ def test_config_validation() -> None:
     with pytest.raises(ValueError):
         FQIConfig(lmbda=1.5)
     assert FQIConfig(actor_hidden=[8, 8]).actor_hidden == (8, 8)  # JSON lists become tuples
+    with pytest.raises(ValueError, match="backup must be one of bcq, ql"):
+        FQIConfig(backup="sarsa")
+    with pytest.raises(ValueError, match="needs state_filter"):
+        FQIConfig(state_vae_steps=10)
+    with pytest.raises(ValueError, match="RFQI's target has none"):
+        RFQIConfig(state_filter=True)
     assert RFQIConfig(rho=0.5, gamma=0.99).eta_max == pytest.approx(200.0)
+
+
+# -- PQL-BCQ: the "ql" backup and the state filter ---------------------------------------------------
+
+
+def test_state_score_is_the_public_codes_mean_over_copies_of_each_row() -> None:
+    """score(s) = mean over n copies of s of -(mean_d (s_d - decoder(mu + std eps_j)_d)^2) - 0.5 KL, with
+    KL = -0.5 mean_l (1 + log std_l^2 - mu_l^2 - std_l^2), computed on the n copies as the public code does."""
+    torch.manual_seed(0)
+    vae = StateVAE(3, 6, (16, 16))
+    obs = torch.randn(5, 3)
+    n = 7
+    got = vae.score(obs, n, torch.Generator().manual_seed(4))
+    eps = torch.randn((5, n, 6), generator=torch.Generator().manual_seed(4)).reshape(-1, 6)
+    with torch.no_grad():
+        copies = torch.repeat_interleave(obs, n, 0)
+        h = vae.encoder(copies)
+        mu, log_std = h[:, :6], h[:, 6:].clamp(-4, 15)
+        std = torch.exp(log_std)
+        recon = vae.decoder(mu + std * eps)
+        recon_loss = ((recon - copies) ** 2).mean(dim=1)
+        kl = -0.5 * (1 + torch.log(std.pow(2)) - mu.pow(2) - std.pow(2)).mean(dim=1)
+        expected = (-recon_loss - 0.5 * kl).reshape(5, n).mean(1, keepdim=True)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_filter_weight_one_keeps_the_target_and_zero_gives_vmin(fqi_config, random_batch) -> None:
+    batch = random_batch(torch.Generator().manual_seed(3))
+    plain = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.15), seed=5)
+    target, _ = plain.q_target(batch)
+    for beta, expected in ((-1e9, target), (1e9, batch.rewards + 0.99 * (1 - batch.terminals) * -3.0)):
+        algo = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.15, state_filter=True, beta=beta, vmin=-3.0), seed=5)
+        got, metrics = algo.q_target(batch)
+        torch.testing.assert_close(got, expected, rtol=0, atol=0)
+        assert metrics["train/filter_weight"] == (1.0 if beta < 0 else 0.0)
+    # in between, the weight is the sigmoid of the score against beta, row by row
+    algo = FQI(3, 1, fqi_config(FQI, state_filter=True, beta=0.0, vmin=-3.0), seed=5)
+    score = algo.state_vae.score(batch.next_observations, 10, torch.Generator().manual_seed(0))
+    algo.config = fqi_config(FQI, state_filter=True, beta=float(score.median()), vmin=-3.0)
+    _, metrics = algo.q_target(batch)
+    assert 0.05 < metrics["train/filter_weight"] < 0.95
+
+
+def test_ql_backup_takes_the_vaes_actions_unperturbed_by_the_actor(fqi_config, random_batch) -> None:
+    """With noise 0, V(s') = max_j soft-clipped Qbar(s', G(s', z_j)) on the same latents, the actor not involved."""
+    cfg = fqi_config(FQI, backup="ql", ql_noise=0.0, n_target_actions=6)
+    algo = FQI(3, 1, cfg, seed=2)
+    next_obs = random_batch(torch.Generator().manual_seed(1), b=8).next_observations
+    state = algo.generator.get_state()
+    got = algo.next_state_value(next_obs)
+    z = torch.randn((48, algo.vae.latent_dim), generator=torch.Generator().set_state(state)).clamp(-LATENT_CLIP, LATENT_CLIP)
+    with torch.no_grad():
+        rows = torch.repeat_interleave(next_obs, 6, 0)
+        q = soft_clipped_q(algo.critic_target(rows, algo.vae.decode(rows, z)), cfg.lmbda)
+    torch.testing.assert_close(got, q.reshape(8, 6).max(1, keepdim=True).values)
+    with torch.no_grad():
+        for p in algo.actor_target.parameters():
+            p.add_(1.0)
+    algo.generator.set_state(state)
+    torch.testing.assert_close(algo.next_state_value(next_obs), got)  # the target actor plays no part
+    noisy = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.5, n_target_actions=6), seed=2)
+    assert not torch.equal(noisy.next_state_value(next_obs), got)
+
+
+def test_state_vae_trains_alone_first_then_stays_fixed(fqi_config, random_batch) -> None:
+    cfg = fqi_config(FQI, **PQL)
+    assert FQI.pretrain_steps(cfg) == 2
+    algo = FQI(3, 1, cfg, seed=0)
+    gen = torch.Generator().manual_seed(2)
+
+    def snapshot(module):
+        return [p.detach().clone() for p in module.parameters()]
+
+    others = snapshot(algo.critic) + snapshot(algo.actor) + snapshot(algo.vae)
+    vae0 = snapshot(algo.state_vae)
+    for _ in range(2):
+        metrics = algo.update(random_batch(gen))
+        assert set(metrics) == {"train/state_vae_loss"}
+    assert all(torch.equal(a, b) for a, b in zip(others, snapshot(algo.critic) + snapshot(algo.actor) + snapshot(algo.vae)))
+    vae1 = snapshot(algo.state_vae)
+    assert not all(torch.equal(a, b) for a, b in zip(vae0, vae1))
+    metrics = algo.update(random_batch(gen))
+    assert "train/critic_loss" in metrics and 0.0 <= metrics["train/filter_weight"] <= 1.0 and algo.step == 3
+    assert all(torch.equal(a, b) for a, b in zip(vae1, snapshot(algo.state_vae)))
+    assert not all(torch.equal(a, b) for a, b in zip(others[:2], snapshot(algo.critic)[:2]))
+
+
+def test_state_vae_learns_the_states_it_is_trained_on(fqi_config) -> None:
+    """After its steps on states of a circle, the score of those states is above that of states far off it."""
+    cfg = fqi_config(FQI, state_filter=True, state_vae_steps=300, vae_lr=3e-3)
+    algo = FQI(3, 1, cfg, seed=0)
+    gen = torch.Generator().manual_seed(0)
+
+    def circle(b):
+        theta = torch.rand(b, 1, generator=gen) * 6.2832
+        return torch.cat([theta.cos(), theta.sin(), torch.zeros(b, 1)], -1)
+
+    for _ in range(300):
+        s = circle(cfg.batch_size)
+        algo.update(Batch(s, torch.zeros(cfg.batch_size, 1), torch.zeros(cfg.batch_size, 1), circle(cfg.batch_size),
+                          torch.zeros(cfg.batch_size, 1)))
+    on = algo.state_vae.score(circle(256), 10, gen).mean()
+    off = algo.state_vae.score(3.0 * torch.randn(256, 3, generator=gen), 10, gen).mean()
+    assert on > off + 0.5
