@@ -26,6 +26,11 @@ REFERENCE_RATES = {
     "train/quick/sac": 85.0, "train/quick/drsac": 16.2,
     "train/paper/sac": 95.7 * 3, "train/paper/drsac": 8.4 * 3,
     "behavior/td3": 65.5, "collect/project": 22_400.0, "eval": 2_200.0,
+    # the authors' FQI (PQL-BCQ): 100 candidate actions and 100 state-VAE draws per next state, about
+    # 280 GFLOP a critic step at batch 1000; measured on an AMD EPYC (avx2, no avx512), one thread,
+    # beside two other jobs, 2026-12-17: 0.59 s a state-VAE step, 10.6 s a critic step (paper);
+    # 3.1 steps/s (quick: batch 256, 10 candidates)
+    "train/paper/fqi": 0.105, "train/quick/fqi": 3.1,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a d3rlpy
 # SAC behavior update, the authors' protocol's one-env collection

@@ -604,7 +604,7 @@ def resolve(exp: Experiment, data_dir: Path, results_dir: Path) -> Resolved:
                     raise ExperimentError(f"algorithms.{i}: trains {path.name} of {env} as algorithms.{entry_of[path]} "
                                           f"does; give one entry per run")
             trainings.append(TrainPlan(env, entry, options, deltas, steps,
-                                       steps + int(getattr(configs[0], "vae_pretrain_steps", 0)), configs, runs,
+                                       steps + spec.cls.pretrain_steps(configs[0]), configs, runs,
                                        timeouts))
         for sweep in exp.sweeps:
             if env in (sweep.envs or exp.envs):

@@ -159,7 +159,39 @@ def _with_warmups(p: EnvPreset) -> EnvPreset:
     return replace(p, algo_options=MappingProxyType({**warmups, **p.algo_options}))
 
 
-PAPER = MappingProxyType({k: _with_warmups(v) for k, v in PAPER.items()})
+# The DR-SAC authors' FQI and RFQI baselines (their train_fqi.py with config/fqi_config.yaml and
+# config/env/fqi/<env>.yaml). Their FQI is the public RFQI code's PQL-BCQ (algorithms.fqi: the "ql"
+# backup and the state filter); their RFQI that code's RFQI. max_trn_steps counts FQI's state-VAE
+# steps (max_vae_trn_step), as DR-SAC's max_train_steps counts its VAE's: FQI's critic steps are the
+# difference. RFQI trains no state VAE: its steps are max_trn_steps
+AUTHORS_FQI_STEPS = {  # env: (max_trn_steps, max_vae_trn_step)
+    "pendulum": (10_000, 1_000), "cartpole": (4_000, 500), "lunarlander": (10_000, 1_000),
+    "reacher": (10_000, 3_000), "halfcheetah": (50_000, 5_000),
+}
+AUTHORS_FQI = {  # fqi_config.yaml, as PQL-BCQ reads it (n_action, n_action_execute, backup, ...)
+    "phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "lmbda": 0.75, "batch_size": 1000,
+    "n_target_actions": 100, "n_act_samples": 100, "backup": "ql", "ql_noise": 0.15,
+    "state_filter": True, "beta": -0.4, "vmin": 0.0, "adam_eps": 1e-8,  # PQL-BCQ's Adam: PyTorch's eps
+}
+AUTHORS_RFQI = {  # fqi_config.yaml, as RFQI reads it (adam_lr is eta's; 10 target actions are its code's)
+    "phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "lmbda": 0.75, "batch_size": 1000,
+    "dual_lr": 1e-3, "dual_eps": 1e-6, "adam_eps": 1e-6, "dual_steps": 1000,
+}
+AUTHORS_FQI_ENV = {  # config/env/fqi/<env>.yaml's own values
+    "halfcheetah": ({"actor_lr": 6e-4, "critic_lr": 6e-4, "vmin": -500.0}, {"actor_lr": 6e-4, "critic_lr": 6e-4, "dual_lr": 3e-4}),
+}
+
+
+def _with_authors_fqi(env: str, p: EnvPreset) -> EnvPreset:
+    total, vae = AUTHORS_FQI_STEPS[env]
+    fqi_env, rfqi_env = AUTHORS_FQI_ENV.get(env, ({}, {}))
+    options = {**p.algo_options, "fqi": {**AUTHORS_FQI, **fqi_env, "state_vae_steps": vae},
+               "rfqi": {**AUTHORS_RFQI, **rfqi_env}}
+    steps = {**p.train_steps, "fqi": total - vae, "rfqi": total}
+    return replace(p, algo_options=MappingProxyType(options), train_steps=MappingProxyType(steps))
+
+
+PAPER = MappingProxyType({k: _with_warmups(_with_authors_fqi(k, v)) for k, v in PAPER.items()})
 
 # SAC's and DR-SAC's policy steps in the quick preset: on Pendulum's quick data (time-outs apart)
 # SAC's return is still below a random policy's at 3k steps, -440 to -720 at 4k, -220 at 6k, -200 to
@@ -191,7 +223,9 @@ def _quick(p: EnvPreset) -> EnvPreset:
         train_steps=_m(default=QUICK_POLICY_STEPS, fqi=500, rfqi=300, cql=500, ddpg=2_000,
                        **{"drsac-accurate": 500, "d3rlpy-bcq": 500, "d3rlpy-calql": 500}),
         episodes=10,
-        algo_options=_m(fqi={"batch_size": 256}, rfqi={"batch_size": 256, "dual_steps": 100}),
+        # FQI: the paper's PQL-BCQ with 10 candidate actions, not 100, and 100 state-VAE steps
+        algo_options=_m(fqi={**p.algo_options["fqi"], "batch_size": 256, "n_target_actions": 10, "state_vae_steps": 100},
+                        rfqi={**p.algo_options["rfqi"], "batch_size": 256, "dual_steps": 100}),
         sweep_levels=MappingProxyType({k: v[:: max(1, len(v) // 5)] for k, v in p.sweep_levels.items()}),
     )
 

@@ -50,3 +50,52 @@ def test_drsac_policy_steps_are_max_train_steps_minus_gen_steps(env):
 
 def test_pendulum_drsac_runs_10k_policy_steps_as_table_5():
     assert PAPER["pendulum"].steps_for("drsac") == 10_000 == PAPER["pendulum"].steps_for("sac")
+
+
+# the authors' FQI and RFQI (train_fqi.py): config/env/fqi/<env>.yaml's max_trn_steps and
+# max_vae_trn_step, then config/fqi_config.yaml's values as PQL-BCQ (FQI) and RFQI read them
+AUTHORS_FQI_STEPS = {"pendulum": (10_000, 1_000), "cartpole": (4_000, 500), "lunarlander": (10_000, 1_000),
+                     "halfcheetah": (50_000, 5_000), "reacher": (10_000, 3_000)}
+PQL_BCQ = {"phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "n_target_actions": 100, "n_act_samples": 100,
+           "backup": "ql", "ql_noise": 0.15, "beta": -0.4, "vmin": 0.0, "batch_size": 1000, "lmbda": 0.75}
+RFQI_CODE = {"phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "dual_lr": 1e-3, "dual_eps": 1e-6,
+             "batch_size": 1000, "dual_steps": 1000, "n_target_actions": 10}
+HALFCHEETAH_FQI = {"actor_lr": 6e-4, "critic_lr": 6e-4, "vmin": -500.0}  # its env file; adam_lr 3e-4 is eta's
+
+
+def _config(preset, env, algo):
+    from robustbench_rl.algorithms import ALGORITHMS
+    from robustbench_rl.training import build_config
+
+    p = PRESETS[preset][env]
+    return build_config(ALGORITHMS[algo], p, p.delta if algo == "rfqi" else None, {}), p
+
+
+@pytest.mark.parametrize("env", sorted(AUTHORS_FQI_STEPS))
+def test_fqi_is_the_authors_pql_bcq_and_counts_its_state_vae_steps(env):
+    from robustbench_rl.algorithms import ALGORITHMS
+
+    config, p = _config("paper", env, "fqi")
+    total, vae = AUTHORS_FQI_STEPS[env]
+    assert config.state_filter and config.state_vae_steps == vae
+    assert p.steps_for("fqi") + ALGORITHMS["fqi"].cls.pretrain_steps(config) == total
+    expected = {**PQL_BCQ, **(HALFCHEETAH_FQI if env == "halfcheetah" else {})}
+    assert {k: getattr(config, k) for k in expected} == expected
+    assert config.adam_eps == 1e-8  # PQL-BCQ's Adam takes PyTorch's default eps
+
+
+@pytest.mark.parametrize("env", sorted(AUTHORS_FQI_STEPS))
+def test_rfqi_runs_the_authors_max_trn_steps_and_their_config(env):
+    from robustbench_rl.algorithms import ALGORITHMS
+
+    config, p = _config("paper", env, "rfqi")
+    assert p.steps_for("rfqi") == AUTHORS_FQI_STEPS[env][0] and ALGORITHMS["rfqi"].cls.pretrain_steps(config) == 0
+    expected = {**RFQI_CODE, **({"actor_lr": 6e-4, "critic_lr": 6e-4, "dual_lr": 3e-4} if env == "halfcheetah" else {})}
+    assert {k: getattr(config, k) for k in expected} == expected
+    assert config.rho == p.delta and config.backup == "bcq" and not config.state_filter
+
+
+def test_quick_fqi_runs_the_same_pql_bcq_path_smaller():
+    config, p = _config("quick", "pendulum", "fqi")
+    assert config.backup == "ql" and config.state_filter and 0 < config.state_vae_steps < 1_000
+    assert config.n_target_actions < 100 and config.batch_size < 1000
