@@ -1,7 +1,7 @@
 """Tables of the fidelity comparison, in Markdown.
 
     python tools/authors_parity/summarize.py parity AUTHORS_SWEEP.csv PROJECT_SWEEP.csv[:label] ...
-    python tools/authors_parity/summarize.py diagnosis RUNS_DIR[:label] ... [--sweep SWEEP.csv]
+    python tools/authors_parity/summarize.py diagnosis RUNS_DIR[:label] ...
     python tools/authors_parity/summarize.py figure OUT.png PROJECT_SWEEP.csv ... [--title TITLE]
 
 ``parity``: per (code, algorithm) and length, the mean over seeds of each seed's mean return
