@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from robustbench_rl.algorithms.d3rlpy_algos import D3RLPyAlgorithm
 from robustbench_rl.algorithms.dr_sac import DRSAC
+from robustbench_rl.algorithms.fqi import FQI
 from robustbench_rl.algorithms.sac import SAC
 from robustbench_rl import store
 from robustbench_rl.cli import app
@@ -31,11 +32,16 @@ CASES = {
     "drsac": (["drsac", "--seeds", "0,1", "--steps", "50", *TINY_DR, "--option", "vae_pretrain_steps=30",
                "--option", "diagnose_every=20"], [17, 45]),
     "ddpg": (["ddpg", "--steps", "100", *TINY], [45]),
+    # the paper's FQI (PQL-BCQ, the quick preset's): a kill in its state-VAE phase (20 steps), another after it
+    "fqi": (["fqi", "--steps", "40", *[a for w in ("actor_hidden", "critic_hidden", "vae_hidden", "state_vae_hidden")
+                                       for a in ("--option", f"{w}=16,16")],
+             "--option", "batch_size=32", "--option", "n_target_actions=4", "--option", "n_act_samples=4",
+             "--option", "state_vae_steps=20"], [13, 31]),
     # kills in and after the MMD-only warm-up; its evaluations (--eval-every) act with sampled actions
     "d3rlpy-bear": (["d3rlpy-bear", "--steps", "60", *TINY, "--option", "warmup_steps=20",
                      "--option", "n_action_samples=10"], [17, 45]),
 }
-UPDATE = {"sac": SAC, "drsac": DRSAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm}  # whose update a kill interrupts
+UPDATE = {"sac": SAC, "drsac": DRSAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm, "fqi": FQI}  # whose update a kill interrupts
 
 
 @pytest.fixture(scope="module")
