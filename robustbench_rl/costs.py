@@ -31,6 +31,9 @@ REFERENCE_RATES = {
     # beside two other jobs, 2026-12-17: 0.59 s a state-VAE step, 10.6 s a critic step (paper);
     # 3.1 steps/s (quick: batch 256, 10 candidates)
     "train/paper/fqi": 0.105, "train/quick/fqi": 3.1,
+    # RFQI, Cartpole shapes, the same machine and load: 2.5-2.9 s a step at batch 1000 with 1000 dual
+    # steps (paper), 0.42 s at batch 256 with 100 (quick)
+    "train/paper/rfqi": 0.37, "train/quick/rfqi": 2.4,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a d3rlpy
 # SAC behavior update, the authors' protocol's one-env collection
