@@ -80,7 +80,7 @@ class FQIConfig:
     backup: str = "bcq"  # "bcq": V(s')'s candidates perturbed by the target actor; "ql": VAE actions + noise
     ql_noise: float = 0.0  # std of the "ql" candidates' Gaussian noise (actions in [-1, 1])
     state_filter: bool = False  # weight the bootstrap by the state VAE's score of s'
-    beta: float = -0.4  # the filter's threshold on the score
+    filter_beta: float = -0.4  # the filter's threshold on the score (the public code's beta)
     vmin: float = 0.0  # the value given to a filtered-out next state
     state_vae_steps: int = 0  # state-VAE-only updates before the first critic update (with state_filter)
     state_vae_hidden: tuple[int, ...] = (750, 750)
@@ -314,7 +314,7 @@ class FQI(AlgorithmDefaults):
         metrics = {"train/nominal_value": v_next.mean().item()}
         if c.state_filter:
             score = self.state_vae.score(batch.next_observations, c.n_target_actions, self.generator)
-            w = torch.sigmoid(FILTER_SHARPNESS * (score - c.beta))
+            w = torch.sigmoid(FILTER_SHARPNESS * (score - c.filter_beta))
             v_next = w * v_next + (1.0 - w) * c.vmin
             metrics.update({"train/state_score": score.mean().item(), "train/filter_weight": w.mean().item()})
         target = batch.rewards + c.gamma * (1.0 - batch.terminals) * v_next

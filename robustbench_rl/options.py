@@ -39,11 +39,12 @@ def _choices() -> dict[str, tuple[str, ...]]:
     from robustbench_rl.algorithms.common import BACKENDS, INITS, PRECISIONS
     from robustbench_rl.algorithms.d3rlpy_algos import TEXT_CHOICES
     from robustbench_rl.algorithms.dr_sac import TARGETS
+    from robustbench_rl.algorithms.fqi import BACKUPS
     from robustbench_rl.algorithms.generative import GENERATIVE_MODELS
 
     return {"init": tuple(INITS), "target": tuple(TARGETS), "generative_model": tuple(GENERATIVE_MODELS),
             "train_precision": tuple(PRECISIONS), "sample_precision": tuple(PRECISIONS), "backend": tuple(BACKENDS),
-            **TEXT_CHOICES}
+            "backup": BACKUPS, **TEXT_CHOICES}
 
 
 # (low, high, low inclusive, high inclusive) of numeric fields, by name; a learning rate or an
@@ -63,6 +64,8 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "dual_steps": (0, MAX_STEPS, True, True),
     "vae_pretrain_steps": (0, MAX_STEPS, True, True),
     "diagnose_every": (0, MAX_STEPS, True, True),
+    "state_vae_steps": (0, MAX_STEPS, True, True),  # FQI's (PQL-BCQ's) state VAE; 0 with no filter
+    "ql_noise": (0.0, math.inf, True, False),
     "target_entropy": (-math.inf, math.inf, False, False),
     # the d3rlpy baselines' (algorithms.d3rlpy_algos)
     "warmup_steps": (0, MAX_STEPS, True, True),

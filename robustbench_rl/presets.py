@@ -171,7 +171,7 @@ AUTHORS_FQI_STEPS = {  # env: (max_trn_steps, max_vae_trn_step)
 AUTHORS_FQI = {  # fqi_config.yaml, as PQL-BCQ reads it (n_action, n_action_execute, backup, ...)
     "phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "lmbda": 0.75, "batch_size": 1000,
     "n_target_actions": 100, "n_act_samples": 100, "backup": "ql", "ql_noise": 0.15,
-    "state_filter": True, "beta": -0.4, "vmin": 0.0, "adam_eps": 1e-8,  # PQL-BCQ's Adam: PyTorch's eps
+    "state_filter": True, "filter_beta": -0.4, "vmin": 0.0, "adam_eps": 1e-8,  # PQL-BCQ's Adam: PyTorch's eps
 }
 AUTHORS_RFQI = {  # fqi_config.yaml, as RFQI reads it (adam_lr is eta's; 10 target actions are its code's)
     "phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "lmbda": 0.75, "batch_size": 1000,

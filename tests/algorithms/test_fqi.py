@@ -173,14 +173,14 @@ def test_filter_weight_one_keeps_the_target_and_zero_gives_vmin(fqi_config, rand
     plain = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.15), seed=5)
     target, _ = plain.q_target(batch)
     for beta, expected in ((-1e9, target), (1e9, batch.rewards + 0.99 * (1 - batch.terminals) * -3.0)):
-        algo = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.15, state_filter=True, beta=beta, vmin=-3.0), seed=5)
+        algo = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.15, state_filter=True, filter_beta=beta, vmin=-3.0), seed=5)
         got, metrics = algo.q_target(batch)
         torch.testing.assert_close(got, expected, rtol=0, atol=0)
         assert metrics["train/filter_weight"] == (1.0 if beta < 0 else 0.0)
     # in between, the weight is the sigmoid of the score against beta, row by row
-    algo = FQI(3, 1, fqi_config(FQI, state_filter=True, beta=0.0, vmin=-3.0), seed=5)
+    algo = FQI(3, 1, fqi_config(FQI, state_filter=True, filter_beta=0.0, vmin=-3.0), seed=5)
     score = algo.state_vae.score(batch.next_observations, 10, torch.Generator().manual_seed(0))
-    algo.config = fqi_config(FQI, state_filter=True, beta=float(score.median()), vmin=-3.0)
+    algo.config = fqi_config(FQI, state_filter=True, filter_beta=float(score.median()), vmin=-3.0)
     _, metrics = algo.q_target(batch)
     assert 0.05 < metrics["train/filter_weight"] < 0.95
 

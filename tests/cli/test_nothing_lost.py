@@ -236,6 +236,9 @@ def test_report_skips_a_csv_it_did_not_write_with_one_warning(trained, tmp_path)
     ("drsac", ["--option", "target=best"], ["target", "best", "robust, nominal_vae, oracle"]),
     ("sac", ["--option", "gamma=1.5"], ["gamma", "1.5", "[0, 1)"]),
     ("fqi", ["--option", "actor_hidden=0,3"], ["actor_hidden", "widths"]),
+    ("fqi", ["--option", "backup=sarsa"], ["backup", "sarsa", "bcq, ql"]),
+    ("fqi", ["--option", "ql_noise=-1"], ["ql_noise", ">= 0"]),
+    ("fqi", ["--option", "state_filter=false"], ["state_vae_steps", "needs state_filter"]),
     ("sac", ["--option", "lr=-1"], ["lr", "> 0"]),
     ("sac", ["--option", "nope=1"], ["unknown option 'nope'", "valid:"]),
     ("drsac", ["--delta", "1e308"], ["--delta", "(0, 100]"]),
@@ -264,6 +267,19 @@ def test_bad_sweep_values_are_refused(trained, args, names):
                                  *QUICK, *args))
     for name in names:
         assert name in line, line
+
+
+def test_fqi_takes_the_options_that_undo_the_authors_pql_bcq(trained, tmp_path):
+    """Zero state-VAE steps, a negative filter threshold, BCQ's backup: what the README offers parses."""
+    r = tmp_path / "r"
+    out = invoke("train", "fqi", "--dry-run", "--option", "backup=bcq", "--option", "state_filter=false",
+                 "--option", "state_vae_steps=0", "--data-dir", trained / "d", "--results-dir", r, *QUICK)
+    assert out.exit_code == 0, out.output
+    assert "backup=bcq" in out.stdout and "state_filter=False" in out.stdout and "state_vae_steps=0" in out.stdout
+    out = invoke("train", "fqi", "--dry-run", "--option", "filter_beta=-1.5", "--data-dir", trained / "d",
+                 "--results-dir", r, *QUICK)
+    assert out.exit_code == 0 and "filter_beta=-1.5" in out.stdout, out.output
+    assert not r.exists()
 
 
 def test_options_are_stored_with_their_types(trained, tmp_path):

@@ -57,7 +57,7 @@ def test_pendulum_drsac_runs_10k_policy_steps_as_table_5():
 AUTHORS_FQI_STEPS = {"pendulum": (10_000, 1_000), "cartpole": (4_000, 500), "lunarlander": (10_000, 1_000),
                      "halfcheetah": (50_000, 5_000), "reacher": (10_000, 3_000)}
 PQL_BCQ = {"phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "n_target_actions": 100, "n_act_samples": 100,
-           "backup": "ql", "ql_noise": 0.15, "beta": -0.4, "vmin": 0.0, "batch_size": 1000, "lmbda": 0.75}
+           "backup": "ql", "ql_noise": 0.15, "filter_beta": -0.4, "vmin": 0.0, "batch_size": 1000, "lmbda": 0.75}
 RFQI_CODE = {"phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "dual_lr": 1e-3, "dual_eps": 1e-6,
              "batch_size": 1000, "dual_steps": 1000, "n_target_actions": 10}
 HALFCHEETAH_FQI = {"actor_lr": 6e-4, "critic_lr": 6e-4, "vmin": -500.0}  # its env file; adam_lr 3e-4 is eta's
