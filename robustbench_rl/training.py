@@ -365,14 +365,26 @@ def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_i
 RESUME_FORMAT_VERSION = 1
 
 
+def preset_of_algo(preset: EnvPreset, algo: str) -> EnvPreset:
+    """The preset as ``algo``'s training reads it: the other algorithms' steps and options left out,
+    so that a change to them leaves this algorithm's resume checkpoints valid."""
+    from types import MappingProxyType
+
+    steps = {k: v for k, v in preset.train_steps.items() if k in ("default", algo)}
+    options = {k: v for k, v in preset.algo_options.items() if k == algo}
+    return dataclasses.replace(preset, train_steps=MappingProxyType(steps), algo_options=MappingProxyType(options))
+
+
 def _fingerprint(runs, steps, config, dataset, preset, log_every, eval_episodes, eval_every, timeouts) -> dict:
     """What a resume checkpoint continues (as JSON): the runs and their configs, the steps, the
-    resolved algorithm config, the dataset's hashes, the preset, the logging and evaluation
-    settings, the time-out convention and the library versions."""
+    resolved algorithm config, the dataset's hashes, the preset (as this algorithm reads it), the
+    logging and evaluation settings, the time-out convention and the library versions."""
+    algo = runs[0][1]["algo"]
     return json.loads(json.dumps({
         "format": RESUME_FORMAT_VERSION, "runs": [[Path(path).name, cfg] for path, cfg in runs], "steps": steps,
         "algo_config": dataclasses.asdict(config), "dataset_sha256": dataset.manifest["sha256"],
-        "preset": repr(preset), "log_every": log_every, "eval_episodes": eval_episodes, "eval_every": eval_every,
+        "preset": repr(preset_of_algo(preset, algo)), "log_every": log_every, "eval_episodes": eval_episodes,
+        "eval_every": eval_every,
         "timeouts_as_terminals": timeouts, "versions": versions(runs[0][1]["algo"]),
     }, sort_keys=True, default=str))
 

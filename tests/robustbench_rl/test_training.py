@@ -42,3 +42,32 @@ def test_preset_configs_reach_the_algorithm():
         algo = DRSAC(3, 1, dataclasses.replace(config, backend=backend, n_next_samples=4), seed=0)
         assert len(algo.optimizers) == (6 if backend == "reference" else 3)  # one per network, or one fused
         assert all(isinstance(o, torch.optim.AdamW) for o in algo.optimizers.values())
+
+
+def test_a_resume_checkpoint_outlives_a_change_to_another_algorithms_preset_entries():
+    """The fingerprint holds the preset as the run's algorithm reads it: another algorithm's steps or
+    options may change (a new release of its preset) and DR-SAC's checkpoint still resumes; its own,
+    or a setting every algorithm reads, may not."""
+    from types import MappingProxyType
+
+    from robustbench_rl.training import _fingerprint
+
+    p = PAPER["pendulum"]
+    spec = ALGORITHMS["drsac"]
+    config = build_config(spec, p, p.delta)
+    runs = [("drsac_delta0.5_seed0", {"algo": "drsac", "seed": 0, "delta": p.delta})]
+    data = type("D", (), {"manifest": {"sha256": {"observations.npy": "0" * 64}}})()
+
+    def fingerprint(preset):
+        return _fingerprint(runs, 10_000, config, data, preset, 100, 50, 1000, True)
+
+    def with_options(preset, algo, **kw):
+        return dataclasses.replace(preset, algo_options=MappingProxyType(
+            {**preset.algo_options, algo: {**preset.algo_options.get(algo, {}), **kw}}))
+
+    base = fingerprint(p)
+    assert fingerprint(with_options(p, "fqi", n_target_actions=10)) == base
+    assert fingerprint(dataclasses.replace(p, train_steps=MappingProxyType({**p.train_steps, "fqi": 5}))) == base
+    assert fingerprint(with_options(p, "drsac", n_next_samples=100)) != base
+    assert fingerprint(dataclasses.replace(p, reward_transform=None)) != base
+    assert fingerprint(dataclasses.replace(p, train_steps=MappingProxyType({**p.train_steps, "default": 5}))) != base
