@@ -375,6 +375,15 @@ class TransitionVAEMeans(TransitionVAE):
         return (recon - s_next).pow(2).mean() + kl.mean()
 
 
+def check_device(device: str) -> None:
+    """A ValueError naming the valid devices unless ``device`` is "cpu", or a CUDA device present here."""
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    valid = ["cpu"] + (["cuda"] + [f"cuda:{i}" for i in range(count)] if count else [])
+    if device not in valid:
+        here = "" if count else " (no CUDA device here)"
+        raise ValueError(f"device must be one of {', '.join(valid)}{here}, got {device!r}")
+
+
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- tau * source + (1 - tau) * target."""

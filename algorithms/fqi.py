@@ -37,6 +37,13 @@ PQL-BCQ (its ``fqi.py``, Liu et al. 2020): two options of this class give it.
   .. math:: y = r + \gamma (1 - d) \big( w\, V(s') + (1 - w)\, v_{min} \big).
 
   A next state the VAE reconstructs worse than :math:`\beta` is treated as off the data, valued :math:`v_{min}`.
+
+Device: ``device="cuda"`` trains on a GPU (the paper's PQL-BCQ, 100 candidate actions and 100 state-VAE
+draws for each of 1000 rows, is about 0.3 TFLOP a step: hours a thousand steps on one CPU core). The
+networks are initialised on the CPU from the seed and then moved, so they start from the same weights
+on every device; the random draws come from a generator on the device, so a GPU run is its own
+sequence, deterministic for its seed on that device but not equal to the CPU's. ``state_dict`` holds
+CPU tensors, so a run trained on a GPU loads and acts on a machine without one.
 """
 
 from __future__ import annotations
@@ -49,12 +56,12 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from robustbench_rl.algorithms.common import Batch, EnsembleLinear, frozen_copy, polyak_update
+from robustbench_rl.algorithms.common import Batch, EnsembleLinear, check_device, frozen_copy, polyak_update
 from robustbench_rl.algorithms.protocol import AlgorithmDefaults
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # the public code's clamp of the encoder's log std
 LATENT_CLIP = 0.5  # z ~ N(0, I) clipped to [-0.5, 0.5] when sampling from the prior
-TARGET_CHUNK = 1000  # rows per pass in the target's B x n candidate actions
+TARGET_CHUNK = 1000  # rows per pass in the target's B x n candidate actions, on the CPU (a GPU takes them all)
 BACKUPS = ("bcq", "ql")
 FILTER_SHARPNESS = 100.0  # w = sigmoid(100 (score - beta)), the public code's constant
 
@@ -84,8 +91,10 @@ class FQIConfig:
     vmin: float = 0.0  # the value given to a filtered-out next state
     state_vae_steps: int = 0  # state-VAE-only updates before the first critic update (with state_filter)
     state_vae_hidden: tuple[int, ...] = (750, 750)
+    device: str = "cpu"  # where it trains: "cpu", "cuda" or "cuda:N" (module docstring)
 
     def __post_init__(self) -> None:
+        check_device(self.device)
         if self.backup not in BACKUPS:
             raise ValueError(f"backup must be one of {', '.join(BACKUPS)}, got {self.backup!r}")
         if self.ql_noise < 0.0:
@@ -113,6 +122,13 @@ class FQIConfig:
         for name in ("actor_lr", "critic_lr", "vae_lr", "adam_eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+def chunks(rows: int, device: torch.device) -> range:
+    """Start rows of the passes over ``rows`` candidate rows: TARGET_CHUNK at a time on the CPU, so
+    that the 750-wide activations stay in cache; all at once on a GPU, where each pass is a launch."""
+    step = TARGET_CHUNK if device.type == "cpu" else max(rows, 1)
+    return range(0, rows, step)
 
 
 def mlp_widths(in_dim: int, out_dim: int, widths: tuple[int, ...]) -> nn.Sequential:
@@ -191,8 +207,9 @@ class StateVAE(nn.Module):
         z = (mu.unsqueeze(1) + std.unsqueeze(1) * eps).reshape(-1, self.latent_dim)  # [B * n, L], a row's n adjacent
         target = torch.repeat_interleave(obs, n, dim=0)
         err = obs.new_empty(z.shape[0])
-        for i in range(0, z.shape[0], TARGET_CHUNK):
-            err[i : i + TARGET_CHUNK] = (self.decoder(z[i : i + TARGET_CHUNK]) - target[i : i + TARGET_CHUNK]).pow(2).mean(-1)
+        for i in (starts := chunks(z.shape[0], obs.device)):
+            j = i + starts.step
+            err[i:j] = (self.decoder(z[i:j]) - target[i:j]).pow(2).mean(-1)
         return -err.reshape(obs.shape[0], n).mean(-1, keepdim=True) - 0.5 * kl
 
 
@@ -234,6 +251,17 @@ class TwinCritic(nn.Module):
         return x
 
 
+def to_cpu(x):
+    """``x`` with every tensor in it (nested dicts, lists and tuples) on the CPU."""
+    if isinstance(x, torch.Tensor):
+        return x.cpu()
+    if isinstance(x, dict):
+        return {k: to_cpu(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(to_cpu(v) for v in x)
+    return x
+
+
 def soft_clipped_q(q: torch.Tensor, lmbda: float) -> torch.Tensor:
     """lambda min_i Q_i + (1 - lambda) max_i Q_i over the critic axis: ``[2, N, 1] -> [N, 1]``."""
     return lmbda * q.min(0).values + (1.0 - lmbda) * q.max(0).values
@@ -256,7 +284,8 @@ class FQI(AlgorithmDefaults):
 
     def __init__(self, obs_dim: int, act_dim: int, config: FQIConfig, seed: int = 0) -> None:
         self.config, self.obs_dim, self.act_dim, self.seed = config, obs_dim, act_dim, seed
-        self.generator = torch.Generator().manual_seed(seed)
+        self.device = torch.device(config.device)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
         c = config
         latent = 2 * act_dim if c.latent_dim is None else c.latent_dim
         with torch.random.fork_rng(devices=[]):
@@ -266,6 +295,8 @@ class FQI(AlgorithmDefaults):
             self.critic = TwinCritic(obs_dim, act_dim, c.critic_hidden)
             self.state_vae = StateVAE(obs_dim, 2 * obs_dim, c.state_vae_hidden) if c.state_filter else None
             self._build_extra()
+        for module in self._networks():
+            module.to(self.device)
         self.actor_target = frozen_copy(self.actor)
         self.critic_target = frozen_copy(self.critic)
         self.vae_opt = torch.optim.Adam(self.vae.parameters(), lr=c.vae_lr)
@@ -283,6 +314,10 @@ class FQI(AlgorithmDefaults):
     def _build_extra(self) -> None:
         """Hook for subclasses to build more networks under the same seeded init."""
 
+    def _networks(self) -> list[nn.Module]:
+        """The networks built from the seed (targets are copies of them); subclasses add theirs."""
+        return [m for m in (self.vae, self.actor, self.critic, self.state_vae) if m is not None]
+
     @torch.no_grad()
     def next_state_value(self, next_obs: torch.Tensor) -> torch.Tensor:
         """V(s') = max over n VAE actions (perturbed by the target actor, or noised: ``backup``) of the
@@ -293,18 +328,20 @@ class FQI(AlgorithmDefaults):
         """
         n = self.config.n_target_actions
         obs = torch.repeat_interleave(next_obs, n, dim=0)  # [B * n, S], the n copies of a row adjacent
-        z = torch.randn((obs.shape[0], self.vae.latent_dim), generator=self.generator, dtype=obs.dtype)
+        z = torch.randn((obs.shape[0], self.vae.latent_dim), generator=self.generator, dtype=obs.dtype,
+                        device=obs.device)
         z.clamp_(-LATENT_CLIP, LATENT_CLIP)
         q = obs.new_empty(obs.shape[0], 1)
-        for i in range(0, obs.shape[0], TARGET_CHUNK):
-            o = obs[i : i + TARGET_CHUNK]
-            act = self.vae.decode(o, z[i : i + TARGET_CHUNK])
+        for i in (starts := chunks(obs.shape[0], obs.device)):
+            j = i + starts.step
+            o = obs[i:j]
+            act = self.vae.decode(o, z[i:j])
             if self.config.backup == "bcq":
                 act = self.actor_target(o, act)
             elif self.config.ql_noise > 0.0:
-                noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype)
+                noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
                 act = (act + self.config.ql_noise * noise).clamp_(-1.0, 1.0)
-            q[i : i + TARGET_CHUNK] = soft_clipped_q(self.critic_target(o, act), self.config.lmbda)
+            q[i:j] = soft_clipped_q(self.critic_target(o, act), self.config.lmbda)
         return q.reshape(next_obs.shape[0], n).max(-1, keepdim=True).values
 
     def q_target(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
@@ -378,20 +415,22 @@ class FQI(AlgorithmDefaults):
         seed (the same n latents for every state), so the action is a function of the state alone;
         ``deterministic=False`` draws fresh latents from ``self.generator``.
         """
-        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
-        if obs.dim() == 1:
-            return self.act(obs[None].numpy(), deterministic)[0]
+        observations = np.asarray(observations, dtype=np.float32)
+        if observations.ndim == 1:
+            return self.act(observations[None], deterministic)[0]
+        obs = torch.as_tensor(observations, device=self.device)
         n_obs, n = obs.shape[0], self.config.n_act_samples
         latent = self.vae.latent_dim
-        if deterministic:
-            z = torch.randn((1, n, latent), generator=torch.Generator().manual_seed(self.seed)).expand(n_obs, -1, -1)
+        if deterministic:  # drawn on the CPU: the same latents on every device
+            fixed = torch.Generator(device="cpu").manual_seed(self.seed)
+            z = torch.randn((1, n, latent), generator=fixed, device="cpu").to(self.device).expand(n_obs, -1, -1)
         else:
-            z = torch.randn((n_obs, n, latent), generator=self.generator)
+            z = torch.randn((n_obs, n, latent), generator=self.generator, device=self.device)
         obs_rep = obs.unsqueeze(1).expand(-1, n, -1).reshape(n_obs * n, -1)  # [N * n, S]
         z = z.reshape(n_obs * n, latent).clamp(-LATENT_CLIP, LATENT_CLIP)
         act = self.actor(obs_rep, self.vae.decode(obs_rep, z))
         best = self.critic.q1(obs_rep, act).reshape(n_obs, n).argmax(-1)  # [N]
-        return act.reshape(n_obs, n, -1)[torch.arange(n_obs), best].numpy()
+        return act.reshape(n_obs, n, -1)[torch.arange(n_obs, device=self.device), best].cpu().numpy()
 
     def _modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
         modules = {
@@ -409,10 +448,12 @@ class FQI(AlgorithmDefaults):
         return modules
 
     def state_dict(self) -> dict:
-        state = {k: m.state_dict() for k, m in self._modules().items()}
+        """The whole state, its tensors on the CPU whatever the device (module docstring)."""
+        state = {k: to_cpu(m.state_dict()) for k, m in self._modules().items()}
         state["step"] = self.step
         state["seed"] = self.seed  # fixes the latents of deterministic actions
         state["generator"] = self.generator.get_state()
+        state["generator_device"] = self.device.type
         state["config"] = asdict(self.config)
         return state
 
@@ -422,4 +463,7 @@ class FQI(AlgorithmDefaults):
             m.load_state_dict(state[k])
         self.step = int(state["step"])
         self.seed = int(state["seed"])
-        self.generator.set_state(state["generator"])
+        # a CUDA generator's state is not a CPU one's: a run trained on a GPU and loaded on the CPU (to
+        # evaluate it: deterministic actions use no generator) keeps this model's own generator
+        if state.get("generator_device", "cpu") == self.device.type:
+            self.generator.set_state(state["generator"])

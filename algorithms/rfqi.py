@@ -74,14 +74,14 @@ def tv_robust_value_exact(
     return tv_dual_objective(v, eta, rho).mean(-1).to(v_next.dtype)
 
 
-def _dual_grads(b: int, rho: float, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+def _dual_grads(b: int, rho: float, dtype: torch.dtype, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
     """d loss / d eta_b of loss = -mean_b tv_dual_objective, where eta_b >= v_b and where eta_b < v_b.
 
     That is (1 - (1 - rho)) / B and -(1 - rho) / B, rounded as autograd rounds them (1/B, times
     (1 - rho), summed in ``dtype``). Rounding matters: at the optimum the bias's gradient is a sum of
     B such terms that nearly cancel, and one ulp there sends Adam elsewhere on the flat maximum.
     """
-    unit = torch.ones((), dtype=dtype) / b
+    unit = torch.ones((), dtype=dtype, device=device) / b
     scaled = unit * (1.0 - rho)
     return unit - scaled, -scaled
 
@@ -177,7 +177,7 @@ class EtaNetwork(nn.Module):
         above_v = torch.empty(b, 1, dtype=torch.bool, device=sa.device)
         sa_t = sa.T.contiguous()
         v_next = v_next.contiguous()
-        above, below = _dual_grads(b, rho, sa.dtype)
+        above, below = _dual_grads(b, rho, sa.dtype, sa.device)
         beta1, beta2 = betas
         relu_backward = torch.ops.aten.threshold_backward.grad_input  # grad where h > 0, else 0
         t = int(self.adam_step)
@@ -264,6 +264,9 @@ class RFQI(FQI):
             "train/dual_loss": dual_loss.item(),
             "train/eta_mean": eta.mean().item(),
         }
+
+    def _networks(self) -> list[nn.Module]:
+        return [*super()._networks(), self.eta_net]
 
     def _modules(self):
         return {**super()._modules(), "eta_net": self.eta_net}

@@ -246,3 +246,75 @@ def test_state_vae_learns_the_states_it_is_trained_on(fqi_config) -> None:
     on = algo.state_vae.score(circle(256), 10, gen).mean()
     off = algo.state_vae.score(3.0 * torch.randn(256, 3, generator=gen), 10, gen).mean()
     assert on > off + 0.5
+
+
+# -- the device ----------------------------------------------------------------------------------------
+CASES = [(FQI, {}), (RFQI, {}), (FQI, PQL)]
+IDS = ["fqi", "rfqi", "pql-bcq"]
+
+
+@pytest.mark.parametrize("cls, overrides", CASES, ids=IDS)
+def test_no_tensor_is_made_on_an_implicit_device(cls, overrides, fqi_config, random_batch) -> None:
+    """With the default device set to "meta", a tensor made without naming its device would be a meta
+    tensor, and the first op mixing it with the model's raises: on a GPU it would be a CPU tensor
+    among CUDA ones. Updating, acting and saving name every device (the optimizers' own lazily made
+    state comes first, outside)."""
+    algo = cls(3, 1, fqi_config(cls, **overrides), seed=0)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):  # the state-VAE phase, then the optimizers' states made
+        algo.update(random_batch(gen))
+    batch = random_batch(gen)
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    with torch.device("meta"):
+        metrics = algo.update(batch)
+        actions = [algo.act(obs), algo.act(obs, deterministic=False), algo.act(obs[0])]
+        state = algo.state_dict()
+    assert all(math.isfinite(v) for v in metrics.values())
+    assert [a.shape for a in actions] == [(5, 1), (5, 1), (1,)]
+    clone = cls(3, 1, fqi_config(cls, **overrides), seed=1)
+    clone.load_state_dict(state)
+    np.testing.assert_array_equal(clone.act(obs), actions[0])
+
+
+def test_device_validation() -> None:
+    with pytest.raises(ValueError, match="device must be one of cpu"):
+        FQIConfig(device="gpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match=r"no CUDA device here\), got 'cuda'"):
+            RFQIConfig(device="cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("cls, overrides", CASES, ids=IDS)
+def test_a_model_trained_on_the_gpu_saves_cpu_tensors_and_acts_alike_on_the_cpu(cls, overrides, fqi_config,
+                                                                                 random_batch) -> None:
+    """Same seed, same initial weights on both devices; after GPU steps the state holds CPU tensors only,
+    and loaded into a CPU model it acts as the GPU model does (up to float rounding of the argmax's Q)."""
+    cpu = cls(3, 1, fqi_config(cls, **overrides), seed=0)
+    gpu = cls(3, 1, fqi_config(cls, **overrides, device="cuda"), seed=0)
+    for a, b in zip(cpu.critic.parameters(), gpu.critic.parameters()):
+        assert torch.equal(a, b.cpu())
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(6):
+        metrics = gpu.update(Batch(*(x.cuda() for x in random_batch(gen))))
+    assert all(math.isfinite(v) for v in metrics.values())
+    state = gpu.state_dict()
+
+    def tensors(x):
+        if isinstance(x, torch.Tensor):
+            yield x
+        elif isinstance(x, dict):
+            for v in x.values():
+                yield from tensors(v)
+        elif isinstance(x, (list, tuple)):
+            for v in x:
+                yield from tensors(v)
+
+    assert all(t.device.type == "cpu" for t in tensors(state))
+    cpu.load_state_dict(state)
+    obs = np.random.default_rng(0).normal(size=(64, 3)).astype(np.float32)
+    np.testing.assert_allclose(cpu.act(obs), gpu.act(obs), atol=1e-4)
+    resumed = cls(3, 1, fqi_config(cls, **overrides, device="cuda"), seed=5)
+    resumed.load_state_dict(state)  # the GPU generator's state too: a resumed run continues the same draws
+    batch = Batch(*(x.cuda() for x in random_batch(gen)))
+    assert resumed.update(batch) == gpu.update(batch)
