@@ -273,6 +273,9 @@ def train(
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print every run's resolved config, the jobs and the estimate; train nothing, write nothing."),
     checkpoint_every: int = typer.Option(1000, help="Write a resume checkpoint every N gradient steps (and every 5 minutes): a rerun continues from it."),
+    device: Optional[str] = typer.Option(
+        None, help="Where the algorithms with a device setting (FQI, RFQI) train: cpu (default), cuda or cuda:N. "
+        "It does not name the run: a run trained on a GPU is evaluated and reported as the same run on the CPU."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -304,8 +307,11 @@ def train(
         deltas = tuple(_deltas(delta))
         if not spec.robust:
             typer.echo(f"note: {algo} is not robust; --delta is ignored", err=True)
+    overrides = _parse_options(option, spec)
+    if device is not None:
+        overrides = _with_device(overrides, device, algo, spec, executor)
     request = pipeline.TrainRequest(
-        algo, env, deltas, steps, tuple(seed_list), dataset, dataset_seed, _parse_options(option, spec), force,
+        algo, env, deltas, steps, tuple(seed_list), dataset, dataset_seed, overrides, force,
         eval_episodes, eval_every, timeouts_as_terminals, executor, workers, address, dry_run, checkpoint_every,
         preset, data_dir, results_dir, progress)
     grid = pipeline.plan_train(request, _this_command, typer.echo)
@@ -321,6 +327,27 @@ def train(
     for paths in pipeline.run_train(grid):
         for run_path in paths:
             typer.echo(f"run: {run_path}")
+
+
+def _with_device(overrides: dict, device: str, algo: str, spec, executor: str) -> dict:
+    """The config overrides with ``--device``, checked: an algorithm with a ``device`` field, a
+    device there is, the local executor for a GPU (Ray gives a task no GPU it did not ask for)."""
+    import dataclasses
+
+    from robustbench_rl.algorithms.common import check_device
+
+    if "device" not in {f.name for f in dataclasses.fields(spec.config_cls)}:
+        able = [name for name, s in _algorithms().items() if "device" in {f.name for f in dataclasses.fields(s.config_cls)}]
+        fail(f"--device: {algo} trains on the CPU only; the algorithms with a device setting: {', '.join(able)}")
+    try:
+        check_device(device)
+    except ValueError as e:
+        fail(f"--device: {e}")
+    if overrides.get("device", device) != device:
+        fail(f"--device {device} and --option device={overrides['device']} disagree; give one")
+    if device != "cpu" and executor != "local":
+        fail(f"--device {device} trains with --executor local only: Ray's tasks see no GPU they did not ask for")
+    return {**overrides, "device": device}
 
 
 def _need_ray(executor: str) -> None:
@@ -428,7 +455,7 @@ def reproduce(
               dataset=str(plan.dataset) if not dry_run else None, dataset_seed=0, option=[], force=False,
               eval_episodes=None, eval_every=None, timeouts_as_terminals=None, executor="local", workers=None,
               address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,
-              progress=progress, checkpoint_every=1000)
+              progress=progress, checkpoint_every=1000, device=None)
     if dry_run:
         for param in p.figure_params:
             typer.echo(f"sweep {env} {param}: levels {', '.join(store.fmt_number(v) for v in p.sweep_levels[param])}, "

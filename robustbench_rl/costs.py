@@ -103,6 +103,7 @@ class Estimate:
 
     seconds: float = 0.0
     measured: bool = True
+    caveat: str = ""  # what the rates do not cover (e.g. a run on a GPU, timed at CPU rates)
 
     def add(self, key: str, amount: float, scale: float = 1.0, rates: dict | None = None) -> "Estimate":
         """``amount`` units at ``key``'s rate (this machine's, else the reference), times ``scale``."""
@@ -123,7 +124,7 @@ class Estimate:
     def text(self) -> str:
         where = "this machine's measured rates" if self.measured else (
             "reference rates of a 2-core CPU where this machine has measured none yet")
-        return f"estimate {fmt_duration(self.seconds)} ({where})"
+        return f"estimate {fmt_duration(self.seconds)} ({where}{'; ' + self.caveat if self.caveat else ''})"
 
 
 def fmt_duration(seconds: float) -> str:

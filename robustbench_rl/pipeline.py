@@ -174,11 +174,14 @@ def group_jobs(seed_vectorized: bool, runs: Sequence[T]) -> list[list[T]]:
     return [list(runs)] if seed_vectorized else [[run] for run in runs]
 
 
+PLACEMENT = ("device",)  # config fields that say where a run trains, not what: they name no run
+
+
 def run_options(overrides: dict, timeouts_as_terminals: bool | None, preset: EnvPreset) -> tuple[dict, bool]:
-    """The options a run is named and labelled by, and its time-out convention: the config overrides,
-    plus ``timeouts_as_terminals`` where it departs from the preset's (the algorithm's config takes
-    the overrides alone)."""
-    name_options = dict(overrides)
+    """The options a run is named and labelled by, and its time-out convention: the config overrides
+    but PLACEMENT, plus ``timeouts_as_terminals`` where it departs from the preset's (the algorithm's
+    config takes the overrides alone)."""
+    name_options = {k: v for k, v in overrides.items() if k not in PLACEMENT}
     if timeouts_as_terminals is not None and timeouts_as_terminals != preset.timeouts_as_terminals:
         name_options["timeouts_as_terminals"] = timeouts_as_terminals
     return name_options, preset.timeouts_as_terminals if timeouts_as_terminals is None else timeouts_as_terminals
@@ -202,7 +205,7 @@ def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: st
     if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
         out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
     old_algo = cfg.get("algo_config") or {}
-    for k in sorted(set(old_algo) | set(as_json)):
+    for k in sorted((set(old_algo) | set(as_json)) - set(PLACEMENT)):  # a run trained elsewhere is the same run
         if old_algo.get(k) != as_json.get(k):
             out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
     return out
@@ -307,8 +310,12 @@ class TrainGrid:
         n_seeds, n_deltas = len(self.request.seeds), len(self.deltas)
         what = f"{self.algo}, {n_seeds} seed{'s' if n_seeds > 1 else ''} x {n_deltas} delta" \
             f"{'s' if n_deltas > 1 else ''}, {self.steps + self.pretrain_steps:,} gradient steps each"
+        estimate, device = self.estimate(), self.request.overrides.get("device", "cpu")
+        if device != "cpu":
+            what += f", on {device}"
+            estimate.caveat = f"CPU rates: on {device} it takes far less"
         return costs.plan_line(f"train {self.algo} on {self.env}", self.request.preset, len(self.jobs), what,
-                               self.estimate())
+                               estimate)
 
     def describe(self) -> list[str]:
         """A dry run's lines: every run's resolved config, then every job."""

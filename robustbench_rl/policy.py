@@ -32,7 +32,10 @@ class Policy:
             spec = ALGORITHMS[self.config["algo"]]
         except UnknownAlgorithm as e:  # a plugin's run, the plugin no longer installed (or broken)
             raise store.StoreError(f"{run_path}: its algorithm is not available: {e}") from None
-        config = config_from_dict(spec.config_cls, self.config["algo_config"])
+        values = dict(self.config["algo_config"])
+        if "device" in values:  # trained on a GPU perhaps: it acts on the CPU (its checkpoint holds CPU tensors)
+            values["device"] = "cpu"
+        config = config_from_dict(spec.config_cls, values)
         self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])
         self.algo.load_state_dict(torch.load(ckpt, weights_only=False))
         self.low = np.asarray(self.config["action_low"], dtype=np.float32)

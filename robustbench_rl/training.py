@@ -105,7 +105,7 @@ class BatchSampler:
         return torch.randint(self.n, (self.batch_size,), generator=self.generator)
 
     def sample(self) -> Batch:
-        idx = self.indices()
+        idx = self.indices().to(self.data.rewards.device)  # drawn on the CPU: the same rows on every device
         return Batch(*(x[idx] for x in self.data))
 
 
@@ -171,6 +171,7 @@ def train_seeds(
     if timeouts_as_terminals is None:
         timeouts_as_terminals = preset.timeouts_as_terminals
     data = tensors_from_dataset(dataset, preset.reward_transform, timeouts_as_terminals)
+    data = Batch(*(x.to(getattr(config, "device", "cpu")) for x in data))  # where the model trains (a config field)
     obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
     vectorized = len(runs) > 1
     algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])
@@ -232,7 +233,7 @@ def train_seeds(
     last_save = time.perf_counter()
     for i in range(start + 1, total + 1):
         if vectorized:
-            idx = torch.stack([s.indices() for s in samplers])  # [S, B]: each seed its own minibatch
+            idx = torch.stack([s.indices() for s in samplers]).to(data.rewards.device)  # [S, B]: a minibatch per seed
             per_seed = algo.update(Batch(*(x[idx] for x in data)))
         elif draw is not None:
             per_seed = [algo.update(draw())]

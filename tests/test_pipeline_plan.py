@@ -67,6 +67,17 @@ def test_an_algorithm_without_a_seed_axis_trains_each_seed_alone_and_ignores_del
     assert grid.steps == get_preset("quick", "pendulum").steps_for("fqi")
 
 
+def test_the_device_names_no_run_and_a_gpu_plan_says_its_estimate_is_at_cpu_rates(tmp_path):
+    grid, _ = plan(tmp_path, "fqi", overrides={"device": "cpu", "phi": 0.2})
+    (run,) = grid.jobs[0]
+    assert run.options == {"phi": 0.2} and run.config.device == "cpu"
+    assert run.path == store.run_dir(tmp_path / "r", "pendulum", "fqi", None, 0, {"phi": 0.2})
+    assert "CPU rates" not in grid.headline()
+    # as planned on a machine with a GPU (the config's check of the device passed there)
+    gpu = dataclasses.replace(grid, request=dataclasses.replace(grid.request, overrides={"device": "cuda:0"}))
+    assert ", on cuda:0); estimate " in gpu.headline() and "; CPU rates: on cuda:0 it takes far less)" in gpu.headline()
+
+
 def test_planning_is_deterministic(tmp_path):
     assert plan(tmp_path, "sac", seeds=(0, 1))[0] == plan(tmp_path, "sac", seeds=(0, 1))[0]
 

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -280,6 +281,54 @@ def test_fqi_takes_the_options_that_undo_the_authors_pql_bcq(trained, tmp_path):
                  "--results-dir", r, *QUICK)
     assert out.exit_code == 0 and "filter_beta=-1.5" in out.stdout, out.output
     assert not r.exists()
+
+
+NO_CUDA = pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a machine without CUDA")
+
+
+@pytest.mark.parametrize("algo, args, names", [
+    pytest.param("fqi", ["--device", "cuda"], ["--device", "cuda", "cpu", "no CUDA device"], marks=NO_CUDA),
+    pytest.param("rfqi", ["--option", "device=cuda:0"], ["device", "cuda:0", "cpu"], marks=NO_CUDA),
+    ("fqi", ["--device", "gpu"], ["--device", "gpu", "cpu"]),
+    ("sac", ["--device", "cpu"], ["--device", "sac trains on the CPU only", "fqi, rfqi"]),
+    ("fqi", ["--device", "cpu", "--option", "device=cuda"], ["--device cpu", "device=cuda", "disagree"]),
+])
+def test_bad_devices_are_one_line_naming_what_is_valid(trained, tmp_path, algo, args, names):
+    r = tmp_path / "r"
+    line = one_error_line(invoke("train", algo, *args, "--data-dir", trained / "d", "--results-dir", r, *QUICK))
+    for name in names:
+        assert name in line, line
+    assert not r.exists()
+
+
+def test_the_device_names_no_run_and_the_cpu_gives_the_same_files(trained, tmp_path):
+    """``--device cpu`` trains the run that no ``--device`` trains, bit for bit, and records the device;
+    a rerun naming it skips the complete run."""
+    runs = []
+    for name, extra in (("plain", []), ("cpu", ["--device", "cpu"])):
+        r = tmp_path / name
+        out = invoke("train", "fqi", "--steps", "3", "--eval-episodes", "0", "--option", "state_vae_steps=2",
+                     *extra, "--data-dir", trained / "d", "--results-dir", r, *QUICK)
+        assert out.exit_code == 0, out.output
+        (run,) = (r / "runs" / "pendulum").glob("fqi*_seed0")
+        runs.append(run)
+    assert runs[0].name == runs[1].name
+    plain, cpu = (files_of(run) for run in runs)
+    assert plain.keys() == cpu.keys() and "COMPLETE" in cpu
+    assert plain["checkpoint.pt"] == cpu["checkpoint.pt"]
+    assert json.loads(cpu["config.json"])["algo_config"]["device"] == "cpu"
+    assert json.loads(cpu["config.json"])["options"] == {"state_vae_steps": 2}
+    # as a run trained on a GPU records itself: evaluated here on the CPU, and complete for a rerun here
+    config = json.loads(cpu["config.json"])
+    config["algo_config"]["device"] = "cuda:0"
+    (runs[1] / "config.json").write_text(json.dumps(config))
+    from robustbench_rl.policy import Policy
+
+    obs = np.zeros((2, 3), np.float32)
+    np.testing.assert_array_equal(Policy(runs[1])(obs), Policy(runs[0])(obs))
+    out = invoke("train", "fqi", "--steps", "3", "--eval-episodes", "0", "--option", "state_vae_steps=2",
+                 "--data-dir", trained / "d", "--results-dir", tmp_path / "cpu", *QUICK)
+    assert out.exit_code == 0 and "skip (complete)" in out.output, out.output
 
 
 def test_options_are_stored_with_their_types(trained, tmp_path):
