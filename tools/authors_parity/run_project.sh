@@ -8,8 +8,9 @@
 #              every 1000 steps and DR-SAC's diagnostics every 500, then the length sweep x1.0..x1.6
 #   sac-facts  SAC with none of the authors' settings, then with each one alone
 #   diagnosis  DR-SAC with SAC's target (oracle), with the VAE samples' mean (nominal_vae), at
-#              delta 0.01, with the authors' VAE loss (vae_means), and with each of the authors'
-#              settings switched off in turn
+#              delta 0.01, with the authors' VAE loss (vae_means), then facts-off
+#   facts-off  DR-SAC with each of the authors' settings switched off in turn (time-outs as done,
+#              EDAC init and clamp, AdamW, g's learning rate, 10k policy steps), then all of them
 #   figure1a   Figure 1(a)'s four algorithms (SAC, DR-SAC, FQI, DDPG) on SEEDS (e.g. 0,1,2,3,4),
 #              final policies only, then the length sweep x1.0..x1.6; ALGOS (default all four,
 #              comma-separated) picks some, e.g. ALGOS=drsac to add DR-SAC's seeds to a sweep
@@ -22,6 +23,8 @@ train() { robustbench train "$@" --preset paper --data-dir "$DATA" --dataset "$D
 OFF_ADAMW=(--option weight_decay=0)
 OFF_INIT=(--option init=pytorch --option log_std_min=-5)
 OFF_TIMEOUTS=(--timeouts-apart)
+OFF_DUAL_LR=(--option dual_lr=5e-5)   # the paper's Table 2 value of g's learning rate
+OFF_STEPS=(--steps 15000)             # max_train_steps read as policy steps (the VAE's 5k on top)
 DIAG=(--option diagnose_every=500)
 case $WHAT in
   parity)
@@ -40,10 +43,20 @@ case $WHAT in
     train drsac "${DIAG[@]}" --option target=nominal_vae
     train drsac "${DIAG[@]}" --delta 0.01
     train drsac "${DIAG[@]}" --option generative_model=vae_means
+    bash "$0" "$DATA" "$DS" "$RES" "$SEEDS" facts-off
+    ;;
+  facts-off)
     train drsac "${DIAG[@]}" "${OFF_TIMEOUTS[@]}"
     train drsac "${DIAG[@]}" "${OFF_INIT[@]}"
     train drsac "${DIAG[@]}" "${OFF_ADAMW[@]}"
-    train drsac "${DIAG[@]}" --option dual_lr=5e-5
+    train drsac "${DIAG[@]}" "${OFF_DUAL_LR[@]}"
+    # the step count names no run: 15k-step runs go to a results directory of their own
+    RES=$RES/steps15000 train drsac "${DIAG[@]}" "${OFF_STEPS[@]}"
+    RES=$RES/steps15000 train drsac "${DIAG[@]}" "${OFF_TIMEOUTS[@]}" "${OFF_INIT[@]}" "${OFF_ADAMW[@]}" \
+      "${OFF_DUAL_LR[@]}" "${OFF_STEPS[@]}"
+    for dir in "$RES" "$RES/steps15000"; do
+      robustbench sweep --env pendulum --param length --preset paper --data-dir "$DATA" --results-dir "$dir" --no-progress
+    done
     ;;
   figure1a)
     IFS=, read -ra PICK <<< "${ALGOS:-sac,drsac,fqi,ddpg}"
@@ -53,5 +66,5 @@ case $WHAT in
     done
     robustbench sweep --env pendulum --param length --preset paper --data-dir "$DATA" --results-dir "$RES" --no-progress
     ;;
-  *) echo "WHAT: parity | sac-facts | diagnosis | figure1a" >&2; exit 2 ;;
+  *) echo "WHAT: parity | sac-facts | diagnosis | facts-off | figure1a" >&2; exit 2 ;;
 esac
