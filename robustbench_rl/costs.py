@@ -34,9 +34,13 @@ REFERENCE_RATES = {
     # RFQI, Cartpole shapes, the same machine and load: 2.5-2.9 s a step at batch 1000 with 1000 dual
     # steps (paper), 0.42 s at batch 256 with 100 (quick)
     "train/paper/rfqi": 0.37, "train/quick/rfqi": 2.4,
+    # d3rlpy SAC as a behavior policy (Cartpole, the authors' protocol: 50 updates every 50 env steps),
+    # the same machine, one thread beside a DR-SAC training and tests, 2026-12-17: 115,750 updates in
+    # 6,334 s (18.3 a second; 23 in its last stretch)
+    "behavior/sac": 18.3,
 }
-# where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a d3rlpy
-# SAC behavior update, the authors' protocol's one-env collection
+# where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a behavior
+# update of another algorithm, the authors' protocol's one-env collection
 FALLBACK_RATES = {"train": 30.0, "behavior": 65.5, "collect": 5_000.0}
 
 
