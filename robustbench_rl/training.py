@@ -22,6 +22,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -369,8 +370,6 @@ RESUME_FORMAT_VERSION = 1
 def preset_of_algo(preset: EnvPreset, algo: str) -> EnvPreset:
     """The preset as ``algo``'s training reads it: the other algorithms' steps and options left out,
     so that a change to them leaves this algorithm's resume checkpoints valid."""
-    from types import MappingProxyType
-
     steps = {k: v for k, v in preset.train_steps.items() if k in ("default", algo)}
     options = {k: v for k, v in preset.algo_options.items() if k == algo}
     return dataclasses.replace(preset, train_steps=MappingProxyType(steps), algo_options=MappingProxyType(options))
@@ -386,7 +385,7 @@ def _fingerprint(runs, steps, config, dataset, preset, log_every, eval_episodes,
         "algo_config": dataclasses.asdict(config), "dataset_sha256": dataset.manifest["sha256"],
         "preset": repr(preset_of_algo(preset, algo)), "log_every": log_every, "eval_episodes": eval_episodes,
         "eval_every": eval_every,
-        "timeouts_as_terminals": timeouts, "versions": versions(runs[0][1]["algo"]),
+        "timeouts_as_terminals": timeouts, "versions": versions(algo),
     }, sort_keys=True, default=str))
 
 
