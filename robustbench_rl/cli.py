@@ -194,7 +194,7 @@ def gen_data(
 ):
     """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
     from robustbench_rl import costs
-    from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS, generate_dataset, load_dataset
+    from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS, generate_dataset, load_dataset, saved_progress
 
     env = _env(env)
     p = _preset(preset, env)
@@ -226,7 +226,13 @@ def gen_data(
         load_dataset(existing)  # verified, or a one-line error naming the bad file
         typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
         return
-    _announce(costs.plan_line(f"gen-data {env}", preset, 1, what, costs.gen_data_estimate(env, behavior, steps, n, protocol)))
+    done = saved_progress(data_dir, env, behavior, steps, n, eps, seed, protocol)
+    if done[1]:
+        what += f"; resumes at {done[1]:,} transitions"
+    elif done[0]:
+        what += f"; resumes at {done[0]:,} behavior steps"
+    _announce(costs.plan_line(f"gen-data {env}", preset, 1, what,
+                              costs.gen_data_estimate(env, behavior, steps, n, protocol, done)))
     if dry_run:
         return
     from robustbench_rl.runtime import register_process

@@ -164,11 +164,15 @@ def _episode_steps(env: str) -> int:
     return envs.get_spec(env).max_episode_steps
 
 
-def gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protocol: str) -> Estimate:
-    """A dataset's time: its behavior policy's updates and its collection."""
+def gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protocol: str,
+                      done: tuple[int, int] = (0, 0)) -> Estimate:
+    """A dataset's time: its behavior policy's updates and its collection, less the behavior steps and
+    transitions ``done`` by an earlier run that this one resumes."""
+    trained, collected = done
     est = Estimate()
-    est.add(behavior_key(env, behavior, protocol), behavior_updates(protocol, steps))
-    return est.add(collect_key(env, protocol), samples)
+    updates = behavior_updates(protocol, steps) - (behavior_updates(protocol, trained) if trained else 0)
+    est.add(behavior_key(env, behavior, protocol), max(updates, 0))
+    return est.add(collect_key(env, protocol), max(samples - collected, 0))
 
 
 def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,

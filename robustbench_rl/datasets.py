@@ -345,6 +345,20 @@ def generation_settings(env_key: str, behavior: str, behavior_steps: int, sample
             "epsilon": epsilon, "seed": seed, "protocol": protocol, "determinism": determinism()}
 
 
+def saved_progress(data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float,
+                   seed: int, protocol: str) -> tuple[int, int]:
+    """The behavior steps and the transitions a rerun of this generation resumes from, as its
+    checkpoints' metadata say (0, 0: none): what the plan's estimate leaves out."""
+    name = store.dataset_name(behavior, behavior_steps, epsilon, samples, seed, protocol)
+    checkpoints = Checkpoints(store.dataset_resume_dir(data_dir, env_key, name),
+                              generation_settings(env_key, behavior, behavior_steps, samples, epsilon, seed, protocol))
+    trained = checkpoints.stage("behavior", "behavior training").saved_progress()
+    if trained < behavior_steps:
+        return trained, 0
+    # the collection's checkpoints name the policy they collect with, which the trained one is
+    return trained, checkpoints.stage("collect", "collection").saved_progress(ignore=("policy",))
+
+
 def generate_dataset(
     data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
     progress: bool = True, protocol: str = "project", checkpoint_every: int | None = None,

@@ -158,6 +158,21 @@ class Stage:
         self._mark = (progress, time.monotonic())
         return state
 
+    def saved_progress(self, ignore: tuple[str, ...] = ()) -> int:
+        """The progress of the checkpoint :meth:`load` would resume (0: none), from its metadata alone:
+        no state read, nothing verified, no warning; ``ignore``: settings left out of the match. For
+        a plan's estimate, before the work."""
+        folder = next((f for f in (self.path, self.recovery) if self._meta(f).exists()), None)
+        try:
+            meta = store.read_json(self._meta(folder)) if folder is not None else {}
+        except (store.StoreError, OSError):
+            return 0
+        mine = {k: v for k, v in self.settings.items() if k not in ignore}
+        theirs = {k: v for k, v in (meta.get("settings") or {}).items() if k not in ignore}
+        if meta.get("format") != CHECKPOINT_FORMAT or meta.get("stage") != self.name or theirs != mine:
+            return 0
+        return int(meta.get("progress", 0))
+
     def replay(self, env: Replayable, snapshot: dict) -> np.ndarray:
         """``env.restore(snapshot)``; an env that does not replay to the state recorded is an error naming
         this directory (such an env cannot resume: delete the directory to start over)."""

@@ -95,6 +95,21 @@ def test_every_stage_announces_preset_jobs_and_estimate_before_its_work(tiny_qui
     assert len(plan) == 1 and "preset paper" in plan[0] and "--preset quick" in plan[0]
 
 
+def test_a_resumed_generations_estimate_leaves_out_what_is_done(monkeypatch):
+    from robustbench_rl import costs
+
+    monkeypatch.setattr(costs, "load_rates", lambda: {})  # the reference rates
+    behavior = costs._reference(costs.behavior_key("cartpole", "sac", "authors"))
+    collect = costs._reference(costs.collect_key("cartpole", "authors"))
+    # the authors' schedule: no update before env step 10,000, then one per step
+    full = costs.gen_data_estimate("cartpole", "sac", 500_000, 1_000_000, "authors")
+    assert full.seconds == pytest.approx(490_000 / behavior + 1_000_000 / collect)
+    trained = costs.gen_data_estimate("cartpole", "sac", 500_000, 1_000_000, "authors", done=(200_000, 0))
+    assert trained.seconds == pytest.approx(300_000 / behavior + 1_000_000 / collect)
+    collecting = costs.gen_data_estimate("cartpole", "sac", 500_000, 1_000_000, "authors", done=(500_000, 250_000))
+    assert collecting.seconds == pytest.approx(750_000 / collect)
+
+
 def test_progress_eta_leaves_out_the_warmup(monkeypatch, capsys):
     """Fast warm-up steps (VAE pre-training) then slow ones: the ETA is that of the slow steps."""
     from robustbench_rl import progress

@@ -63,10 +63,11 @@ def interrupt_at(monkeypatch, label: str, done: int) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "project"), ("sac", "authors")])
-@pytest.mark.parametrize("stage,at,resumed", [("behavior", 290, "behavior training from step 280"),
-                                              ("collect", 500, "collection from 480 transitions")])
+@pytest.mark.parametrize("stage,at,resumed,planned", [
+    ("behavior", 290, "behavior training from step 280", "resumes at 280 behavior steps"),
+    ("collect", 500, "collection from 480 transitions", "resumes at 480 transitions")])
 def test_interrupted_then_rerun_gives_the_uninterrupted_dataset(uninterrupted, behavior, protocol, stage, at,
-                                                                resumed, tmp_path, monkeypatch):
+                                                                resumed, planned, tmp_path, monkeypatch):
     args = ("--behavior", behavior, "--protocol", protocol, "--checkpoint-every", "40")
     with monkeypatch.context() as m:
         interrupt_at(m, stage, at)
@@ -76,6 +77,8 @@ def test_interrupted_then_rerun_gives_the_uninterrupted_dataset(uninterrupted, b
     r = gen_data(tmp_path, *args)
     assert r.exit_code == 0, r.output
     assert [ln for ln in r.output.splitlines() if ln.startswith("resume:")] == [f"resume: {resumed}"]
+    (plan,) = [ln for ln in r.output.splitlines() if ln.startswith("plan:")]
+    assert f"; {planned});" in plan, plan  # its estimate leaves out what is done
     assert sorted(p.name for p in (tmp_path / "pendulum").iterdir()) == [_name(behavior, protocol)]
     hashes, arrays = dataset(tmp_path, behavior, protocol)
     ref_hashes, ref_arrays = uninterrupted[behavior, protocol]
