@@ -370,7 +370,7 @@ def test_fused_sample_path_equals_decoder_samples_then_v_target():
     [
         (SAC, SACConfig(**TINY, train_precision="float32")),
         (SAC, SACConfig(**dict(TINY, n_critics=3), use_v_network=False, train_precision="float32")),
-        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32")),
+        (DRSAC, DRSACConfig(**TINY_DR, train_precision="float32", sample_precision="float32")),
         (SAC, SACConfig(**dict(TINY, hidden_layers=4, n_critics=5), train_precision="float32")),
         (SAC, SACConfig(**TINY, **AUTHORS, train_precision="float32")),
     ],

@@ -39,7 +39,9 @@ def test_preset_configs_reach_the_algorithm():
     assert (config.weight_decay, config.init, config.log_std_min, config.dual_lr) == (0.01, "edac", -20.0, 5e-4)
     assert config.backend == "fast-compiled"
     for backend in ("reference", "fast"):
-        algo = DRSAC(3, 1, dataclasses.replace(config, backend=backend, n_next_samples=4), seed=0)
+        # fp32: the reference backend has no other precision, and "auto" resolved to bf16 on a CPU with it
+        fp32 = {"train_precision": "float32", "sample_precision": "float32"}
+        algo = DRSAC(3, 1, dataclasses.replace(config, backend=backend, n_next_samples=4, **fp32), seed=0)
         assert len(algo.optimizers) == (6 if backend == "reference" else 3)  # one per network, or one fused
         assert all(isinstance(o, torch.optim.AdamW) for o in algo.optimizers.values())
 
