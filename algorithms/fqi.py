@@ -38,6 +38,13 @@ PQL-BCQ (its ``fqi.py``, Liu et al. 2020): two options of this class give it.
 
   A next state the VAE reconstructs worse than :math:`\beta` is treated as off the data, valued :math:`v_{min}`.
 
+Units: the formulas above are for actions in [-1, 1], the suite's normalized actions. With
+``max_action`` M (default 1) the networks work in [-M, M] instead, as the public code works in the
+env's units (Pendulum's [-2, 2]): the data's actions are multiplied by M, the VAE decodes
+:math:`M \tanh`, :math:`\Phi` and :math:`\sigma` are fractions of M, the clips are at :math:`\pm M`,
+and ``act`` divides by M. It is not a change of variables: the VAE's reconstruction error grows by
+:math:`M^2` against the same KL, and the critic and the actor see actions M times as large.
+
 Device: ``device="cuda"`` trains on a GPU (the paper's PQL-BCQ, 100 candidate actions and 100 state-VAE
 draws for each of 1000 rows, is about 0.3 TFLOP a step: hours a thousand steps on one CPU core). The
 networks are initialised on the CPU from the seed and then moved, so they start from the same weights
@@ -49,6 +56,7 @@ CPU tensors, so a run trained on a GPU loads and acts on a machine without one.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -72,7 +80,10 @@ class FQIConfig:
     critic_hidden: tuple[int, ...] = (400, 300)
     vae_hidden: tuple[int, ...] = (750, 750)
     latent_dim: int | None = None  # None: 2 * dim(A)
-    phi: float = 0.05  # perturbation scale Phi (actions are normalized, max_action = 1)
+    phi: float = 0.05  # perturbation scale Phi, a fraction of max_action
+    # the bound of the actions the networks see: the suite's actions lie in [-1, 1], and with M the
+    # learner works in [-M, M] (M a, as the public code does in the env's units, Pendulum's 2), acts a / M
+    max_action: float = 1.0
     lmbda: float = 0.75  # lambda of the soft clipped double Q
     n_target_actions: int = 10  # VAE actions per next state in V(s')
     n_act_samples: int = 100  # VAE actions per state when acting (the public code's select_action)
@@ -85,7 +96,7 @@ class FQIConfig:
     batch_size: int = 1000
     # PQL-BCQ, the public code's train_fqi.py (module docstring); the defaults are BCQ's target, no filter
     backup: str = "bcq"  # "bcq": V(s')'s candidates perturbed by the target actor; "ql": VAE actions + noise
-    ql_noise: float = 0.0  # std of the "ql" candidates' Gaussian noise (actions in [-1, 1])
+    ql_noise: float = 0.0  # std of the "ql" candidates' Gaussian noise, a fraction of max_action
     state_filter: bool = False  # weight the bootstrap by the state VAE's score of s'
     filter_beta: float = -0.4  # the filter's threshold on the score (the public code's beta)
     vmin: float = 0.0  # the value given to a filtered-out next state
@@ -114,6 +125,8 @@ class FQIConfig:
             raise ValueError(f"lmbda must be in [0, 1], got {self.lmbda}")
         if not 0.0 <= self.phi <= 2.0:
             raise ValueError(f"phi must be in [0, 2], got {self.phi}")
+        if not (math.isfinite(self.max_action) and self.max_action > 0.0):
+            raise ValueError(f"max_action must be a finite number > 0, got {self.max_action}")
         for name in ("n_target_actions", "n_act_samples", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -145,16 +158,18 @@ def mlp_widths(in_dim: int, out_dim: int, widths: tuple[int, ...]) -> nn.Sequent
 
 
 class BehaviorVAE(nn.Module):
-    """BCQ's conditional VAE of the behavior policy: q(z|s,a) and a decoder (s, z) -> a in [-1, 1]."""
+    """BCQ's conditional VAE of the behavior policy: q(z|s,a) and a decoder (s, z) -> a in [-M, M]."""
 
-    def __init__(self, obs_dim: int, act_dim: int, latent_dim: int, widths: tuple[int, ...]) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, latent_dim: int, widths: tuple[int, ...],
+                 max_action: float = 1.0) -> None:
         super().__init__()
         self.encoder = mlp_widths(obs_dim + act_dim, 2 * latent_dim, widths)  # -> (mu, log sigma)
         self.decoder = mlp_widths(obs_dim + latent_dim, act_dim, widths)
-        self.latent_dim = latent_dim
+        self.latent_dim, self.max_action = latent_dim, max_action
 
     def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.decoder(torch.cat([obs, z], -1)))
+        a = torch.tanh(self.decoder(torch.cat([obs, z], -1)))
+        return a if self.max_action == 1.0 else self.max_action * a
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """a = G(s, z), z ~ N(0, I) clipped to [-0.5, 0.5]; one action per row of ``obs [..., S]``."""
@@ -214,15 +229,17 @@ class StateVAE(nn.Module):
 
 
 class PerturbationActor(nn.Module):
-    """xi(s, a) = clip(a + phi tanh(f(s, a)), -1, 1): a small correction of a VAE action."""
+    """xi(s, a) = clip(a + phi M tanh(f(s, a)), -M, M): a small correction of a VAE action."""
 
-    def __init__(self, obs_dim: int, act_dim: int, widths: tuple[int, ...], phi: float) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, widths: tuple[int, ...], phi: float,
+                 max_action: float = 1.0) -> None:
         super().__init__()
         self.net = mlp_widths(obs_dim + act_dim, act_dim, widths)
-        self.phi = phi
+        self.phi, self.max_action = phi, max_action
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return (act + self.phi * torch.tanh(self.net(torch.cat([obs, act], -1)))).clamp(-1.0, 1.0)
+        m = self.max_action
+        return (act + self.phi * m * torch.tanh(self.net(torch.cat([obs, act], -1)))).clamp(-m, m)
 
 
 class TwinCritic(nn.Module):
@@ -290,8 +307,8 @@ class FQI(AlgorithmDefaults):
         latent = 2 * act_dim if c.latent_dim is None else c.latent_dim
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.vae = BehaviorVAE(obs_dim, act_dim, latent, c.vae_hidden)
-            self.actor = PerturbationActor(obs_dim, act_dim, c.actor_hidden, c.phi)
+            self.vae = BehaviorVAE(obs_dim, act_dim, latent, c.vae_hidden, c.max_action)
+            self.actor = PerturbationActor(obs_dim, act_dim, c.actor_hidden, c.phi, c.max_action)
             self.critic = TwinCritic(obs_dim, act_dim, c.critic_hidden)
             self.state_vae = StateVAE(obs_dim, 2 * obs_dim, c.state_vae_hidden) if c.state_filter else None
             self._build_extra()
@@ -340,7 +357,8 @@ class FQI(AlgorithmDefaults):
                 act = self.actor_target(o, act)
             elif self.config.ql_noise > 0.0:
                 noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
-                act = (act + self.config.ql_noise * noise).clamp_(-1.0, 1.0)
+                m = self.config.max_action
+                act = (act + self.config.ql_noise * m * noise).clamp_(-m, m)
             q[i:j] = soft_clipped_q(self.critic_target(o, act), self.config.lmbda)
         return q.reshape(next_obs.shape[0], n).max(-1, keepdim=True).values
 
@@ -374,6 +392,8 @@ class FQI(AlgorithmDefaults):
         c = self.config
         if self.step < c.state_vae_steps:
             return self._state_vae_update(batch)
+        if c.max_action != 1.0:  # the networks' units (FQIConfig.max_action)
+            batch = batch._replace(actions=batch.actions * c.max_action)
         loss_vae = self.vae.loss(batch.observations, batch.actions, self.generator)
         self.vae_opt.zero_grad(set_to_none=True)
         loss_vae.backward()
@@ -430,7 +450,8 @@ class FQI(AlgorithmDefaults):
         z = z.reshape(n_obs * n, latent).clamp(-LATENT_CLIP, LATENT_CLIP)
         act = self.actor(obs_rep, self.vae.decode(obs_rep, z))
         best = self.critic.q1(obs_rep, act).reshape(n_obs, n).argmax(-1)  # [N]
-        return act.reshape(n_obs, n, -1)[torch.arange(n_obs, device=self.device), best].cpu().numpy()
+        chosen = act.reshape(n_obs, n, -1)[torch.arange(n_obs, device=self.device), best]
+        return (chosen if self.config.max_action == 1.0 else chosen / self.config.max_action).cpu().numpy()
 
     def _modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
         modules = {

@@ -177,6 +177,9 @@ AUTHORS_RFQI = {  # fqi_config.yaml, as RFQI reads it (adam_lr is eta's; 10 targ
     "phi": 0.1, "actor_lr": 1e-3, "critic_lr": 1e-3, "lmbda": 0.75, "batch_size": 1000,
     "dual_lr": 1e-3, "dual_eps": 1e-6, "adam_eps": 1e-6, "dual_steps": 1000,
 }
+# train_fqi.py sets max_action to the env's action_space.high[0] and the RFQI code works in the env's
+# units: Pendulum's torque is in [-2, 2], the other envs' actions in [-1, 1] (algorithms.fqi, units)
+AUTHORS_FQI_MAX_ACTION = {"pendulum": 2.0, "cartpole": 1.0, "lunarlander": 1.0, "reacher": 1.0, "halfcheetah": 1.0}
 AUTHORS_FQI_ENV = {  # config/env/fqi/<env>.yaml's own values
     "halfcheetah": ({"actor_lr": 6e-4, "critic_lr": 6e-4, "vmin": -500.0}, {"actor_lr": 6e-4, "critic_lr": 6e-4, "dual_lr": 3e-4}),
 }
@@ -185,8 +188,9 @@ AUTHORS_FQI_ENV = {  # config/env/fqi/<env>.yaml's own values
 def _with_authors_fqi(env: str, p: EnvPreset) -> EnvPreset:
     total, vae = AUTHORS_FQI_STEPS[env]
     fqi_env, rfqi_env = AUTHORS_FQI_ENV.get(env, ({}, {}))
-    options = {**p.algo_options, "fqi": {**AUTHORS_FQI, **fqi_env, "state_vae_steps": vae},
-               "rfqi": {**AUTHORS_RFQI, **rfqi_env}}
+    units = {"max_action": AUTHORS_FQI_MAX_ACTION[env]}
+    options = {**p.algo_options, "fqi": {**AUTHORS_FQI, **fqi_env, **units, "state_vae_steps": vae},
+               "rfqi": {**AUTHORS_RFQI, **rfqi_env, **units}}
     steps = {**p.train_steps, "fqi": total - vae, "rfqi": total}
     return replace(p, algo_options=MappingProxyType(options), train_steps=MappingProxyType(steps))
 

@@ -3,6 +3,7 @@ PQL-BCQ's backup and state filter against direct computations, determinism, save
 
 from __future__ import annotations
 
+import copy
 import io
 import math
 
@@ -29,8 +30,9 @@ def bandit_batch(gen: torch.Generator, b: int) -> Batch:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cls, overrides", [(FQI, {}), (RFQI, {}), (FQI, {**PQL, "state_vae_steps": 0})],
-                         ids=["fqi", "rfqi", "pql-bcq"])
+@pytest.mark.parametrize("cls, overrides", [(FQI, {}), (RFQI, {}), (FQI, {**PQL, "state_vae_steps": 0}),
+                                            (FQI, {**PQL, "state_vae_steps": 0, "max_action": 2.0})],
+                         ids=["fqi", "rfqi", "pql-bcq", "pql-bcq-in-units-of-2"])
 def test_learns_a_one_step_problem(cls, overrides, fqi_config) -> None:
     cfg = fqi_config(cls, critic_lr=3e-3, **overrides)
     torch.manual_seed(123)  # the algorithm must not depend on it
@@ -40,7 +42,8 @@ def test_learns_a_one_step_problem(cls, overrides, fqi_config) -> None:
 
     def critic_error() -> float:
         with torch.no_grad():
-            return (algo.critic(test.observations, test.actions) - test.rewards).pow(2).mean().item()
+            # the critic takes actions in its units (max_action M): M a
+            return (algo.critic(test.observations, cfg.max_action * test.actions) - test.rewards).pow(2).mean().item()
 
     before = critic_error()
     for _ in range(300):
@@ -135,6 +138,9 @@ def test_config_validation() -> None:
     with pytest.raises(ValueError):
         FQIConfig(lmbda=1.5)
     assert FQIConfig(actor_hidden=[8, 8]).actor_hidden == (8, 8)  # JSON lists become tuples
+    for bad in (0.0, -1.0, math.inf):
+        with pytest.raises(ValueError, match="max_action must be a finite number > 0"):
+            FQIConfig(max_action=bad)
     with pytest.raises(ValueError, match="backup must be one of bcq, ql"):
         FQIConfig(backup="sarsa")
     with pytest.raises(ValueError, match="needs state_filter"):
@@ -204,6 +210,55 @@ def test_ql_backup_takes_the_vaes_actions_unperturbed_by_the_actor(fqi_config, r
     torch.testing.assert_close(algo.next_state_value(next_obs), got)  # the target actor plays no part
     noisy = FQI(3, 1, fqi_config(FQI, backup="ql", ql_noise=0.5, n_target_actions=6), seed=2)
     assert not torch.equal(noisy.next_state_value(next_obs), got)
+
+
+@pytest.mark.parametrize("cls", [FQI, RFQI])
+def test_max_action_runs_the_networks_in_its_units_and_acts_in_normalized_ones(cls, fqi_config, random_batch) -> None:
+    """With M = 2 (Pendulum's torque bound, as the public code runs it): the VAE decodes M tanh, the actor
+    perturbs by phi M and clips at M, the ql noise is ql_noise M, the losses see M a, and act returns a / M."""
+    m, phi, sigma, n = 2.0, 0.1, 0.15, 6
+    cfg = fqi_config(cls, max_action=m, phi=phi, n_target_actions=n,
+                     **({} if cls is RFQI else {"backup": "ql", "ql_noise": sigma}))
+    algo = cls(3, 1, cfg, seed=4)
+    batch = random_batch(torch.Generator().manual_seed(2), b=8)
+    obs, act = batch.observations, batch.actions
+    with torch.no_grad():
+        z = torch.randn(8, algo.vae.latent_dim, generator=torch.Generator().manual_seed(0))
+        unit = torch.tanh(algo.vae.decoder(torch.cat([obs, z], -1)))
+        torch.testing.assert_close(algo.vae.decode(obs, z), m * unit)
+        raw = algo.actor.net(torch.cat([obs, m * act], -1))
+        torch.testing.assert_close(algo.actor(obs, m * act), (m * act + phi * m * torch.tanh(raw)).clamp(-m, m))
+        assert algo.actor(obs, torch.full_like(act, m)).max().item() <= m  # clipped at M, not 1
+    if cls is FQI:  # the ql candidates: latents first, then the noise, one pass of 8 * 6 rows
+        state = algo.generator.get_state()
+        got = algo.next_state_value(batch.next_observations)
+        gen = torch.Generator().set_state(state)
+        zs = torch.randn((8 * n, algo.vae.latent_dim), generator=gen).clamp(-LATENT_CLIP, LATENT_CLIP)
+        rows = torch.repeat_interleave(batch.next_observations, n, 0)
+        with torch.no_grad():
+            a = algo.vae.decode(rows, zs)
+            a = (a + sigma * m * torch.randn(a.shape, generator=gen)).clamp(-m, m)
+            q = soft_clipped_q(algo.critic_target(rows, a), cfg.lmbda).reshape(8, n).max(1, keepdim=True).values
+        torch.testing.assert_close(got, q)
+    before = copy.deepcopy(algo)
+    metrics = algo.update(batch)
+    with torch.no_grad():  # the VAE's loss is the first draw of an update; the critic's Q before its step
+        vae_loss = before.vae.loss(obs, m * act, before.generator).item()
+        q_mean = before.critic(obs, m * act).mean().item()
+    assert metrics["train/vae_loss"] == pytest.approx(vae_loss, rel=1e-6)
+    assert metrics["train/q_mean"] == pytest.approx(q_mean, rel=1e-5, abs=1e-7)
+    s = random_batch(torch.Generator().manual_seed(3), b=16).observations
+    with torch.no_grad():  # the deterministic act's candidates, from the latents its seed fixes
+        k = cfg.n_act_samples
+        zs = torch.randn((1, k, algo.vae.latent_dim), generator=torch.Generator().manual_seed(4))
+        zs = zs.expand(16, -1, -1).reshape(16 * k, -1).clamp(-LATENT_CLIP, LATENT_CLIP)
+        rows = s.repeat_interleave(k, 0)
+        cand = algo.actor(rows, algo.vae.decode(rows, zs))
+        best = algo.critic.q1(rows, cand).reshape(16, k).argmax(-1)
+        expected = cand.reshape(16, k, 1)[torch.arange(16), best] / m
+    got = algo.act(s.numpy())
+    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-6)
+    assert np.abs(got).max() <= 1.0
 
 
 def test_state_vae_trains_alone_first_then_stays_fixed(fqi_config, random_batch) -> None:

@@ -99,3 +99,15 @@ def test_quick_fqi_runs_the_same_pql_bcq_path_smaller():
     config, p = _config("quick", "pendulum", "fqi")
     assert config.backup == "ql" and config.state_filter and 0 < config.state_vae_steps < 1_000
     assert config.n_target_actions < 100 and config.batch_size < 1000
+
+
+@pytest.mark.parametrize("algo", ["fqi", "rfqi"])
+@pytest.mark.parametrize("env", sorted(AUTHORS_FQI_STEPS))
+def test_fqi_and_rfqi_work_in_the_env_action_units_as_train_fqi_sets_max_action(env, algo):
+    # train_fqi.py: max_action = env.action_space.high[0]; read here off the env itself
+    from robustbench_rl.envs import make
+
+    space = make(env).action_space
+    assert (space.high == space.high[0]).all() and (space.low == -space.high).all()
+    for preset in ("paper", "quick"):
+        assert _config(preset, env, algo)[0].max_action == float(space.high[0])
