@@ -168,8 +168,7 @@ class BehaviorVAE(nn.Module):
         self.latent_dim, self.max_action = latent_dim, max_action
 
     def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        a = torch.tanh(self.decoder(torch.cat([obs, z], -1)))
-        return a if self.max_action == 1.0 else self.max_action * a
+        return self.max_action * torch.tanh(self.decoder(torch.cat([obs, z], -1)))  # x 1.0 is exact
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """a = G(s, z), z ~ N(0, I) clipped to [-0.5, 0.5]; one action per row of ``obs [..., S]``."""
@@ -392,8 +391,7 @@ class FQI(AlgorithmDefaults):
         c = self.config
         if self.step < c.state_vae_steps:
             return self._state_vae_update(batch)
-        if c.max_action != 1.0:  # the networks' units (FQIConfig.max_action)
-            batch = batch._replace(actions=batch.actions * c.max_action)
+        batch = batch._replace(actions=batch.actions * c.max_action)  # the networks' units (FQIConfig)
         loss_vae = self.vae.loss(batch.observations, batch.actions, self.generator)
         self.vae_opt.zero_grad(set_to_none=True)
         loss_vae.backward()
@@ -451,7 +449,7 @@ class FQI(AlgorithmDefaults):
         act = self.actor(obs_rep, self.vae.decode(obs_rep, z))
         best = self.critic.q1(obs_rep, act).reshape(n_obs, n).argmax(-1)  # [N]
         chosen = act.reshape(n_obs, n, -1)[torch.arange(n_obs, device=self.device), best]
-        return (chosen if self.config.max_action == 1.0 else chosen / self.config.max_action).cpu().numpy()
+        return (chosen / self.config.max_action).cpu().numpy()
 
     def _modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
         modules = {
