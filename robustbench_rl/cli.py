@@ -342,8 +342,11 @@ def _with_device(overrides: dict, device: str, algo: str, spec, executor: str) -
 
     from robustbench_rl.algorithms.common import check_device
 
-    if "device" not in {f.name for f in dataclasses.fields(spec.config_cls)}:
-        able = [name for name, s in _algorithms().items() if "device" in {f.name for f in dataclasses.fields(s.config_cls)}]
+    def has_device(s) -> bool:
+        return any(f.name == "device" for f in dataclasses.fields(s.config_cls))
+
+    if not has_device(spec):
+        able = [name for name, s in _algorithms().items() if has_device(s)]
         fail(f"--device: {algo} trains on the CPU only; the algorithms with a device setting: {', '.join(able)}")
     try:
         check_device(device)
