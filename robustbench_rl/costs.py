@@ -78,6 +78,15 @@ def train_key(env: str, algo: str, preset: str) -> str:
     return f"train/{env}/{algo}/{preset}"
 
 
+def options_key(overrides: dict | None) -> str:
+    """The suffix of a training rate's key for a run with config overrides: '[dual_lr=5e-05,...]', or
+    '' for none. Options such as a precision, a device or diagnostics change a step's cost."""
+    from robustbench_rl import store
+
+    timed = {k: v for k, v in (overrides or {}).items() if not (k == "device" and v == "cpu")}  # the default
+    return f"[{store.options_tag(timed).replace('/', '-')}]" if timed else ""
+
+
 def behavior_key(env: str, behavior: str, protocol: str) -> str:
     return f"behavior/{env}/{behavior}/{protocol}"
 
@@ -111,6 +120,8 @@ class Estimate:
 
     def add(self, key: str, amount: float, scale: float = 1.0, rates: dict | None = None) -> "Estimate":
         """``amount`` units at ``key``'s rate (this machine's, else the reference), times ``scale``."""
+        if amount == 0:  # nothing to time: an unmeasured rate does not matter
+            return self
         rates = load_rates() if rates is None else rates
         entry = rates.get(key)
         if isinstance(entry, dict) and entry.get("rate", 0) > 0:
@@ -123,6 +134,7 @@ class Estimate:
     def __iadd__(self, other: "Estimate") -> "Estimate":
         self.seconds += other.seconds
         self.measured = self.measured and other.measured
+        self.caveat = self.caveat or other.caveat
         return self
 
     def text(self) -> str:
@@ -176,14 +188,18 @@ def gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protoco
 
 
 def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,
-                   curve_points: int = 0) -> Estimate:
+                   curve_points: int = 0, options: str = "") -> Estimate:
     """A training job's time: its gradient steps at this machine's rate for (env, algo, preset, seeds
-    in the model), and its evaluations on the nominal env."""
+    in the model), and its evaluations on the nominal env. With ``options`` (:func:`options_key`), the
+    rate of a run with the same options where one was measured; else the rate without options, and
+    the estimate says that its options were not timed."""
     rates = load_rates()
     key = train_key(env, algo, preset)
     est = Estimate()
     exact = f"{key}/s{seeds}"
-    if exact in rates:
+    if options and exact + options in rates:
+        est.add(exact + options, gradient_steps, rates=rates)
+    elif exact in rates:
         est.add(exact, gradient_steps, rates=rates)
     else:
         other = sorted(k for k in rates if k.startswith(key + "/s"))
@@ -191,6 +207,8 @@ def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds:
             est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
         else:
             est.add(exact, gradient_steps, seeds, rates=rates)
+    if options and exact + options not in rates:
+        est.caveat = "timed without its options"
     est.add(eval_key(env), eval_episodes * _episode_steps(env) * seeds * (1 + curve_points), rates=rates)
     return est
 

@@ -300,7 +300,8 @@ class TrainGrid:
         estimate = costs.Estimate()
         for job in self.jobs:
             estimate += costs.train_estimate(self.env, r.algo, r.preset, total_steps,
-                                             len(job) if spec.seed_vectorized else 1, n_eval, curve_points)
+                                             len(job) if spec.seed_vectorized else 1, n_eval, curve_points,
+                                             costs.options_key(r.overrides))
         return estimate
 
     def headline(self) -> str:
@@ -313,7 +314,8 @@ class TrainGrid:
         estimate, device = self.estimate(), self.request.overrides.get("device", "cpu")
         if device != "cpu":
             what += f", on {device}"
-            estimate.caveat = f"CPU rates: on {device} it takes far less"
+            if estimate.caveat:  # no run on the device timed yet
+                estimate.caveat = f"CPU rates: on {device} it takes far less"
         return costs.plan_line(f"train {self.algo} on {self.env}", self.request.preset, len(self.jobs), what,
                                estimate)
 
@@ -465,10 +467,10 @@ def run_train(grid: TrainGrid) -> Iterator[list[str]]:
     # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
     workers = (r.workers or 1) if r.executor == "local" else r.workers
     for _, paths in execute(training.run_train_job, jobs, r.executor, workers, r.address):
-        if not r.overrides:
-            timing = store.read_json(Path(paths[0]) / "training_time.json")
-            costs.record(f"{costs.train_key(grid.env, r.algo, r.preset)}/s{timing['seeds_in_model']}",
-                         timing["steps_per_s"], unit="gradient steps/s")
+        # a run with options (another precision, a device, diagnostics) is timed under a key of its own
+        timing = store.read_json(Path(paths[0]) / "training_time.json")
+        costs.record(f"{costs.train_key(grid.env, r.algo, r.preset)}/s{timing['seeds_in_model']}"
+                     f"{costs.options_key(r.overrides)}", timing["steps_per_s"], unit="gradient steps/s")
         yield paths
 
 

@@ -78,6 +78,30 @@ def test_the_device_names_no_run_and_a_gpu_plan_says_its_estimate_is_at_cpu_rate
     assert ", on cuda:0); estimate " in gpu.headline() and "; CPU rates: on cuda:0 it takes far less)" in gpu.headline()
 
 
+def test_a_plan_with_options_is_timed_by_a_run_with_the_same_options(tmp_path, monkeypatch):
+    from robustbench_rl import costs
+
+    monkeypatch.setenv("ROBUSTBENCH_RATES", str(tmp_path / "rates.json"))
+    key = costs.train_key("pendulum", "fqi", "quick") + "/s1"
+    costs.record(key, 10.0)
+    costs.record(key + costs.options_key({"phi": 0.2}), 2.0)
+    costs.record(key + costs.options_key({"device": "cuda:0"}), 1000.0)
+    costs.record(costs.eval_key("pendulum"), 1e9)
+    grid, _ = plan(tmp_path, "fqi")
+    steps = grid.steps + grid.pretrain_steps
+    assert grid.estimate().seconds == pytest.approx(steps / 10.0, rel=1e-3) and not grid.estimate().caveat
+    phi = dataclasses.replace(grid, request=dataclasses.replace(grid.request, overrides={"phi": 0.2}))
+    assert phi.estimate().seconds == pytest.approx(steps / 2.0, rel=1e-3) and not phi.estimate().caveat
+    other = dataclasses.replace(grid, request=dataclasses.replace(grid.request, overrides={"phi": 0.3}))
+    assert other.estimate().seconds == pytest.approx(steps / 10.0, rel=1e-3)
+    assert "; timed without its options)" in other.headline()
+    # --device cpu is the default's rate; a device's own measured rate drops the CPU-rates caveat
+    cpu = dataclasses.replace(grid, request=dataclasses.replace(grid.request, overrides={"device": "cpu"}))
+    assert cpu.estimate().seconds == pytest.approx(steps / 10.0, rel=1e-3) and not cpu.estimate().caveat
+    gpu = dataclasses.replace(grid, request=dataclasses.replace(grid.request, overrides={"device": "cuda:0"}))
+    assert gpu.estimate().seconds == pytest.approx(steps / 1000.0, rel=1e-2) and "CPU rates" not in gpu.headline()
+
+
 def test_planning_is_deterministic(tmp_path):
     assert plan(tmp_path, "sac", seeds=(0, 1))[0] == plan(tmp_path, "sac", seeds=(0, 1))[0]
 

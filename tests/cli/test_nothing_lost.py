@@ -71,6 +71,13 @@ def test_a_complete_run_is_refused_other_settings_and_kept_until_force(trained, 
                  "--results-dir", r, *QUICK)
     assert out.exit_code == 0 and (run.parent / "sac_lr=0.001_seed0").is_dir(), out.output
     assert files_of(run) == before
+    # its rate is kept under its options: the next plan with them is timed by it, one with others is not
+    again = invoke("train", "sac", "--seeds", "1", "--option", "lr=1e-3", "--eval-episodes", "0",
+                   "--dry-run", "--data-dir", d, "--results-dir", r, *QUICK)
+    assert "(this machine's measured rates)" in again.stdout, again.output
+    other = invoke("train", "sac", "--seeds", "1", "--option", "lr=2e-3", "--eval-episodes", "0",
+                   "--dry-run", "--data-dir", d, "--results-dir", r, *QUICK)
+    assert "; timed without its options)" in other.stdout, other.output
     # the same settings: skipped, untouched
     out = invoke("train", "sac", "--steps", "20", "--eval-episodes", "0", "--data-dir", d, "--results-dir", r, *QUICK)
     assert out.exit_code == 0 and "skip (complete)" in out.stdout
