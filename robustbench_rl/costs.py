@@ -202,8 +202,9 @@ def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds:
     elif exact in rates:
         est.add(exact, gradient_steps, rates=rates)
     else:
-        other = sorted(k for k in rates if k.startswith(key + "/s"))
-        if other:  # another seed count: time in proportion to the seeds
+        # another seed count, without options (a key with options ends in '[...]')
+        other = sorted(k for k in rates if k.startswith(key + "/s") and k[len(key) + 2:].isdigit())
+        if other:  # time in proportion to the seeds
             est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
         else:
             est.add(exact, gradient_steps, seeds, rates=rates)

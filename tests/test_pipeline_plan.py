@@ -100,6 +100,13 @@ def test_a_plan_with_options_is_timed_by_a_run_with_the_same_options(tmp_path, m
     assert cpu.estimate().seconds == pytest.approx(steps / 10.0, rel=1e-3) and not cpu.estimate().caveat
     gpu = dataclasses.replace(grid, request=dataclasses.replace(grid.request, overrides={"device": "cuda:0"}))
     assert gpu.estimate().seconds == pytest.approx(steps / 1000.0, rel=1e-2) and "CPU rates" not in gpu.headline()
+    # a rate with options is no rate of another seed count: two seeds in one model scale a 3-seed rate
+    sac = costs.train_key("pendulum", "sac", "quick")
+    costs.record(sac + "/s1" + costs.options_key({"lr": 1e-3}), 0.5)
+    costs.record(sac + "/s3", 30.0)
+    two, _ = plan(tmp_path, "sac", seeds=(0, 1))
+    assert len(two.jobs) == 1
+    assert two.estimate().seconds == pytest.approx(2 / 3 * (two.steps + two.pretrain_steps) / 30.0, rel=1e-3)
 
 
 def test_planning_is_deterministic(tmp_path):
