@@ -16,6 +16,7 @@ torch, gymnasium and d3rlpy load inside the functions that use them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import shlex
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -289,17 +290,29 @@ class TrainGrid:
     def algo(self) -> str:
         return self.request.algo
 
+    @functools.cached_property
+    def resumes(self) -> tuple[int, ...]:
+        """The gradient step each job continues from (0: the start), read from its resume checkpoint."""
+        from robustbench_rl.training import resume_point
+
+        if self.dataset is None:  # a dry run whose dataset is still to be made: nothing trained on it yet
+            return (0,) * len(self.jobs)
+        return tuple(resume_point(job, self.dataset) for job in train_jobs(self))
+
     def estimate(self):
+        """The time of the steps left: a job that resumes is timed from its checkpoint's step."""
         from robustbench_rl import costs
 
         r, p = self.request, self.preset
         spec = _spec(r.algo)
         total_steps = self.steps + self.pretrain_steps
         n_eval = p.episodes if r.eval_episodes is None else r.eval_episodes
-        curve_points = -(-total_steps // r.eval_every) if r.eval_every else 0
         estimate = costs.Estimate()
-        for job in self.jobs:
-            estimate += costs.train_estimate(self.env, r.algo, r.preset, total_steps,
+        for job, start in zip(self.jobs, self.resumes):
+            # the curve's points: every eval_every steps and the last step, those after the checkpoint
+            curve_points = (-(-total_steps // r.eval_every) - start // r.eval_every
+                            if r.eval_every and start < total_steps else 0)
+            estimate += costs.train_estimate(self.env, r.algo, r.preset, total_steps - start,
                                              len(job) if spec.seed_vectorized else 1, n_eval, curve_points,
                                              costs.options_key(r.overrides))
         return estimate
@@ -311,6 +324,11 @@ class TrainGrid:
         n_seeds, n_deltas = len(self.request.seeds), len(self.deltas)
         what = f"{self.algo}, {n_seeds} seed{'s' if n_seeds > 1 else ''} x {n_deltas} delta" \
             f"{'s' if n_deltas > 1 else ''}, {self.steps + self.pretrain_steps:,} gradient steps each"
+        resumed = [start for start in self.resumes if start]
+        if len(self.jobs) == 1 and resumed:
+            what += f"; resumes at step {resumed[0]:,}"
+        elif resumed:
+            what += f"; {len(resumed)} of the {len(self.jobs)} jobs resume from their checkpoints"
         estimate, device = self.estimate(), self.request.overrides.get("device", "cpu")
         if device != "cpu":
             what += f", on {device}"
@@ -332,9 +350,11 @@ class TrainGrid:
         for i, job in enumerate(self.jobs, 1):
             seeds_text = ",".join(str(run.seed) for run in job)
             d = job[0].delta
+            start = self.resumes[i - 1]
             lines.append(f"job {i}/{len(self.jobs)}: {self.algo} {self.env}{'' if d is None else f' delta {d:g}'} "
                          f"seeds {seeds_text}{' (one vectorized model)' if len(job) > 1 else ''}: "
-                         f"{self.steps + self.pretrain_steps:,} gradient steps")
+                         f"{self.steps + self.pretrain_steps:,} gradient steps"
+                         f"{f', resumes at step {start:,}' if start else ''}")
         return lines
 
 
@@ -450,6 +470,18 @@ def claim(grid: TrainGrid, hold: Callable, say: Say) -> TrainGrid:
     return dataclasses.replace(grid, jobs=jobs)
 
 
+def train_jobs(grid: TrainGrid) -> list:
+    """The grid's jobs as the executors ship them (``training.TrainJob``)."""
+    from robustbench_rl import training
+
+    r = grid.request
+    parallel = r.executor == "ray" or (r.workers or 1) > 1
+    return [training.TrainJob(tuple((str(run.path), run.run_config()) for run in job), str(grid.dataset_ref),
+                              r.preset, grid.steps, dict(r.overrides), r.eval_episodes, r.eval_every,
+                              r.progress and not parallel, grid.timeouts_as_terminals, r.checkpoint_every)
+            for job in grid.jobs]
+
+
 def run_train(grid: TrainGrid) -> Iterator[list[str]]:
     """Train every job of the grid with the request's executor; yields each job's run directories
     as it completes, and records its rate (for the estimates) where it ran the preset's config."""
@@ -459,11 +491,7 @@ def run_train(grid: TrainGrid) -> Iterator[list[str]]:
     r = grid.request
     if grid.dataset is not None:
         training._LOADED[grid.dataset_ref] = grid.dataset  # verified: in-process jobs do not load it again
-    parallel = r.executor == "ray" or (r.workers or 1) > 1
-    jobs = [training.TrainJob(tuple((str(run.path), run.run_config()) for run in job), str(grid.dataset_ref),
-                              r.preset, grid.steps, dict(r.overrides), r.eval_episodes, r.eval_every,
-                              r.progress and not parallel, grid.timeouts_as_terminals, r.checkpoint_every)
-            for job in grid.jobs]
+    jobs = train_jobs(grid)
     # locally one job at a time by default (a job uses every core); Ray sizes itself to the cluster
     workers = (r.workers or 1) if r.executor == "local" else r.workers
     for _, paths in execute(training.run_train_job, jobs, r.executor, workers, r.address):

@@ -110,13 +110,16 @@ class BatchSampler:
         return Batch(*(x[idx] for x in self.data))
 
 
+LOG_EVERY = 100  # gradient steps between the rows of metrics.csv
+
+
 def train_seeds(
     runs: list[tuple[Path, dict]],
     dataset: Dataset,
     preset: EnvPreset,
     steps: int,
     overrides: dict | None = None,
-    log_every: int = 100,
+    log_every: int = LOG_EVERY,
     progress: bool = True,
     eval_episodes: int | None = None,
     eval_every: int | None = None,
@@ -407,9 +410,9 @@ def _save_resume(resume: Path, recovery: Path, state: dict) -> Path:
         return recovery
 
 
-def _read_resume(path: Path, fingerprint: dict, job: str) -> dict | None:
+def _read_resume(path: Path, fingerprint: dict, job: str, quiet: bool = False) -> dict | None:
     """The resume checkpoint at ``path`` if it is intact and of these settings; else None, with one
-    line on stderr where there was one."""
+    line on stderr where there was one (unless ``quiet``)."""
     if not path.is_file():
         return None
     try:
@@ -419,9 +422,31 @@ def _read_resume(path: Path, fingerprint: dict, job: str) -> dict | None:
         why = f"{path}: a resume checkpoint of other settings"
     except Exception as e:  # a checkpoint that does not load is not trusted, whatever the reason
         why = str(e) if isinstance(e, store.StoreError) else f"{path}: unreadable ({type(e).__name__}: {e})"
-    sys.stderr.write(f"warning: {why}; training {job} from step 0\n")
-    sys.stderr.flush()
+    if not quiet:
+        sys.stderr.write(f"warning: {why}; training {job} from step 0\n")
+        sys.stderr.flush()
     return None
+
+
+def resume_point(job: "TrainJob", dataset: Dataset) -> int:
+    """The gradient step at which training ``job`` continues: that of its resume checkpoint (or the
+    checkpoint's recovery copy) where it is intact and of the job's settings, as :func:`train_seeds`
+    finds it; else 0. Reads the checkpoint and trains nothing: a plan counts the steps left by it."""
+    from robustbench_rl.presets import get_preset
+
+    runs = [(Path(path), cfg) for path, cfg in job.runs]
+    spec = ALGORITHMS[runs[0][1]["algo"]]
+    preset = get_preset(job.preset, runs[0][1]["env"])
+    config = build_config(spec, preset, runs[0][1].get("delta"), job.overrides)
+    timeouts = preset.timeouts_as_terminals if job.timeouts_as_terminals is None else job.timeouts_as_terminals
+    fingerprint = _fingerprint(runs, job.steps, config, dataset, preset, LOG_EVERY, job.eval_episodes,
+                               job.eval_every, timeouts)
+    resume = store.resume_path([path for path, _ in runs])
+    for path in (resume, store.recovery_path(resume)):
+        state = _read_resume(path, fingerprint, job.key, quiet=True)
+        if state is not None:
+            return int(state["step"])
+    return 0
 
 
 def _remove_leftovers(run_paths: list[Path], resume: Path) -> None:

@@ -125,6 +125,42 @@ def test_interrupted_training_resumes_to_the_uninterrupted_files(name, data, ref
     assert_same_runs(reference(name), results)
 
 
+def test_a_resumed_plan_times_the_steps_left(data, tmp_path, monkeypatch):
+    """A rerun's plan says where the job resumes and times only the steps after its checkpoint, and
+    the evaluations of the learning curve after it; a plan of other settings does not count it."""
+    from robustbench_rl import costs
+
+    args = CASES["sac"][0]
+    results = tmp_path / "results"
+    with monkeypatch.context() as m:
+        interrupted_after(m, SAC, 45)  # its last checkpoint: step 40 of 100
+        assert train(data, results, args).exit_code == 130
+    timed = []
+    original = costs.train_estimate
+
+    def recording(env, algo, preset, steps, seeds, eval_episodes, curve_points=0, options=""):
+        timed.append((steps, seeds, curve_points))
+        return original(env, algo, preset, steps, seeds, eval_episodes, curve_points, options)
+
+    monkeypatch.setattr(costs, "train_estimate", recording)
+
+    def plan(*extra, results_dir=results):
+        r = runner.invoke(app, [*train_args(data, results_dir, [*args, *extra]), "--dry-run"])
+        assert r.exit_code == 0, r.output
+        return [x for x in r.stdout.splitlines() if x.startswith(("plan:", "job "))]
+
+    job, line = plan()
+    assert job.endswith("100 gradient steps, resumes at step 40") and "; resumes at step 40)" in line
+    assert timed == [(60, 2, 3)]  # the curve's points at steps 50, 75 and 100
+    timed.clear()
+    assert "resumes" not in " ".join(plan(results_dir=tmp_path / "fresh")) and timed == [(100, 2, 4)]
+    timed.clear()
+    # the same runs with more steps: the checkpoint is of other settings, and training starts again
+    assert "resumes" not in " ".join(plan("--steps", "120")) and timed == [(120, 2, 5)]
+    r = train(data, results, args)  # the rerun resumes where its plan said
+    assert r.exit_code == 0 and "from step 40 of 100" in r.stderr, r.output
+
+
 def cli_in_child(argv, stderr_path):
     """The CLI in a forked process (this one's imports already made), stderr to a file."""
     fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
