@@ -683,6 +683,7 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
     carries the list it runs."""
     from robustbench_rl.algorithms import ALGORITHMS
     from robustbench_rl import costs
+    from robustbench_rl.datasets import saved_progress
     from robustbench_rl.evaluation import EvalJob, job_path
     from robustbench_rl.executors import default_workers
     from robustbench_rl.training import build_config
@@ -695,9 +696,10 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
         fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")
     stages = []
     ds = preset_dataset(data_dir, env, p)
-    if not (ds / "manifest.json").is_file():
+    if not (ds / "manifest.json").is_file():  # less what an interrupted generation of it has done
+        done = saved_progress(data_dir, env, p.behavior, p.behavior_steps, p.samples, p.epsilon, 0, p.data_protocol)
         stages.append(Stage(f"gen-data {env}", 1, costs.gen_data_estimate(env, p.behavior, p.behavior_steps,
-                                                                            p.samples, p.data_protocol)))
+                                                                            p.samples, p.data_protocol, done)))
     runs = set()
     for algo in p.algorithms:
         spec = ALGORITHMS[algo]
@@ -705,7 +707,12 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
         paths = [store.run_dir(results_dir, env, algo, d, s) for s in seeds]
         runs.update(paths)
         jobs = group_jobs(spec.seed_vectorized, [path for path in paths if not store.is_complete(path)])
-        if jobs:
+        if any(store.resume_path(job).is_file() for job in jobs):  # timed as its train command times it
+            grid = plan_train(TrainRequest(algo, env, None, None, tuple(seeds), str(ds), 0, {}, False, None, None,
+                                           None, "local", None, None, True, 1000, preset, data_dir, results_dir,
+                                           False), lambda **_: "", lambda *_, **__: None)
+            stages.append(Stage(f"train {algo} on {env}", len(grid.jobs), grid.estimate()))
+        elif jobs:
             steps = p.steps_for(algo) + spec.cls.pretrain_steps(build_config(spec, p, d))
             est = costs.Estimate()
             for job in jobs:

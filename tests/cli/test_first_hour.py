@@ -3,6 +3,7 @@ command an error suggests working as printed."""
 
 import json
 import os
+import re
 import resource
 import shlex
 import subprocess
@@ -108,6 +109,64 @@ def test_a_resumed_generations_estimate_leaves_out_what_is_done(monkeypatch):
     assert trained.seconds == pytest.approx(300_000 / behavior + 1_000_000 / collect)
     collecting = costs.gen_data_estimate("cartpole", "sac", 500_000, 1_000_000, "authors", done=(500_000, 250_000))
     assert collecting.seconds == pytest.approx(750_000 / collect)
+
+
+@pytest.mark.slow
+def test_reproduces_plan_leaves_out_what_interrupted_stages_did(tiny_quick, tmp_path, monkeypatch):
+    """After a gen-data interrupted in its collection, then a training interrupted after a
+    checkpoint, the reproduce plan times what is left of each, as the stage's own command does."""
+    from robustbench_rl import costs, pipeline
+    from robustbench_rl.algorithms.sac import SAC
+    from robustbench_rl.progress import Progress
+
+    monkeypatch.setattr(costs, "load_rates", lambda: {})  # the reference rates, the same in every plan
+    d, r = tmp_path / "d", tmp_path / "r"
+    fresh = pipeline.plan_reproduce("pendulum", "quick", [0], d, r)
+    update = Progress.update
+
+    def interrupted(self, n, *args, **kwargs):
+        if self.label.startswith("collect") and n >= 700:
+            raise KeyboardInterrupt
+        return update(self, n, *args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(Progress, "update", interrupted)
+        stopped = invoke("gen-data", "pendulum", "--preset", "quick", "--checkpoint-every", "100", "--data-dir", d,
+                         "--no-progress")
+    assert stopped.exit_code == 130, stopped.output
+    plan = pipeline.plan_reproduce("pendulum", "quick", [0], d, r)
+    rerun = invoke("gen-data", "pendulum", "--preset", "quick", "--data-dir", d, "--no-progress")
+    assert rerun.exit_code == 0, rerun.output
+    (collected,) = re.findall(r"resume: collection from (\d+) transitions", rerun.output)  # where the rerun went on
+    p = tiny_quick
+    left = costs.gen_data_estimate("pendulum", p.behavior, p.behavior_steps, p.samples, p.data_protocol,
+                                   (p.behavior_steps, int(collected)))
+    assert 0 < int(collected) < p.samples
+    assert plan.stages[0].title == "gen-data pendulum" and plan.stages[0].estimate.seconds == pytest.approx(left.seconds)
+    assert left.seconds < fresh.stages[0].estimate.seconds
+
+    original = SAC.update
+
+    def stop_at_15(self, batch):
+        if self.step == 15:
+            raise KeyboardInterrupt
+        return original(self, batch)
+
+    with monkeypatch.context() as m:
+        m.setattr(SAC, "update", stop_at_15)
+        stopped = invoke("train", "sac", "--preset", "quick", "--checkpoint-every", "10", "--data-dir", d,
+                         "--results-dir", r, "--no-progress")
+    assert stopped.exit_code == 130, stopped.output
+    stages = {st.title: st for st in pipeline.plan_reproduce("pendulum", "quick", [0], d, r).stages}
+    assert "gen-data pendulum" not in stages
+    # 10 of its 20 steps left after the checkpoint of step 10, and the evaluation at the end
+    left = costs.train_estimate("pendulum", "sac", "quick", 10, 1, p.episodes)
+    assert stages["train sac on pendulum"].jobs == 1
+    assert stages["train sac on pendulum"].estimate.seconds == pytest.approx(left.seconds)
+    whole = {st.title: st for st in fresh.stages}["train sac on pendulum"].estimate.seconds
+    assert left.seconds < whole
+    rerun = invoke("train", "sac", "--preset", "quick", "--data-dir", d, "--results-dir", r, "--no-progress")
+    assert rerun.exit_code == 0 and "from step 10 of 20" in rerun.stderr, rerun.output
 
 
 def test_progress_eta_leaves_out_the_warmup(monkeypatch, capsys):
