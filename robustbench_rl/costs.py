@@ -197,7 +197,8 @@ def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds:
     key = train_key(env, algo, preset)
     est = Estimate()
     exact = f"{key}/s{seeds}"
-    if options and exact + options in rates:
+    timed = bool(options) and exact + options in rates
+    if timed:
         est.add(exact + options, gradient_steps, rates=rates)
     elif exact in rates:
         est.add(exact, gradient_steps, rates=rates)
@@ -208,7 +209,7 @@ def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds:
             est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
         else:
             est.add(exact, gradient_steps, seeds, rates=rates)
-    if options and exact + options not in rates:
+    if options and not timed:
         est.caveat = "timed without its options"
     est.add(eval_key(env), eval_episodes * _episode_steps(env) * seeds * (1 + curve_points), rates=rates)
     return est
