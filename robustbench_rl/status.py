@@ -1,17 +1,20 @@
 """What a data and a results directory hold, and the commands that make what is missing.
 
 Read only: datasets (complete; resumable: the checkpoints of an interrupted gen-data, with how far
-it got; partial: a staging directory an interrupted gen-data left), runs (complete, diverged: a
-``DIVERGED`` marker, or a non-finite loss or return; partial: no ``COMPLETE`` marker, with the last
-logged step where its metrics were written), and sweeps with their coverage (which runs x levels
-have a finished evaluation job).
+it got; partial: a staging directory an interrupted gen-data left), trainings under way (a training
+job's resume checkpoint: its step, and whether a process trains it now or it was interrupted), runs
+(complete, diverged: a ``DIVERGED`` marker, or a non-finite loss or return; partial: no
+``COMPLETE`` marker, with the last logged step where its metrics were written), and sweeps with
+their coverage (which runs x levels have a finished evaluation job).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +47,22 @@ class RunStatus:
 
 
 @dataclass
+class TrainingStatus:
+    """A training job's resume checkpoint: a job under way, or interrupted."""
+
+    env: str
+    runs: list[str]  # the names of the job's runs (its seeds, for one vectorized model)
+    config: dict  # its first run's run config (env, algo, delta, seed, preset, options, eval_every)
+    step: int  # the gradient step of the checkpoint
+    total: int | None  # the job's gradient steps, pre-training included (None: not known)
+    steps: int  # its training steps as the train command gives them (--steps)
+    eval_episodes: int | None
+    seeds: list[int]
+    dataset: Path | None  # the dataset under the data directory that it trains on (None: not there)
+    pid: int | None  # the process that trains it now; None: interrupted
+
+
+@dataclass
 class SweepStatus:
     env: str
     param: str
@@ -62,6 +81,7 @@ class Status:
     runs: list[RunStatus]
     sweeps: list[SweepStatus]
     presets: dict[str, str]  # env -> the preset its runs (or dataset) use
+    trainings: list[TrainingStatus] = field(default_factory=list)
 
 
 def _staged_name(path: Path) -> str | None:
@@ -105,6 +125,85 @@ def _resumable(path: Path) -> tuple[dict, dict[str, int]] | None:
     return (settings, progress) if progress else None
 
 
+def _lock_holder(lock: Path) -> int | None:
+    """The PID of the process that holds the lock file ``lock`` (store.locked) now, else None."""
+    import fcntl
+
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+            return int(holder[0]) if holder and holder[0].isdigit() else -1
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> list[TrainingStatus]:
+    """The training jobs whose resume checkpoints (training.train_seeds) are in ``runs/<env>/``;
+    ``datasets``: the data directory's datasets by their manifest's hashes."""
+    found = sorted(env_dir.glob(".resume-*.pt"))
+    if not found:
+        return []
+    import torch
+
+    from robustbench_rl.algorithms import ALGORITHMS
+
+    out = []
+    for path in found:
+        try:
+            state = torch.load(io.BytesIO(store.read_checked(path)), map_location="cpu", weights_only=False)
+            fp = state["fingerprint"]
+            names, cfgs = [r[0] for r in fp["runs"]], [r[1] for r in fp["runs"]]
+            step, steps, cfg = int(state["step"]), int(fp["steps"]), dict(cfgs[0])
+        except Exception:  # a half-written or foreign file: the train command replaces it
+            continue
+        total = None
+        spec = ALGORITHMS.get(cfg.get("algo"))
+        if spec is not None:
+            try:
+                total = steps + spec.cls.pretrain_steps(spec.config_cls(**fp["algo_config"]))
+            except Exception:
+                total = None
+        dataset = datasets.get(json.dumps(fp.get("dataset_sha256"), sort_keys=True))
+        out.append(TrainingStatus(env_dir.name, names, cfg, step, total, steps, fp.get("eval_episodes"),
+                                  [int(c["seed"]) for c in cfgs], dataset,
+                                  _lock_holder(store.lock_path(env_dir / names[0], results_dir))))
+    return out
+
+
+def _job_text(t: TrainingStatus) -> str:
+    """A training job as status names it: its first run, and its seeds where it has several."""
+    return t.runs[0] + (f" (seeds {','.join(map(str, t.seeds))} in one model)" if len(t.runs) > 1 else "")
+
+
+def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir: Path) -> str:
+    """The train command whose job is ``t``'s: it resumes from the checkpoint."""
+    cfg = t.config
+    words = ["train", cfg.get("algo"), "--env", t.env, "--seeds", ",".join(map(str, t.seeds))]
+    if cfg.get("delta") is not None:
+        words += ["--delta", store.fmt_number(cfg["delta"])]
+    words += store.option_words(cfg.get("options") or {})
+    preset = cfg.get("preset") or "paper"
+    if preset not in PRESETS or t.env not in PRESETS[preset] or get_preset(preset, t.env).steps_for(cfg["algo"]) != t.steps:
+        words += ["--steps", t.steps]
+    if cfg.get("eval_every"):
+        words += ["--eval-every", cfg["eval_every"]]
+    if t.eval_episodes is not None:
+        words += ["--eval-episodes", t.eval_episodes]
+    p = PRESETS.get(preset, {}).get(t.env)
+    if t.dataset is not None and (p is None or t.dataset.name != store.dataset_name(
+            p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)):
+        words += ["--dataset", t.dataset.name]
+    return cmd(*words, preset=preset, data_dir=data_dir, results_dir=results_dir)
+
+
 def _dataset_preset(env: str, name: str) -> str | None:
     for preset, table in PRESETS.items():
         p = table.get(env)
@@ -133,8 +232,17 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                 except (store.StoreError, KeyError, TypeError, ValueError):
                     n = None
                 datasets.append(DatasetStatus(env_dir.name, d.name, "complete", n, _dataset_preset(env_dir.name, d.name)))
-    runs = []
+    by_hashes = {}  # the complete datasets by their manifest's hashes: what a resume checkpoint names
+    for d in datasets:
+        if d.state == "complete":
+            try:
+                manifest = store.read_json(Path(data_dir) / d.env / d.name / "manifest.json")
+                by_hashes[json.dumps(manifest["sha256"], sort_keys=True)] = Path(data_dir) / d.env / d.name
+            except (store.StoreError, KeyError):
+                pass
+    runs, trainings = [], []
     for env_dir in sorted(p for p in (Path(results_dir) / "runs").glob("*") if p.is_dir()):
+        trainings += _trainings(env_dir, results_dir, by_hashes)
         for d in sorted(p for p in env_dir.iterdir() if p.is_dir()):
             staged = _staged_name(d)
             if d.name.startswith(".") and staged is None:
@@ -189,7 +297,7 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
             else:
                 levels = tuple(sorted(set().union(*present.values()))) if present else ()
             sweeps.append(SweepStatus(env, param, levels, present, complete))
-    return Status(datasets, runs, sweeps, presets)
+    return Status(datasets, runs, sweeps, presets, trainings)
 
 
 def _levels_text(levels) -> str:
@@ -202,6 +310,10 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
     for d in st.datasets:
         if d.state == "resumable":
             todo.append((_gen_data_command(d, cmd, data_dir), f"resume the interrupted gen-data of {d.name}"))
+    for t in st.trainings:
+        if t.pid is None and t.dataset is not None:
+            todo.append((_resume_training_command(t, cmd, data_dir, results_dir),
+                         f"resume the interrupted training of {_job_text(t)} at step {t.step:,}"))
     envs_with_data = {d.env for d in st.datasets if d.state == "complete"}
     envs_with_runs = {r.env for r in st.runs}
     if not envs_with_data and not envs_with_runs:
@@ -271,6 +383,17 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             lines.append(f"  {d.env}  {d.name}  partial: left by an interrupted gen-data")
     if not st.datasets:
         lines.append("  none")
+    if st.trainings:
+        lines.append(f"trainings under way under {Path(results_dir) / 'runs'} (their resume checkpoints):")
+    for t in st.trainings:
+        at = f"step {t.step:,}" + (f" of {t.total:,}" if t.total else "")
+        if t.pid is not None:
+            state = f"training now (process {t.pid}), its last checkpoint at {at}"
+        elif t.dataset is None:
+            state = f"interrupted at {at}; its dataset is not under {data_dir}"
+        else:
+            state = f"interrupted at {at}; its train command (next:) resumes it"
+        lines.append(f"  {t.env}  {_job_text(t)}  {state}")
     lines.append(f"runs under {Path(results_dir) / 'runs'}:")
     for r in st.runs:
         cfg = r.config

@@ -337,6 +337,17 @@ def recovery_path(resume: Path) -> Path:
     return base / key / Path(resume).name
 
 
+def option_words(options: dict) -> list[str]:
+    """A run's options (``config.json``'s ``options``) as the ``train`` arguments that give them."""
+    words = []
+    for k, v in sorted(options.items()):
+        if k == "timeouts_as_terminals":
+            words.append("--timeouts-as-terminals" if v else "--timeouts-apart")
+        else:
+            words += ["--option", f"{k}={json.dumps(v) if isinstance(v, bool) or v is None else v}"]
+    return words
+
+
 def retrain_command(run: Path, cfg: dict | None = None) -> str:
     """The full ``robustbench train`` command that writes this run directory again (``--force``):
     its algo, env, seed, delta and options from its config.json (or, unreadable, its name), its
@@ -355,11 +366,7 @@ def retrain_command(run: Path, cfg: dict | None = None) -> str:
         words += ["--seed", str(seed)]
     if cfg.get("delta") is not None:
         words += ["--delta", fmt_number(cfg["delta"])]
-    for k, v in sorted((cfg.get("options") or {}).items()):
-        if k == "timeouts_as_terminals":
-            words.append("--timeouts-as-terminals" if v else "--timeouts-apart")
-        else:
-            words += ["--option", f"{k}={json.dumps(v) if isinstance(v, bool) or v is None else v}"]
+    words += option_words(cfg.get("options") or {})
     if cfg.get("eval_every"):
         words += ["--eval-every", str(cfg["eval_every"])]
     if cfg.get("preset") and cfg["preset"] != "paper":

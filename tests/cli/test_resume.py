@@ -161,6 +161,40 @@ def test_a_resumed_plan_times_the_steps_left(data, tmp_path, monkeypatch):
     assert r.exit_code == 0 and "from step 40 of 100" in r.stderr, r.output
 
 
+def test_status_shows_a_training_under_way_and_the_command_that_resumes_it(data, tmp_path, monkeypatch):
+    """A training job's checkpoint is listed with its step: 'training now' with the PID while a
+    process holds its runs' lock, else interrupted, with the train command (all its seeds, its
+    options, steps, evaluations and dataset) that resumes it; once it completes, it is gone."""
+    import shlex
+
+    args = ["sac", "--seeds", "0,1", "--steps", "100", *TINY, "--option", "lr=0.001"]
+    results = tmp_path / "results"
+    with monkeypatch.context() as m:
+        interrupted_after(m, SAC, 45)  # its last checkpoint: step 40 of 100
+        assert train(data, results, args).exit_code == 130
+
+    def status():
+        r = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)])
+        assert r.exit_code == 0, r.output
+        return r.stdout.splitlines()
+
+    first = "sac_batch_size=32,hidden=32,lr=0.001_seed0"
+    with store.locked(store.runs_dir(results, "pendulum") / first, results, "run"):  # as a train command holds it
+        lines = status()
+    names = f"{first} (seeds 0,1 in one model)"
+    assert f"  pendulum  {names}  training now (process {os.getpid()}), its last checkpoint at step 40 of 100" in lines
+    assert not any("resume the interrupted training" in x for x in lines)
+    lines = status()
+    assert f"  pendulum  {names}  interrupted at step 40 of 100; its train command (next:) resumes it" in lines
+    (command,) = [x.split("    # ")[0].strip() for x in lines if "# resume the interrupted training" in x]
+    words = shlex.split(command)
+    assert words[:6] == ["robustbench", "train", "sac", "--env", "pendulum", "--seeds"] and words[6] == "0,1"
+    assert "--dataset" in words and "--eval-episodes" in words and "--eval-every" in words
+    r = runner.invoke(app, [*words[1:], "--no-progress"])
+    assert r.exit_code == 0 and "from step 40 of 100" in r.stderr, r.output
+    assert not any("trainings under way" in x for x in status())
+
+
 def cli_in_child(argv, stderr_path):
     """The CLI in a forked process (this one's imports already made), stderr to a file."""
     fd = os.open(stderr_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
