@@ -32,6 +32,7 @@ class DatasetStatus:
     preset: str | None = None  # the preset whose key this dataset is
     settings: dict = field(default_factory=dict)  # resumable: the settings of its gen-data
     progress: dict[str, int] = field(default_factory=dict)  # resumable: stage -> steps or transitions done
+    pid: int | None = None  # resumable: the process that generates it now; None: interrupted
 
 
 @dataclass
@@ -223,7 +224,8 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                 found = _resumable(d)
                 if found is not None and not (env_dir / name / "manifest.json").is_file():
                     datasets.append(DatasetStatus(env_dir.name, name, "resumable", settings=found[0],
-                                                  progress=found[1]))
+                                                  progress=found[1],
+                                                  pid=_lock_holder(store.lock_path(env_dir / name, data_dir))))
             elif staged is not None:
                 datasets.append(DatasetStatus(env_dir.name, staged, "partial"))
             elif not d.name.startswith(".") and (d / "manifest.json").is_file():
@@ -308,7 +310,7 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
     """(command, why) for what is missing, in pipeline order."""
     todo = []
     for d in st.datasets:
-        if d.state == "resumable":
+        if d.state == "resumable" and d.pid is None:
             todo.append((_gen_data_command(d, cmd, data_dir), f"resume the interrupted gen-data of {d.name}"))
     for t in st.trainings:
         if t.pid is None and t.dataset is not None:
@@ -316,8 +318,9 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
                          f"resume the interrupted training of {_job_text(t)} at step {t.step:,}"))
     envs_with_data = {d.env for d in st.datasets if d.state == "complete"}
     envs_with_runs = {r.env for r in st.runs}
+    busy = any(d.state == "resumable" and d.pid is not None for d in st.datasets)
     if not envs_with_data and not envs_with_runs:
-        return todo or [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
+        return todo if todo or busy else [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
                          "no datasets: the quick Pendulum pipeline starts here")]
     for env in sorted(envs_with_data - envs_with_runs):
         preset = st.presets[env]
@@ -377,6 +380,9 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             extra = f", the {d.preset} preset's" if d.preset else ""
             lines.append(f"  {d.env}  {d.name}  complete: {d.transitions:,} transitions{extra}"
                          if d.transitions is not None else f"  {d.env}  {d.name}  complete{extra}")
+        elif d.state == "resumable" and d.pid is not None:
+            lines.append(f"  {d.env}  {d.name}  generating now (process {d.pid}), its last checkpoint at "
+                         f"{_resume_progress(d)}")
         elif d.state == "resumable":
             lines.append(f"  {d.env}  {d.name}  resumable: {_resume_progress(d)} (its gen-data resumes it)")
         else:
@@ -429,6 +435,9 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
     if not st.sweeps:
         lines.append("  none")
     lines.append("next:")
-    for command, why in next_commands(st, cmd, data_dir, results_dir):
+    commands = next_commands(st, cmd, data_dir, results_dir)
+    for command, why in commands:
         lines.append(f"  {command}    # {why}")
+    if not commands:
+        lines.append("  nothing until the work under way above ends")
     return lines

@@ -167,6 +167,12 @@ def test_status_shows_a_resumable_dataset_and_the_command_that_resumes_it(uninte
     with monkeypatch.context() as m:
         interrupt_at(m, "behavior", 290)
         assert gen_data(data, "--checkpoint-every", "40").exit_code == 130
+    final = store.dataset_dir(data, "pendulum", _name("td3", "project"))
+    with store.locked(final, data, "dataset"):  # as a gen-data at work holds it: no command to resume it
+        out = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)]).stdout
+    assert (f"pendulum  {_name('td3', 'project')}  generating now (process {os.getpid()}), its last checkpoint at "
+            f"behavior training at step 280 of 300") in out
+    assert out.split("next:\n", 1)[1].strip() == "nothing until the work under way above ends"
     out = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)]).stdout
     assert f"pendulum  {_name('td3', 'project')}  resumable: behavior training at step 280 of 300" in out
     (command,) = [ln.split("    #")[0].strip() for ln in out.split("next:\n", 1)[1].splitlines() if "gen-data" in ln]
