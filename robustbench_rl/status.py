@@ -179,6 +179,27 @@ def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> l
     return out
 
 
+def _training_left(t: TrainingStatus):
+    """The estimate (costs.Estimate) of what ``t`` has left: its steps after the checkpoint, at the
+    rate its train command's plan would use, and its evaluations."""
+    from robustbench_rl import costs
+    from robustbench_rl.algorithms import ALGORITHMS
+
+    cfg = t.config
+    preset = cfg.get("preset") or "paper"
+    spec = ALGORITHMS.get(cfg.get("algo"))
+    p = PRESETS.get(preset, {}).get(t.env)
+    if t.total is None or spec is None or p is None:
+        return None
+    n_eval = p.episodes if t.eval_episodes is None else t.eval_episodes
+    every = cfg.get("eval_every")
+    curve = -(-t.total // every) - t.step // every if every and t.step < t.total else 0
+    options = {k: v for k, v in (cfg.get("options") or {}).items() if k != "timeouts_as_terminals"}
+    return costs.train_estimate(t.env, cfg["algo"], preset, t.total - t.step,
+                                len(t.seeds) if spec.seed_vectorized else 1, n_eval, curve,
+                                costs.options_key(options))
+
+
 def _job_text(t: TrainingStatus) -> str:
     """A training job as status names it: its first run, and its seeds where it has several."""
     return t.runs[0] + (f" (seeds {','.join(map(str, t.seeds))} in one model)" if len(t.runs) > 1 else "")
@@ -363,6 +384,19 @@ def _gen_data_command(d: DatasetStatus, cmd, data_dir: Path) -> str:
     return cmd(*words, data_dir=data_dir)
 
 
+def _generation_left(d: DatasetStatus):
+    """The estimate (costs.Estimate) of what a resumable generation has left, as its gen-data plans it."""
+    from robustbench_rl import costs
+
+    s, p = d.settings, d.progress
+    try:
+        steps, samples = int(s["behavior_steps"]), int(s["samples"])
+        return costs.gen_data_estimate(d.env, s["behavior"], steps, samples, s["protocol"],
+                                       (min(int(p.get("behavior", 0)), steps), int(p.get("collect", 0))))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def _resume_progress(d: DatasetStatus) -> str:
     s, p = d.settings, d.progress
     if "collect" in p:
@@ -380,11 +414,14 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             extra = f", the {d.preset} preset's" if d.preset else ""
             lines.append(f"  {d.env}  {d.name}  complete: {d.transitions:,} transitions{extra}"
                          if d.transitions is not None else f"  {d.env}  {d.name}  complete{extra}")
-        elif d.state == "resumable" and d.pid is not None:
-            lines.append(f"  {d.env}  {d.name}  generating now (process {d.pid}), its last checkpoint at "
-                         f"{_resume_progress(d)}")
         elif d.state == "resumable":
-            lines.append(f"  {d.env}  {d.name}  resumable: {_resume_progress(d)} (its gen-data resumes it)")
+            left = _generation_left(d)
+            left = f"; left: {left.text()}" if left else ""
+            if d.pid is not None:
+                lines.append(f"  {d.env}  {d.name}  generating now (process {d.pid}), its last checkpoint at "
+                             f"{_resume_progress(d)}{left}")
+            else:
+                lines.append(f"  {d.env}  {d.name}  resumable: {_resume_progress(d)} (its gen-data resumes it){left}")
         else:
             lines.append(f"  {d.env}  {d.name}  partial: left by an interrupted gen-data")
     if not st.datasets:
@@ -399,7 +436,8 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             state = f"interrupted at {at}; its dataset is not under {data_dir}"
         else:
             state = f"interrupted at {at}; its train command (next:) resumes it"
-        lines.append(f"  {t.env}  {_job_text(t)}  {state}")
+        left = _training_left(t)
+        lines.append(f"  {t.env}  {_job_text(t)}  {state}" + (f"; left: {left.text()}" if left else ""))
     lines.append(f"runs under {Path(results_dir) / 'runs'}:")
     for r in st.runs:
         cfg = r.config

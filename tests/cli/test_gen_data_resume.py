@@ -174,7 +174,8 @@ def test_status_shows_a_resumable_dataset_and_the_command_that_resumes_it(uninte
             f"behavior training at step 280 of 300") in out
     assert out.split("next:\n", 1)[1].strip() == "nothing until the work under way above ends"
     out = runner.invoke(app, ["status", "--data-dir", str(data), "--results-dir", str(results)]).stdout
-    assert f"pendulum  {_name('td3', 'project')}  resumable: behavior training at step 280 of 300" in out
+    assert (f"pendulum  {_name('td3', 'project')}  resumable: behavior training at step 280 of 300 (its gen-data "
+            f"resumes it); left: estimate ") in out
     (command,) = [ln.split("    #")[0].strip() for ln in out.split("next:\n", 1)[1].splitlines() if "gen-data" in ln]
     r = runner.invoke(app, shlex.split(command)[1:] + ["--no-progress"])
     assert r.exit_code == 0 and "resume: behavior training from step 280" in r.output, r.output

@@ -182,14 +182,20 @@ def test_status_shows_a_training_under_way_and_the_command_that_resumes_it(data,
     with store.locked(store.runs_dir(results, "pendulum") / first, results, "run"):  # as a train command holds it
         lines = status()
     names = f"{first} (seeds 0,1 in one model)"
-    assert f"  pendulum  {names}  training now (process {os.getpid()}), its last checkpoint at step 40 of 100" in lines
+    assert any(x.startswith(f"  pendulum  {names}  training now (process {os.getpid()}), its last checkpoint at "
+                            f"step 40 of 100; left: estimate ") for x in lines), lines
     assert not any("resume the interrupted training" in x for x in lines)
     lines = status()
-    assert f"  pendulum  {names}  interrupted at step 40 of 100; its train command (next:) resumes it" in lines
+    (line,) = [x for x in lines if x.startswith(f"  pendulum  {names}  interrupted")]
+    assert line.startswith(f"  pendulum  {names}  interrupted at step 40 of 100; its train command (next:) resumes "
+                           f"it; left: estimate ")  # the 60 steps left and the evaluations, as its plan times them
     (command,) = [x.split("    # ")[0].strip() for x in lines if "# resume the interrupted training" in x]
     words = shlex.split(command)
     assert words[:6] == ["robustbench", "train", "sac", "--env", "pendulum", "--seeds"] and words[6] == "0,1"
     assert "--dataset" in words and "--eval-episodes" in words and "--eval-every" in words
+    dry = runner.invoke(app, [*words[1:], "--dry-run"])
+    (plan,) = [x for x in dry.stdout.splitlines() if x.startswith("plan:")]
+    assert plan.split("; estimate ", 1)[1] == line.split("; left: estimate ", 1)[1]  # the same time left
     r = runner.invoke(app, [*words[1:], "--no-progress"])
     assert r.exit_code == 0 and "from step 40 of 100" in r.stderr, r.output
     assert not any("trainings under way" in x for x in status())
