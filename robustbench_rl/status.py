@@ -61,6 +61,7 @@ class TrainingStatus:
     seeds: list[int]
     dataset: Path | None  # the dataset under the data directory that it trains on (None: not there)
     pid: int | None  # the process that trains it now; None: interrupted
+    last_eval: tuple[int, list[float]] | None = None  # the learning curve's last point: its step, each seed's return
 
 
 @dataclass
@@ -175,7 +176,8 @@ def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> l
         dataset = datasets.get(json.dumps(fp.get("dataset_sha256"), sort_keys=True))
         out.append(TrainingStatus(env_dir.name, names, cfg, step, total, steps, fp.get("eval_episodes"),
                                   [int(c["seed"]) for c in cfgs], dataset,
-                                  _lock_holder(store.lock_path(env_dir / names[0], results_dir))))
+                                  _lock_holder(store.lock_path(env_dir / names[0], results_dir)),
+                                  _last_eval(state.get("rows") or [])))
     return out
 
 
@@ -203,6 +205,18 @@ def _training_left(t: TrainingStatus):
 def _job_text(t: TrainingStatus) -> str:
     """A training job as status names it: its first run, and its seeds where it has several."""
     return t.runs[0] + (f" (seeds {','.join(map(str, t.seeds))} in one model)" if len(t.runs) > 1 else "")
+
+
+def _last_eval(rows: list[list[dict]]) -> tuple[int, list[float]] | None:
+    """The last learning-curve point of a checkpoint's metrics rows (one list per seed): its step and
+    each seed's ``eval/return_mean``."""
+    points = [[r for r in seed_rows if r.get("eval/return_mean") is not None] for seed_rows in rows]
+    if not points or not all(points):
+        return None
+    try:
+        return int(points[0][-1]["step"]), [float(p[-1]["eval/return_mean"]) for p in points]
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir: Path) -> str:
@@ -437,6 +451,9 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
         else:
             state = f"interrupted at {at}; its train command (next:) resumes it"
         left = _training_left(t)
+        if t.last_eval is not None:
+            at_step, returns = t.last_eval
+            state += f"; nominal return {', '.join(f'{x:.0f}' for x in returns)} at step {at_step:,}"
         lines.append(f"  {t.env}  {_job_text(t)}  {state}" + (f"; left: {left.text()}" if left else ""))
     lines.append(f"runs under {Path(results_dir) / 'runs'}:")
     for r in st.runs:

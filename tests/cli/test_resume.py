@@ -6,6 +6,7 @@ import json
 import multiprocessing
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -182,13 +183,15 @@ def test_status_shows_a_training_under_way_and_the_command_that_resumes_it(data,
     with store.locked(store.runs_dir(results, "pendulum") / first, results, "run"):  # as a train command holds it
         lines = status()
     names = f"{first} (seeds 0,1 in one model)"
-    assert any(x.startswith(f"  pendulum  {names}  training now (process {os.getpid()}), its last checkpoint at "
-                            f"step 40 of 100; left: estimate ") for x in lines), lines
+    assert any(re.match(rf"  pendulum  {re.escape(names)}  training now \(process {os.getpid()}\), its last "
+                        r"checkpoint at step 40 of 100; nominal return -?\d+, -?\d+ at step 25; left: estimate ", x)
+               for x in lines), lines
     assert not any("resume the interrupted training" in x for x in lines)
     lines = status()
     (line,) = [x for x in lines if x.startswith(f"  pendulum  {names}  interrupted")]
-    assert line.startswith(f"  pendulum  {names}  interrupted at step 40 of 100; its train command (next:) resumes "
-                           f"it; left: estimate ")  # the 60 steps left and the evaluations, as its plan times them
+    # the learning curve's last point (--eval-every 25), each seed's; the 60 steps left and the evaluations
+    assert re.match(rf"  pendulum  {re.escape(names)}  interrupted at step 40 of 100; its train command \(next:\) "
+                    r"resumes it; nominal return -?\d+, -?\d+ at step 25; left: estimate ", line), line
     (command,) = [x.split("    # ")[0].strip() for x in lines if "# resume the interrupted training" in x]
     words = shlex.split(command)
     assert words[:6] == ["robustbench", "train", "sac", "--env", "pendulum", "--seeds"] and words[6] == "0,1"
