@@ -227,13 +227,13 @@ def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir
         words += ["--delta", store.fmt_number(cfg["delta"])]
     words += store.option_words(cfg.get("options") or {})
     preset = cfg.get("preset") or "paper"
-    if preset not in PRESETS or t.env not in PRESETS[preset] or get_preset(preset, t.env).steps_for(cfg["algo"]) != t.steps:
+    p = PRESETS.get(preset, {}).get(t.env)
+    if p is None or p.steps_for(cfg["algo"]) != t.steps:
         words += ["--steps", t.steps]
     if cfg.get("eval_every"):
         words += ["--eval-every", cfg["eval_every"]]
     if t.eval_episodes is not None:
         words += ["--eval-episodes", t.eval_episodes]
-    p = PRESETS.get(preset, {}).get(t.env)
     if t.dataset is not None and (p is None or t.dataset.name != store.dataset_name(
             p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)):
         words += ["--dataset", t.dataset.name]
@@ -307,8 +307,9 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                 runs.append(RunStatus(env_dir.name, staged or d.name, "partial", cfg, step, None,
                                       env_dir / (staged or d.name)))
     presets = {}
-    for env in sorted({r.env for r in runs} | {d.env for d in datasets}):
-        used = Counter(r.config.get("preset") for r in runs if r.env == env and r.config.get("preset") in PRESETS)
+    for env in sorted({r.env for r in runs} | {d.env for d in datasets} | {t.env for t in trainings}):
+        used = Counter(r.config.get("preset") for r in [*runs, *trainings]
+                       if r.env == env and r.config.get("preset") in PRESETS)
         used = used or Counter(d.preset for d in datasets if d.env == env and d.preset)
         presets[env] = used.most_common(1)[0][0] if used else "paper"
     sweeps = []
@@ -352,8 +353,9 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
             todo.append((_resume_training_command(t, cmd, data_dir, results_dir),
                          f"resume the interrupted training of {_job_text(t)} at step {t.step:,}"))
     envs_with_data = {d.env for d in st.datasets if d.state == "complete"}
-    envs_with_runs = {r.env for r in st.runs}
-    busy = any(d.state == "resumable" and d.pid is not None for d in st.datasets)
+    envs_with_runs = {r.env for r in st.runs} | {t.env for t in st.trainings}
+    busy = any(d.state == "resumable" and d.pid is not None for d in st.datasets) or any(
+        t.pid is not None for t in st.trainings)
     if not envs_with_data and not envs_with_runs:
         return todo if todo or busy else [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
                          "no datasets: the quick Pendulum pipeline starts here")]
@@ -368,7 +370,9 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
             if r.state in ("partial", "diverged"):
                 todo.append((store.retrain_command(r.path, r.config), f"{r.state} run {r.name}"))
         p = get_preset(preset, env)
-        done_algos = {r.config.get("algo") for r in runs if r.state == "complete"}
+        # an algorithm with a training under way (or one to resume, above) is not suggested again
+        done_algos = {r.config.get("algo") for r in runs if r.state == "complete"} | {
+            t.config.get("algo") for t in st.trainings if t.env == env}
         seeds = sorted({int(r.config["seed"]) for r in runs if "seed" in r.config})
         for algo in p.algorithms:
             if algo not in done_algos:
@@ -382,7 +386,7 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
                     words += ["--levels", ",".join(store.fmt_number(lv) for lv in sw.levels)]
                 todo.append((cmd(*words, preset=preset, results_dir=results_dir),
                              f"sweep {env} {sw.param} incomplete"))
-    if not todo:
+    if not todo and not busy:
         todo.append((cmd("report", results_dir=results_dir), "everything present: figures and tables"))
     return todo
 

@@ -186,7 +186,10 @@ def test_status_shows_a_training_under_way_and_the_command_that_resumes_it(data,
     assert any(re.match(rf"  pendulum  {re.escape(names)}  training now \(process {os.getpid()}\), its last "
                         r"checkpoint at step 40 of 100; nominal return -?\d+, -?\d+ at step 25; left: estimate ", x)
                for x in lines), lines
-    assert not any("resume the interrupted training" in x for x in lines)
+    # meanwhile neither a resume command nor another training of SAC: the preset's other algorithms
+    suggested = lines[lines.index("next:") + 1:]
+    assert suggested and not any("resume the interrupted" in x or "train sac " in x for x in suggested), suggested
+    assert any("no drsac run of the quick preset's comparison" in x for x in suggested)
     lines = status()
     (line,) = [x for x in lines if x.startswith(f"  pendulum  {names}  interrupted")]
     # the learning curve's last point (--eval-every 25), each seed's; the 60 steps left and the evaluations
