@@ -187,6 +187,14 @@ def gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protoco
     return est.add(collect_key(env, protocol), max(samples - collected, 0))
 
 
+def curve_points(total_steps: int, every: int | None, start: int = 0) -> int:
+    """The learning-curve points a training job evaluates after step ``start`` (a resume checkpoint's):
+    one every ``every`` gradient steps and one at its last step; 0 with no curve or nothing left."""
+    if not every or start >= total_steps:
+        return 0
+    return -(-total_steps // every) - start // every
+
+
 def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds: int, eval_episodes: int,
                    curve_points: int = 0, options: str = "") -> Estimate:
     """A training job's time: its gradient steps at this machine's rate for (env, algo, preset, seeds

@@ -732,7 +732,7 @@ def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> St
             refused.append(f"{path} ({'; '.join(differs)})")
     jobs = [len(job) for seeds in todo.values() for job in group_jobs(spec.seed_vectorized, seeds)]
     n_eval = p.episodes if exp.train.eval_episodes is None else exp.train.eval_episodes
-    curve_points = -(-t.gradient_steps // exp.train.eval_every) if exp.train.eval_every else 0
+    curve_points = costs.curve_points(t.gradient_steps, exp.train.eval_every)
     est = costs.Estimate()
     for seeds in jobs:
         est += costs.train_estimate(t.env, t.entry.name, exp.preset, t.gradient_steps, seeds, n_eval, curve_points)

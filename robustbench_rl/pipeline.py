@@ -309,11 +309,9 @@ class TrainGrid:
         n_eval = p.episodes if r.eval_episodes is None else r.eval_episodes
         estimate = costs.Estimate()
         for job, start in zip(self.jobs, self.resumes):
-            # the curve's points: every eval_every steps and the last step, those after the checkpoint
-            curve_points = (-(-total_steps // r.eval_every) - start // r.eval_every
-                            if r.eval_every and start < total_steps else 0)
             estimate += costs.train_estimate(self.env, r.algo, r.preset, total_steps - start,
-                                             len(job) if spec.seed_vectorized else 1, n_eval, curve_points,
+                                             len(job) if spec.seed_vectorized else 1, n_eval,
+                                             costs.curve_points(total_steps, r.eval_every, start),
                                              costs.options_key(r.overrides))
         return estimate
 

@@ -194,11 +194,10 @@ def _training_left(t: TrainingStatus):
     if t.total is None or spec is None or p is None:
         return None
     n_eval = p.episodes if t.eval_episodes is None else t.eval_episodes
-    every = cfg.get("eval_every")
-    curve = -(-t.total // every) - t.step // every if every and t.step < t.total else 0
     options = {k: v for k, v in (cfg.get("options") or {}).items() if k != "timeouts_as_terminals"}
     return costs.train_estimate(t.env, cfg["algo"], preset, t.total - t.step,
-                                len(t.seeds) if spec.seed_vectorized else 1, n_eval, curve,
+                                len(t.seeds) if spec.seed_vectorized else 1, n_eval,
+                                costs.curve_points(t.total, cfg.get("eval_every"), t.step),
                                 costs.options_key(options))
 
 

@@ -111,6 +111,18 @@ def test_a_resumed_generations_estimate_leaves_out_what_is_done(monkeypatch):
     assert collecting.seconds == pytest.approx(750_000 / collect)
 
 
+def test_the_curve_points_left_are_those_after_the_checkpoint():
+    from robustbench_rl.costs import curve_points
+
+    # every 1000 steps and at the last step: 1000, ..., 15000
+    assert curve_points(15_000, 1000) == 15
+    assert curve_points(15_500, 1000) == 16  # 1000, ..., 15000 and 15500
+    assert curve_points(15_000, 1000, start=8000) == 7  # the 8000 point is in the checkpoint
+    assert curve_points(15_000, 1000, start=8500) == 7  # 9000, ..., 15000
+    assert curve_points(15_000, 1000, start=15_000) == 0
+    assert curve_points(15_000, None) == curve_points(15_000, 0) == 0
+
+
 @pytest.mark.slow
 def test_reproduces_plan_leaves_out_what_interrupted_stages_did(tiny_quick, tmp_path, monkeypatch):
     """After a gen-data interrupted in its collection, then a training interrupted after a
