@@ -113,11 +113,13 @@ def _last_step_and_finite(metrics: Path) -> tuple[int | None, bool]:
     return step, finite
 
 
-def _resumable(path: Path) -> tuple[dict, dict[str, int]] | None:
+def _resumable(path: Path, recovery: Path | None = None) -> tuple[dict, dict[str, int]] | None:
     """The settings and stage -> progress of a generation's checkpoints (robustbench_rl.resume), or
-    None when none is readable."""
+    None when none is readable; a stage's checkpoint in ``path``, else in ``recovery`` (its recovery
+    location), as the generation loads it."""
     settings, progress = {}, {}
-    for meta in sorted(path.glob("*.json")):
+    metas = {m.name: m for folder in (recovery, path) if folder is not None for m in folder.glob("*.json")}
+    for meta in (metas[k] for k in sorted(metas)):
         try:
             data = store.read_json(meta)
             progress[str(data["stage"])] = int(data["progress"])
@@ -150,7 +152,10 @@ def _lock_holder(lock: Path) -> int | None:
 def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> list[TrainingStatus]:
     """The training jobs whose resume checkpoints (training.train_seeds) are in ``runs/<env>/``;
     ``datasets``: the data directory's datasets by their manifest's hashes."""
-    found = sorted(env_dir.glob(".resume-*.pt"))
+    # each checkpoint where the train command looks for it: in the folder, else in its recovery location
+    found: dict[str, list[Path]] = {}
+    for path in sorted(env_dir.glob(".resume-*.pt")) + store.recovered(env_dir, ".resume-*.pt"):
+        found.setdefault(path.name, []).append(path)
     if not found:
         return []
     import torch
@@ -158,13 +163,17 @@ def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> l
     from robustbench_rl.algorithms import ALGORITHMS
 
     out = []
-    for path in found:
-        try:
-            state = torch.load(io.BytesIO(store.read_checked(path)), map_location="cpu", weights_only=False)
-            fp = state["fingerprint"]
-            names, cfgs = [r[0] for r in fp["runs"]], [r[1] for r in fp["runs"]]
-            step, steps, cfg = int(state["step"]), int(fp["steps"]), dict(cfgs[0])
-        except Exception:  # a half-written or foreign file: the train command replaces it
+    for paths in found.values():
+        for path in paths:
+            try:
+                state = torch.load(io.BytesIO(store.read_checked(path)), map_location="cpu", weights_only=False)
+                fp = state["fingerprint"]
+                names, cfgs = [r[0] for r in fp["runs"]], [r[1] for r in fp["runs"]]
+                step, steps, cfg = int(state["step"]), int(fp["steps"]), dict(cfgs[0])
+                break
+            except Exception:  # a half-written or foreign file: the train command replaces it
+                continue
+        else:
             continue
         total = None
         spec = ALGORITHMS.get(cfg.get("algo"))
@@ -251,11 +260,12 @@ def _dataset_preset(env: str, name: str) -> str | None:
 def collect_status(data_dir: Path, results_dir: Path) -> Status:
     datasets = []
     for env_dir in sorted(p for p in Path(data_dir).glob("*") if p.is_dir()):
-        for d in sorted(p for p in env_dir.iterdir() if p.is_dir()):
+        recovered = {p.name: p for p in store.recovered(env_dir, ".*.resume") if p.is_dir()}
+        for d in sorted({*(p for p in env_dir.iterdir() if p.is_dir()), *(env_dir / n for n in recovered)}):
             staged = _staged_name(d)
             if d.name.startswith(".") and d.name.endswith(".resume"):
                 name = d.name[1:-len(".resume")]
-                found = _resumable(d)
+                found = _resumable(d, recovered.get(d.name))
                 if found is not None and not (env_dir / name / "manifest.json").is_file():
                     datasets.append(DatasetStatus(env_dir.name, name, "resumable", settings=found[0],
                                                   progress=found[1],
@@ -277,8 +287,13 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
             except (store.StoreError, KeyError):
                 pass
     runs, trainings = [], []
-    for env_dir in sorted(p for p in (Path(results_dir) / "runs").glob("*") if p.is_dir()):
+    from robustbench_rl import envs
+
+    runs_dir = Path(results_dir) / "runs"
+    env_dirs = {p for p in runs_dir.glob("*") if p.is_dir()}
+    for env_dir in sorted(env_dirs | {runs_dir / e for e in envs.ENVS}):  # a run folder the disk could not make
         trainings += _trainings(env_dir, results_dir, by_hashes)
+    for env_dir in sorted(env_dirs):
         for d in sorted(p for p in env_dir.iterdir() if p.is_dir()):
             staged = _staged_name(d)
             if d.name.startswith(".") and staged is None:

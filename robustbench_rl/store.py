@@ -328,13 +328,26 @@ def resume_path(runs: list[Path]) -> Path:
     return Path(runs[0]).parent / f".resume-{hashlib.sha256(key.encode()).hexdigest()[:20]}.pt"
 
 
+def recovery_root() -> Path:
+    """``$ROBUSTBENCH_RECOVERY``, default the system's temporary directory's ``robustbench-recovery``."""
+    return Path(os.environ.get("ROBUSTBENCH_RECOVERY") or Path(tempfile.gettempdir()) / "robustbench-recovery")
+
+
 def recovery_path(resume: Path) -> Path:
     """Where a resume checkpoint goes when its results directory cannot take it (a full disk, a lost
-    permission): ``$ROBUSTBENCH_RECOVERY`` (default: the system's temporary directory's
-    ``robustbench-recovery``), under a hash of the checkpoint's own path, so a rerun finds it."""
-    base = Path(os.environ.get("ROBUSTBENCH_RECOVERY") or Path(tempfile.gettempdir()) / "robustbench-recovery")
+    permission): under :func:`recovery_root`, in a folder named by a hash of the checkpoint's own
+    path, so a rerun finds it."""
     key = hashlib.sha256(str(Path(resume).resolve()).encode()).hexdigest()[:20]
-    return base / key / Path(resume).name
+    return recovery_root() / key / Path(resume).name
+
+
+def recovered(folder: Path, pattern: str) -> list[Path]:
+    """The checkpoints named like ``pattern`` (a glob) that belong in ``folder`` but were saved in
+    the recovery location (:func:`recovery_path`) because the folder could not take them."""
+    root = recovery_root()
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.glob(f"*/{pattern}") if recovery_path(Path(folder) / p.name) == p)
 
 
 def option_words(options: dict) -> list[str]:

@@ -419,6 +419,8 @@ def test_training_done_when_the_disk_fills_is_kept_in_the_recovery_location_and_
     assert "No space left" in line and str(tmp_path / "recovery") in line
     assert not store.is_complete(r / "runs" / "pendulum" / "sac_seed0")
     (saved,) = (tmp_path / "recovery").rglob("*.pt")
+    shown = invoke("status", "--data-dir", d, "--results-dir", r).stdout  # the training kept there is under way
+    assert "sac_seed0  interrupted at step 40 of 40" in shown and "robustbench train sac" in shown.split("next:\n")[1], shown
     out = invoke(*args)  # room again: the rerun finishes from the recovery checkpoint, no step trained twice
     assert out.exit_code == 0, out.output
     assert "from step 40 of 40" in out.stderr
@@ -446,6 +448,10 @@ def test_gen_data_when_the_disk_fills_keeps_its_behavior_policy_in_the_recovery_
         m.setattr(store, "atomic_write", full)
         line = one_error_line(invoke(*args, "--data-dir", d))
     assert "No space left" in line and str(tmp_path / "recovery") in line and "behavior policy" in line
+    # the behavior policy kept there makes the dataset resumable
+    shown = invoke("status", "--data-dir", d, "--results-dir", tmp_path / "r").stdout
+    assert "resumable: behavior policy trained, collection not started" in shown, shown
+    assert "robustbench gen-data pendulum" in shown.split("next:\n")[1], shown
     out = invoke(*args, "--data-dir", d)  # room again: the behavior policy is not trained again
     assert out.exit_code == 0, out.output
     assert "resume: " in out.output  # from the behavior training or the collection saved there
