@@ -6,7 +6,8 @@ gen-data, env steps/s of a sweep's evaluation. The rates live in one small JSON 
 (``$ROBUSTBENCH_RATES``, default ``~/.cache/robustbench/rates.json``), since they describe the
 machine, not a results directory. Before its work a stage prints one line: the preset, the job
 count and the estimate. Where this machine has measured nothing yet for a key, the estimate uses
-``REFERENCE_RATES`` (measured on a shared 2-core CPU, one thread, Pendulum) and says so.
+``REFERENCE_RATES`` (measured on a shared 2-core CPU with native bf16, one thread, Pendulum), or
+``REFERENCE_RATES_FP32`` (a CPU without it) where the work runs in fp32, and says so.
 """
 
 from __future__ import annotations
@@ -38,6 +39,16 @@ REFERENCE_RATES = {
     # the same machine, one thread beside a DR-SAC training and tests, 2026-12-17: 115,750 updates in
     # 6,334 s (18.3 a second; 23 in its last stretch)
     "behavior/sac": 18.3,
+}
+# The same for a CPU without native bf16 (no AMX, no avx512-bf16), where SAC's and DR-SAC's "auto"
+# precision is fp32, and for a run that asks fp32 (``--option train_precision=float32``, the
+# reference backend) anywhere: an AMD EPYC with avx2 only, one thread. Paper DR-SAC: one seed alone,
+# its 5k VAE and 10k policy steps in 58 min (2026-12-17); paper SAC: five seeds in one model, 10k
+# steps in 21 min (2026-12-17), per seed; the behavior policy and collection of `gen-data pendulum`'s
+# paper preset (2026-12-21, beside tests for its first minutes). A key it lacks takes REFERENCE_RATES'.
+REFERENCE_RATES_FP32 = {
+    "train/paper/sac": 39.7, "train/paper/drsac": 4.3,
+    "behavior/td3": 29.9, "collect/authors": 3_690.0,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a behavior
 # update of another algorithm, the authors' protocol's one-env collection
@@ -99,15 +110,30 @@ def eval_key(env: str) -> str:
     return f"eval/{env}"
 
 
+def runs_fp32(options: str = "") -> bool:
+    """Whether a training run with ``options`` (:func:`options_key`) computes in fp32 on this CPU: one
+    without native bf16 does in "auto", and so does a run that asks fp32 or the reference backend."""
+    from robustbench_rl.algorithms.common import bf16_is_fast
+
+    if "bfloat16" in options:
+        return False
+    return not bf16_is_fast() or "precision=float32" in options or "backend=reference" in options
+
+
 def _reference(key: str) -> float:
+    """The reference rate of ``key`` (a train key may end in its options, see :func:`options_key`):
+    REFERENCE_RATES_FP32's where the work runs in fp32 as on its CPU, else REFERENCE_RATES'."""
     parts = key.split("/")
-    if parts[0] == "train":  # train/<env>/<algo>/<preset>[/s<seeds>]
-        return REFERENCE_RATES.get(f"train/{parts[3]}/{parts[2]}", FALLBACK_RATES["train"])
-    if parts[0] == "behavior":  # behavior/<env>/<behavior>/<protocol>
-        return REFERENCE_RATES.get(f"behavior/{parts[2]}", FALLBACK_RATES["behavior"])
-    if parts[0] == "collect":  # collect/<env>/<protocol>
-        return REFERENCE_RATES.get(f"collect/{parts[2]}", FALLBACK_RATES["collect"])
-    return REFERENCE_RATES["eval"]
+    if parts[0] == "train":  # train/<env>/<algo>/<preset>[/s<seeds>[options]]
+        short = f"train/{parts[3]}/{parts[2]}"
+        options = parts[4][parts[4].find("["):] if len(parts) > 4 and "[" in parts[4] else ""
+    elif parts[0] in ("behavior", "collect"):  # behavior/<env>/<behavior>/<protocol>, collect/<env>/<protocol>
+        short, options = f"{parts[0]}/{parts[2]}", ""
+    else:
+        return REFERENCE_RATES["eval"]
+    if short in REFERENCE_RATES_FP32 and runs_fp32(options):
+        return REFERENCE_RATES_FP32[short]
+    return REFERENCE_RATES.get(short, FALLBACK_RATES[parts[0]])
 
 
 @dataclass
@@ -215,8 +241,8 @@ def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds:
         other = sorted(k for k in rates if k.startswith(key + "/s") and k[len(key) + 2:].isdigit())
         if other:  # time in proportion to the seeds
             est.add(other[0], gradient_steps, seeds / int(other[0].rsplit("/s", 1)[1]), rates=rates)
-        else:
-            est.add(exact, gradient_steps, seeds, rates=rates)
+        else:  # the reference rate, of the run's precision (its options)
+            est.add(exact + options, gradient_steps, seeds, rates=rates)
     if options and not timed:
         est.caveat = "timed without its options"
     est.add(eval_key(env), eval_episodes * _episode_steps(env) * seeds * (1 + curve_points), rates=rates)

@@ -111,6 +111,33 @@ def test_a_resumed_generations_estimate_leaves_out_what_is_done(monkeypatch):
     assert collecting.seconds == pytest.approx(750_000 / collect)
 
 
+@pytest.mark.parametrize("native_bf16", [True, False])
+def test_an_unmeasured_training_is_timed_at_the_reference_rate_of_its_precision(monkeypatch, native_bf16):
+    """Where this machine has measured nothing, DR-SAC's plan takes the reference CPU's rate of the
+    precision the run computes in: bf16 with "auto" on a CPU with native bf16, else fp32."""
+    from robustbench_rl import costs
+    from robustbench_rl.algorithms import common
+
+    monkeypatch.setattr(costs, "load_rates", lambda: {})
+    monkeypatch.setattr(common, "bf16_is_fast", lambda: native_bf16)
+    bf16_rate, fp32_rate = costs.REFERENCE_RATES["train/paper/drsac"], costs.REFERENCE_RATES_FP32["train/paper/drsac"]
+    assert fp32_rate < bf16_rate / 3  # the reason for two tables
+
+    def seconds(seeds=1, **options):
+        return costs.train_estimate("pendulum", "drsac", "paper", 15_000, seeds, 0,
+                                    options=costs.options_key(options)).seconds
+
+    assert seconds() == pytest.approx(15_000 / (bf16_rate if native_bf16 else fp32_rate))
+    assert seconds(3) == pytest.approx(3 * seconds())
+    assert seconds(sample_precision="float32", train_precision="float32") == pytest.approx(15_000 / fp32_rate)
+    assert seconds(backend="reference") == pytest.approx(15_000 / fp32_rate)
+    assert seconds(train_precision="bfloat16") == pytest.approx(15_000 / bf16_rate)
+    assert seconds(diagnose_every=500) == seconds()  # an option that names no precision: "auto"
+    # a key the fp32 table lacks takes the other's
+    fqi = costs.train_estimate("pendulum", "fqi", "paper", 100, 1, 0).seconds
+    assert fqi == pytest.approx(100 / costs.REFERENCE_RATES["train/paper/fqi"])
+
+
 def test_the_curve_points_left_are_those_after_the_checkpoint():
     from robustbench_rl.costs import curve_points
 
