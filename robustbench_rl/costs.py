@@ -45,10 +45,13 @@ REFERENCE_RATES = {
 # reference backend) anywhere: an AMD EPYC with avx2 only, one thread. Paper DR-SAC: one seed alone,
 # its 5k VAE and 10k policy steps in 58 min (2026-12-17); paper SAC: five seeds in one model, 10k
 # steps in 21 min (2026-12-17), per seed; the behavior policy and collection of `gen-data pendulum`'s
-# paper preset (2026-12-21, beside tests for its first minutes). A key it lacks takes REFERENCE_RATES'.
+# paper preset (2026-12-21, beside tests for its first minutes); the README's quick pipeline, stage by
+# stage, beside two paper-preset DR-SAC trainings (2026-12-21: SAC 6,000 steps in 167 s, DR-SAC 6,300
+# in 917 s, its collection 11,400 transitions/s). A key it lacks takes REFERENCE_RATES'.
 REFERENCE_RATES_FP32 = {
+    "train/quick/sac": 35.9, "train/quick/drsac": 6.9,
     "train/paper/sac": 39.7, "train/paper/drsac": 4.3,
-    "behavior/td3": 29.9, "collect/authors": 3_690.0,
+    "behavior/td3": 29.9, "collect/authors": 3_690.0, "collect/project": 11_400.0,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a behavior
 # update of another algorithm, the authors' protocol's one-env collection
