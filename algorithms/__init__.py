@@ -45,8 +45,10 @@ class AlgoSpec:
     seed_vectorized: bool = False  # cls(..., seed=[s0, s1, ...]) trains the seeds as one model (member(i))
 
 
-SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "backend", "weight_decay", "init", "log_std_min")
-DRSAC_FIELDS = SAC_FIELDS + ("dual_lr", "latent_dim", "vae_lr", "vae_pretrain_steps", "n_next_samples")
+SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "backend", "weight_decay", "init", "log_std_min",
+              "critic_loss_scale", "max_action")
+DRSAC_FIELDS = SAC_FIELDS + ("dual_lr", "latent_dim", "vae_lr", "vae_pretrain_steps", "n_next_samples",
+                             "generative_model", "dual_log_bound", "vae_hidden_layers")
 
 PLUGIN_GROUP = "robustbench_rl.algorithms"
 NAME = re.compile(r"[a-z][a-z0-9]*(-[a-z0-9]+)*")

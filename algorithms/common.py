@@ -224,7 +224,7 @@ def _output_layer(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor) -> 
         # the same reduction for every ensemble size, where a one-column matmul would go to gemv at
         # E = 1 and to gemm otherwise, with different rounding; and 2-3x faster than either here
         return (x * weight.transpose(1, 2)).sum(-1, keepdim=True) + bias
-    return torch.baddbmm(bias, x.float(), weight)
+    return torch.baddbmm(bias, x.to(weight.dtype), weight)
 
 
 class EnsembleCritic(nn.Module):

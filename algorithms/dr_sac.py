@@ -102,24 +102,27 @@ def kl_robust_value_exact(
 
 def fit_dual(
     dual_net: torch.nn.Module, optimizer: torch.optim.Optimizer, sa: torch.Tensor, v_next: torch.Tensor,
-    delta: float, steps: int,
+    delta: float, steps: int, log_bound: float | None = LOG_BETA_MAX,
 ) -> torch.Tensor:
     """Eq. 20: ``steps`` gradient steps of g_eta on the batch mean of the dual objective (eq. 18), by
     autograd; returns g*(s, a).
 
     sa ``[S, B, .]``, v_next ``[S, B, m]`` (computed once by the caller, reused across the steps)
-    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds.
+    -> ``[S, B, 1]``. The objective is each seed's batch mean, summed over seeds. ``log_bound``:
+    :func:`dual_value`'s.
     """
     v_next = v_next.detach()
     for _ in range(steps):
-        gradient_step(optimizer, -seed_mean(dual_objective(v_next, dual_value(dual_net, sa), delta)))
+        gradient_step(optimizer, -seed_mean(dual_objective(v_next, dual_value(dual_net, sa, log_bound), delta)))
     with torch.no_grad():
-        return dual_value(dual_net, sa)
+        return dual_value(dual_net, sa, log_bound)
 
 
-def dual_value(dual_net: torch.nn.Module, sa: torch.Tensor) -> torch.Tensor:
-    """g_eta(s, a) = exp(net(s, a)) > 0, its log clamped to a finite range."""
-    return dual_net(sa).clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()
+def dual_value(dual_net: torch.nn.Module, sa: torch.Tensor, log_bound: float | None = LOG_BETA_MAX) -> torch.Tensor:
+    """g_eta(s, a) = exp(net(s, a)) > 0, its log clamped to [-log_bound, log_bound] (none where
+    ``log_bound`` is None, as in the authors' code)."""
+    u = dual_net(sa)
+    return (u if log_bound is None else u.clamp(-log_bound, log_bound)).exp()
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,9 @@ class DRSACConfig(SACConfig):
     delta: float = 0.5  # KL radius (section C.2)
     dual_lr: float = 5e-5  # lambda_eta (Table 2)
     dual_steps: int = 5
+    # g = exp(u) with u clamped to [-dual_log_bound, dual_log_bound] (no gradient outside); None: no
+    # clamp, as in the authors' code, where g underflows to 0 once its log passes about -103 (fp32)
+    dual_log_bound: float | None = LOG_BETA_MAX
     n_next_samples: int = 200  # m
     vae_lr: float = 5e-5
     latent_dim: int = 5
@@ -158,6 +164,8 @@ class DRSACConfig(SACConfig):
             raise ValueError(f"diagnose_every must be >= 0, got {self.diagnose_every}")
         if not self.delta > 0:
             raise ValueError(f"delta must be > 0, got {self.delta}")
+        if self.dual_log_bound is not None and not (math.isfinite(self.dual_log_bound) and self.dual_log_bound > 0):
+            raise ValueError(f"dual_log_bound must be a finite number > 0 (or None: no clamp), got {self.dual_log_bound}")
         if self.n_next_samples < 1 or self.dual_steps < 0 or self.latent_dim < 1 or self.vae_pretrain_steps < 0:
             raise ValueError("n_next_samples and latent_dim must be >= 1; dual_steps, vae_pretrain_steps >= 0")
         object.__setattr__(self, "sample_precision",
@@ -213,7 +221,7 @@ class DRSAC(SAC):
 
     def update(self, batch: Batch) -> dict[str, float] | list[dict[str, float]]:
         """One step of Algorithm 1 (steps 3-10) for every seed; VAE steps only during pre-training."""
-        batch = self.seed_batch(batch)
+        batch = self.network_batch(batch)
         if self.fast is not None:
             return self.finish(self.fast.update(batch))
         vae_loss = self.vae_update(batch)  # 3
@@ -239,7 +247,8 @@ class DRSAC(SAC):
         beta = None
         if not self.config.accurate:  # 5 (eq. 20)
             c, sa = self.config, torch.cat([batch.observations, batch.actions], -1)
-            beta = fit_dual(self.dual_net, self.optimizers["dual_opt"], sa, v_next, c.delta, c.dual_steps)
+            beta = fit_dual(self.dual_net, self.optimizers["dual_opt"], sa, v_next, c.delta, c.dual_steps,
+                            c.dual_log_bound)
         return self.robust_target(batch, v_next, beta)
 
     @torch.no_grad()

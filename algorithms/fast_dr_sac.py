@@ -15,7 +15,7 @@ import math
 import torch
 
 from robustbench_rl.algorithms.common import FAST_LAYERS, Batch, EnsembleMLP, TransitionVAE
-from robustbench_rl.algorithms.dr_sac import DRSAC, LOG_BETA_MAX, LOG_BETA_MIN, dual_value
+from robustbench_rl.algorithms.dr_sac import DRSAC, LOG_BETA_MAX, dual_value
 from robustbench_rl.algorithms.fast_sac import FastSAC, adam_update, compile_step, init_adam_state, run_compiled_adam
 from robustbench_rl.algorithms.sac import adam
 
@@ -59,7 +59,7 @@ def fp32_linear(x: torch.Tensor, bias: torch.Tensor, weight: torch.Tensor, block
 
 def fit_dual_by_hand(
     dual_net: EnsembleMLP, optimizer: torch.optim.Optimizer, sa: torch.Tensor, v_next: torch.Tensor,
-    delta: float, steps: int, compiled: bool = False,
+    delta: float, steps: int, compiled: bool = False, log_bound: float | None = LOG_BETA_MAX,
 ) -> torch.Tensor:
     """The reference's :func:`~algorithms.dr_sac.fit_dual` with the gradients from :func:`dual_gradients`;
     ``compiled`` (the optimizer's state created, :func:`init_adam_state`) runs the steps, Adam written
@@ -67,30 +67,32 @@ def fit_dual_by_hand(
     v_next = v_next.detach()
     global _dual_fit_compiles
     if compiled and steps > 0 and _dual_fit_compiles:
-        beta = run_compiled_adam(_compiled_dual_fit(), optimizer, steps, dual_net, sa, v_next, delta)
+        beta = run_compiled_adam(_compiled_dual_fit(), optimizer, steps, dual_net, sa, v_next, delta, log_bound)
         if beta is not None:
             return beta
         _dual_fit_compiles = False
     with torch.no_grad():
         for _ in range(steps):
-            for p, grad in zip(dual_net.parameters(), dual_gradients(dual_net, sa, v_next, delta)):
+            for p, grad in zip(dual_net.parameters(), dual_gradients(dual_net, sa, v_next, delta, log_bound)):
                 # torch's fused CPU Adam reads a gradient as flat memory, ignoring its strides: a sliced
                 # view would feed it another element's gradient (a test catches it)
                 p.grad = grad.contiguous()
             optimizer.step()
-        return dual_value(dual_net, sa)
+        return dual_value(dual_net, sa, log_bound)
 
 
 @torch.no_grad()
 def _dual_fit_steps(
-    net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, exp_avgs: list[torch.Tensor],
-    exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor, hyper: tuple[float, float, float, float],
+    net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, log_bound: float | None,
+    exp_avgs: list[torch.Tensor], exp_avg_sqs: list[torch.Tensor], scales: torch.Tensor,
+    hyper: tuple[float, float, float, float],
 ) -> torch.Tensor:
     """fit_dual_by_hand's steps (one per row of ``scales``, :func:`run_compiled_adam`) and g*(s, a), for torch.compile."""
     params = list(net.parameters())
     for k in range(scales.shape[0]):
-        adam_update(params, dual_gradients(net, sa, v_next, delta), exp_avgs, exp_avg_sqs, scales[k], *hyper)
-    return dual_value(net, sa)
+        adam_update(params, dual_gradients(net, sa, v_next, delta, log_bound), exp_avgs, exp_avg_sqs, scales[k],
+                    *hyper)
+    return dual_value(net, sa, log_bound)
 
 
 _dual_fit_compiles = True  # False once torch.compile has failed in this process
@@ -102,7 +104,9 @@ def _compiled_dual_fit():
 
 
 @torch.no_grad()
-def dual_gradients(net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float) -> list[torch.Tensor]:
+def dual_gradients(
+    net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, delta: float, log_bound: float | None = LOG_BETA_MAX
+) -> list[torch.Tensor]:
     r"""Gradients of :math:`-\sum_{seeds} \mathrm{mean}_b \tilde f(v_b, g(s_b, a_b))` for every parameter of g.
 
     The loss of the reference's :func:`~algorithms.dr_sac.fit_dual`, by hand (a 256-row MLP is bound by
@@ -116,13 +120,16 @@ def dual_gradients(net: EnsembleMLP, sa: torch.Tensor, v_next: torch.Tensor, del
     the ReLU layers. sa ``[S, B, in]``, v_next ``[S, B, m]``; the list follows ``net.parameters()``.
     """
     u, inputs = net.forward_saved(sa)  # [S, B, 1]
-    beta = u.clamp(LOG_BETA_MIN, LOG_BETA_MAX).exp()
+    bounded = log_bound is not None
+    beta = (u.clamp(-log_bound, log_bound) if bounded else u).exp()
     z = v_next / beta.neg()
     lse = torch.logsumexp(z, -1, keepdim=True)
     expected_v = (torch.exp(z - lse) * v_next).sum(-1, keepdim=True)
     df_dbeta = -(lse - math.log(v_next.shape[-1]) + delta) - expected_v / beta
-    inside = (u >= LOG_BETA_MIN) & (u <= LOG_BETA_MAX)
-    g = torch.where(inside, df_dbeta * beta, 0.0) / -v_next.shape[1]  # d loss / d u, [S, B, 1]
+    g = df_dbeta * beta
+    if bounded:
+        g = torch.where((u >= -log_bound) & (u <= log_bound), g, 0.0)
+    g = g / -v_next.shape[1]  # d loss / d u, [S, B, 1]
     return net.backward_saved(inputs, g)[0]
 
 
@@ -154,7 +161,7 @@ class FastDRSAC(FastSAC):
         if not c.accurate:
             sa = torch.cat([batch.observations, batch.actions], -1)
             beta = fit_dual_by_hand(algo.dual_net, algo.optimizers["dual_opt"], sa, v_next, c.delta, c.dual_steps,
-                                    self.compiled)
+                                    self.compiled, c.dual_log_bound)
         return algo.robust_target(batch, v_next, beta)
 
     def robust_next_values(self, batch: Batch) -> torch.Tensor:

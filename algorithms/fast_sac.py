@@ -224,26 +224,32 @@ class FastSAC:
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
         log_prob = log_prob - (2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))).sum(-1, keepdim=True)
 
-        q_pi, qbar_in = algo.critic_target.net.forward_saved(critic_input(action), lp)
+        q_pi, qbar_in = algo.critic_target.net.forward_saved(critic_input(algo.to_env_units(action)), lp)
         q_pi_min, argmin = q_pi.reshape(s, n, b, 1).min(1)  # [S, B, 1]
         q, q_in = algo.critic.net.forward_saved(critic_input(batch.actions), lp)
         q = q.reshape(s, n, b, 1)
 
-        metrics = {"train/q_loss": q_loss(q, target), "train/actor_loss": actor_loss(alpha, log_prob, q_pi_min),
+        scale = algo.config.critic_loss_scale
+        metrics = {"train/q_loss": q_loss(q, target, scale), "train/actor_loss": actor_loss(alpha, log_prob, q_pi_min),
                    "train/alpha_loss": alpha_loss(algo.log_alpha, log_prob, algo.target_entropy),
                    "train/alpha": alpha.reshape(-1)}
         grads: dict[nn.Module, list[torch.Tensor]] = {}
         # Q: d/dQ_i of 1/2 mean_b sum_i (Q_i - y)^2
-        grads[algo.critic] = algo.critic.net.backward_saved(q_in, ((q - target.unsqueeze(1)) / b).reshape(s * n, b, 1))[0]
+        # d/dx of scale * x^2 is 2 scale x (written as the step always wrote it where scale is 1/2)
+        g_scale = 1.0 if scale == 0.5 else 2.0 * scale
+        g_q = (q - target.unsqueeze(1)) / b
+        g_q = g_q if g_scale == 1.0 else g_q * g_scale
+        grads[algo.critic] = algo.critic.net.backward_saved(q_in, g_q.reshape(s * n, b, 1))[0]
         if algo.value is not None:
             v, v_in = algo.value.forward_saved(obs, lp)
-            metrics["train/v_loss"] = v_loss(v, q_pi_min, alpha, log_prob)
-            grads[algo.value] = algo.value.backward_saved(v_in, (v - (q_pi_min - alpha * log_prob)) / b)[0]
+            metrics["train/v_loss"] = v_loss(v, q_pi_min, alpha, log_prob, scale)
+            g_v = (v - (q_pi_min - alpha * log_prob)) / b
+            grads[algo.value] = algo.value.backward_saved(v_in, g_v if g_scale == 1.0 else g_v * g_scale)[0]
         # actor: mean_b alpha log pi - min_i Qbar_i(s, a); Qbar frozen, only d/d action
         g_q_pi = torch.zeros_like(q_pi).reshape(s, n, b, 1).scatter_(1, argmin.unsqueeze(1), -1.0 / b)
         _, g_x = algo.critic_target.net.backward_saved(qbar_in, g_q_pi.reshape(s * n, b, 1), weight_grads=False,
                                                        input_grad=True)
-        g_action = g_x.reshape(s, n, b, -1)[..., obs_dim:].sum(1)  # [S, B, A]
+        g_action = algo.to_env_units(g_x.reshape(s, n, b, -1)[..., obs_dim:].sum(1))  # [S, B, A], d/d tanh(u)
         g_log_prob = alpha / b
         g_pre = g_action * (1 - action.pow(2)) + g_log_prob * 2 * action
         g_log_std = (g_pre * std * eps - g_log_prob) * ((log_std_raw >= log_std_min) & (log_std_raw <= LOG_STD_MAX))

@@ -79,6 +79,14 @@ class SACConfig:
     # "pytorch": nn.Linear's default everywhere
     init: str = "pytorch"
     log_std_min: float = LOG_STD_MIN  # the actor's log-std clamp [log_std_min, 2]; the authors' -20
+    # the factor on the V (eq. 24) and Q (eq. 19) squared errors: 1/2 as the paper writes them; the
+    # authors' code takes mean squared errors (1). Adam divides the scale out of its steps but not out
+    # of its eps, so the two differ from the first step where a gradient is near eps
+    critic_loss_scale: float = 0.5
+    # M: the critics (and DR-SAC's VAE and dual network) see actions in the env's units [-M, M], as
+    # the authors' code does (M = the action space's bound, 2 on Pendulum); the actor's tanh output and
+    # its log-probability stay in [-1, 1], and so do the dataset's actions and ``act``
+    max_action: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "train_precision",
@@ -96,21 +104,27 @@ class SACConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0 or self.init_alpha <= 0:
             raise ValueError("lr and init_alpha must be > 0")
+        for name in ("critic_loss_scale", "max_action"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)}")
 
 
 # Each loss takes tensors with a leading seed axis and returns one loss per seed, ``[S]``.
 
 
-def v_loss(v: torch.Tensor, q_pi_min: torch.Tensor, alpha: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
-    """Eq. 24: 1/2 (V(s) - [min_i Qbar_i(s, a) - alpha log pi(a|s)])^2; ``[S, B, 1]`` -> ``[S]``."""
+def v_loss(
+    v: torch.Tensor, q_pi_min: torch.Tensor, alpha: torch.Tensor, log_prob: torch.Tensor, scale: float = 0.5
+) -> torch.Tensor:
+    """Eq. 24: 1/2 (V(s) - [min_i Qbar_i(s, a) - alpha log pi(a|s)])^2 (``scale`` for the 1/2);
+    ``[S, B, 1]`` -> ``[S]``."""
     target = (q_pi_min - alpha * log_prob).detach()
-    return seed_mean(0.5 * (v - target).pow(2))
+    return seed_mean(scale * (v - target).pow(2))
 
 
-def q_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Eq. 19 (SAC's with y = r + gamma (1 - d) Vbar(s')): 1/2 sum_i (Q_i(s, a) - y)^2, batch mean;
-    q ``[S, n, B, 1]``, target ``[S, B, 1]`` -> ``[S]``."""
-    return seed_mean(0.5 * (q - target.detach().unsqueeze(1)).pow(2).sum(1))
+def q_loss(q: torch.Tensor, target: torch.Tensor, scale: float = 0.5) -> torch.Tensor:
+    """Eq. 19 (SAC's with y = r + gamma (1 - d) Vbar(s')): 1/2 sum_i (Q_i(s, a) - y)^2, batch mean
+    (``scale`` for the 1/2); q ``[S, n, B, 1]``, target ``[S, B, 1]`` -> ``[S]``."""
+    return seed_mean(scale * (q - target.detach().unsqueeze(1)).pow(2).sum(1))
 
 
 def actor_loss(alpha: torch.Tensor, log_prob: torch.Tensor, q_pi_min: torch.Tensor) -> torch.Tensor:
@@ -203,7 +217,7 @@ class SAC(SeedStack):
             return self.value_target(next_obs, members, low_precision)
         eps = self.noise((next_obs.shape[1], self.act_dim), seed)
         a_next, logp_next = self.actor(next_obs, eps, members)
-        q_next = self.critic_target(next_obs, a_next, seed, low_precision).min(1).values
+        q_next = self.critic_target(next_obs, self.to_env_units(a_next), seed, low_precision).min(1).values
         alpha = self.log_alpha.exp()[members if members is not None else slice(None)].view(-1, 1, 1)
         return q_next - alpha * logp_next
 
@@ -213,10 +227,20 @@ class SAC(SeedStack):
             v_next = self.next_state_value(batch.next_observations)
             return batch.rewards + self.config.gamma * (1.0 - batch.terminals) * v_next, {}
 
+    def to_env_units(self, actions: torch.Tensor) -> torch.Tensor:
+        """Actions in [-1, 1] as the networks see them, in [-M, M] (``config.max_action``)."""
+        m = self.config.max_action
+        return actions if m == 1.0 else actions * m
+
+    def network_batch(self, batch: Batch) -> Batch:
+        """``batch`` with its seed axis and its actions in the networks' units (:meth:`to_env_units`)."""
+        batch = self.seed_batch(batch)
+        return batch if self.config.max_action == 1.0 else batch._replace(actions=self.to_env_units(batch.actions))
+
     # -- the update ---------------------------------------------------------------------------------
     def update(self, batch: Batch) -> dict[str, float] | list[dict[str, float]]:
         """One gradient step of every network of every seed: the Q target, then Algorithm 1's steps 6-10."""
-        batch = self.seed_batch(batch)
+        batch = self.network_batch(batch)
         if self.fast is not None:
             return self.finish(self.fast.update(batch))
         target, metrics = self.q_target(batch)
@@ -231,10 +255,11 @@ class SAC(SeedStack):
         c, obs, opt = self.config, batch.observations, self.optimizers
         alpha = self.log_alpha.exp().view(-1, 1, 1)  # [S, 1, 1]
         action, log_prob = self.actor(obs, self.noise((obs.shape[1], self.act_dim)))  # [S, B, A], [S, B, 1]
-        q_pi_min = self.critic_target(obs, action).min(1).values  # min_i Qbar_i(s, a), [S, B, 1]
+        q_pi_min = self.critic_target(obs, self.to_env_units(action)).min(1).values  # min_i Qbar_i(s, a), [S, B, 1]
+        scale = c.critic_loss_scale
         if self.value is not None:  # 6
-            loss_v = gradient_step(opt["value_opt"], v_loss(self.value(obs), q_pi_min, alpha, log_prob))
-        loss_q = gradient_step(opt["critic_opt"], q_loss(self.critic(obs, batch.actions), target))  # 7
+            loss_v = gradient_step(opt["value_opt"], v_loss(self.value(obs), q_pi_min, alpha, log_prob, scale))
+        loss_q = gradient_step(opt["critic_opt"], q_loss(self.critic(obs, batch.actions), target, scale))  # 7
         loss_pi = gradient_step(opt["actor_opt"], actor_loss(alpha, log_prob, q_pi_min))  # 8
         loss_alpha = gradient_step(opt["alpha_opt"], alpha_loss(self.log_alpha, log_prob, self.target_entropy))  # 9
         polyak_update(self.critic_target, self.critic, c.tau)  # 10

@@ -62,6 +62,7 @@ class SeedStack(AlgorithmDefaults):
 
     _targets: tuple[str, ...] = ()  # vectorized copies of vectorized networks (target networks)
     _stacked_tensors: tuple[str, ...] = ()  # parameters with a leading seed axis, outside any module
+    dtype: torch.dtype = torch.float32  # of the noise drawn (float64 where a model runs in double precision)
     optimizers: dict[str, torch.optim.Optimizer]
     step: int
 
@@ -104,7 +105,7 @@ class SeedStack(AlgorithmDefaults):
     def noise(self, shape: tuple[int, ...], seed: int | None = None) -> torch.Tensor:
         """Standard-normal noise ``[S, *shape]``, each seed's from its own generator (or ``[1, *shape]``)."""
         gens = self.generators if seed is None else [self.generators[seed]]
-        return torch.stack([torch.randn(shape, generator=g) for g in gens])
+        return torch.stack([torch.randn(shape, generator=g, dtype=self.dtype) for g in gens])
 
     def seed_batch(self, batch: Batch) -> Batch:
         """A batch with its seed axis: ``[B, .]`` (one seed) becomes ``[1, B, .]``; ``[S, B, .]`` stays."""

@@ -115,6 +115,27 @@ def test_fit_dual_approaches_the_exact_value():
     assert exact - after < 0.02 * abs(exact) + 0.01
 
 
+def test_g_unclamped_as_the_authors_passes_its_gradient_beyond_the_clamp():
+    """dual_log_bound None: g = exp(u) for every u, and the hand-written gradients follow autograd
+    on rows beyond +-12, where the clamped g has none."""
+    torch.manual_seed(0)
+    net = EnsembleMLP(4, 1, 32, 2, 1)
+    with torch.no_grad():
+        net.layers[-1].bias[0] -= 14.0  # log beta around -14: most rows below the clamp's -12
+    sa = 2 * torch.randn(1, 64, 4)
+    v = -2 + 0.5 * torch.randn(1, 64, 30)
+    u = net(sa)
+    assert (u < -LOG_BETA_MAX).any()
+    torch.testing.assert_close(dual_value(net, sa, None), u.exp())
+    loss = -seed_mean(dual_objective(v, dual_value(net, sa, None), 0.5)).sum()
+    want = torch.autograd.grad(loss, list(net.parameters()))
+    got = dual_gradients(net, sa, v, 0.5, None)
+    clamped = dual_gradients(net, sa, v, 0.5)
+    for w, g in zip(want, got):
+        torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-7)
+    assert any((g - c).abs().max() > 1e-6 for g, c in zip(got, clamped))
+
+
 @pytest.mark.parametrize("seeds", [1, 3])
 def test_dual_gradients_by_hand_equal_autograd(seeds):
     """The hand-written chain rule of g's fit against autograd, with rows on both sides of the clamp."""

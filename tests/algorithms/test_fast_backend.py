@@ -17,6 +17,10 @@ ALGORITHMS = {
     "sac-no-v": (SAC, SACConfig(**TINY, use_v_network=False)),
     "drsac": (DRSAC, DRSACConfig(**TINY_DR)),
     "drsac-accurate": (DRSAC, DRSACConfig(**TINY_DR, accurate=True)),
+    # the authors' units and losses (the paper preset): critics on actions in [-2, 2], mean squared errors
+    "sac-env-units": (SAC, SACConfig(**TINY, max_action=2.0, critic_loss_scale=1.0)),
+    "drsac-env-units": (DRSAC, DRSACConfig(**TINY_DR, max_action=2.0, critic_loss_scale=1.0,
+                                           generative_model="vae_means")),
 }
 
 
