@@ -206,7 +206,12 @@ def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: st
     if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
         out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
     old_algo = cfg.get("algo_config") or {}
+    # a field added to the config after a run was made, at its default, is that run's behaviour
+    defaults = {f.name: json.loads(json.dumps(f.default)) for f in dataclasses.fields(config)
+                if f.default is not dataclasses.MISSING}
     for k in sorted((set(old_algo) | set(as_json)) - set(PLACEMENT)):  # a run trained elsewhere is the same run
+        if k not in old_algo and k in defaults and as_json.get(k) == defaults[k]:
+            continue
         if old_algo.get(k) != as_json.get(k):
             out.append(f"{k} {old_algo.get(k)} -> {as_json.get(k)}")
     return out

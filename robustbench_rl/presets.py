@@ -56,6 +56,20 @@ class EnvPreset:
     # the authors' initialisation (EDAC style, algorithms.common.init_edac) and log-std clamp
     init: str = "edac"
     log_std_min: float = -20.0
+    # the V and Q losses' factor on the squared error: the authors' mean squared errors (1); the
+    # paper's eqs. 19 and 24 write 1/2 (recorded in paper_values)
+    critic_loss_scale: float = 1.0
+    # the bound M of the actions the critics, the VAE and g see, [-M, M]: the authors' code works in the
+    # env's units (their train_sac.py passes action_space.high)
+    max_action: float = 1.0
+    # DR-SAC's transition model (algorithms.generative.GENERATIVE_MODELS): "vae_means" is the authors'
+    # VAE (mean squared error plus mean KL, no ReLU before the heads, no log-variance clamp); "vae" is
+    # eq. 28's sums
+    generative_model: str = "vae_means"
+    # DR-SAC's g = exp(u): u unclamped as in the authors' code (None), or clamped to [-b, b]
+    dual_log_bound: float | None = None
+    # hidden layers of 256 in DR-SAC's VAE: the authors' net_layer builds it as the actor and critics
+    vae_hidden_layers: int = 2
     # where this preset runs the authors' code's value and the paper states another: field -> the
     # paper's value (the preset's own field holds the code's)
     paper_values: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
@@ -83,6 +97,9 @@ def _m(**kw) -> MappingProxyType:
     return MappingProxyType(dict(kw))
 
 
+# the paper's V and Q losses (eqs. 19, 24) and VAE loss (eq. 28), where every preset runs the code's
+PAPER_LOSSES = {"critic_loss_scale": 0.5, "generative_model": "vae"}  # the paper states no clamp of g
+
 _NOISE_LEVELS = {
     "obs_noise": _levels(0.0, 0.5, 0.05),
     "obs_cauchy": _levels(0.0, 0.5, 0.05),
@@ -97,7 +114,7 @@ PAPER = MappingProxyType(
             # so g trains at g_lr's default 5e-4; Table 2 says 5e-5
             lr=5e-4, dual_lr=5e-4, n_critics=2, latent_dim=5, delta=0.5, hidden_layers=2,
             vae_lr=5e-5, vae_pretrain_steps=5_000, n_next_samples=200, robust_max_train_steps=15_000,
-            paper_values=_m(dual_lr=5e-5),
+            max_action=2.0, paper_values=_m(dual_lr=5e-5, **PAPER_LOSSES),
             train_steps=_m(default=10_000, sac=10_000, **{"drsac-accurate": 8_000}),
             reward_transform="pendulum", episodes=50,
             sweep_levels=_m(length=_levels(1.0, 1.6, 0.1), mass=_levels(1.0, 2.4, 0.2),
@@ -109,7 +126,7 @@ PAPER = MappingProxyType(
             behavior="sac", behavior_steps=500_000, epsilon=0.5, samples=1_000_000,
             lr=3e-4, dual_lr=5e-4, n_critics=2, latent_dim=5, delta=0.75, hidden_layers=2,
             vae_lr=5e-4, vae_pretrain_steps=0, n_next_samples=200, robust_max_train_steps=8_000,
-            train_steps=_m(default=8_000), reward_transform=None, episodes=50,
+            train_steps=_m(default=8_000), reward_transform=None, episodes=50, paper_values=_m(**PAPER_LOSSES),
             figure_params=("random_action", "obs_noise", "force_mag"),
             sweep_levels=_m(force_mag=_levels(0.2, 1.0, 0.1), length=_levels(1.0, 2.0, 0.2),
                             masspole=_levels(1.0, 3.0, 0.4), masscart=_levels(1.0, 3.0, 0.4),
@@ -119,7 +136,7 @@ PAPER = MappingProxyType(
             behavior="td3", behavior_steps=300_000, epsilon=0.5, samples=1_000_000,
             lr=5e-4, dual_lr=5e-4, n_critics=2, latent_dim=10, delta=0.25, hidden_layers=2,
             vae_lr=5e-4, vae_pretrain_steps=10_000, n_next_samples=200, robust_max_train_steps=50_000,
-            train_steps=_m(default=50_000), reward_transform="lunarlander", episodes=50,
+            train_steps=_m(default=50_000), reward_transform="lunarlander", episodes=50, paper_values=_m(**PAPER_LOSSES),
             figure_params=("engine_power", "wind_power"),
             sweep_levels=_m(engine_power=_levels(0.7, 1.3, 0.1), main_engine_power=_levels(0.7, 1.3, 0.1),
                             side_engine_power=_levels(0.7, 1.3, 0.1), wind_power=_levels(0.0, 20.0, 5.0),
@@ -127,17 +144,21 @@ PAPER = MappingProxyType(
         ),
         "reacher": EnvPreset(
             behavior="td3", behavior_steps=1_000_000, epsilon=0.3, samples=1_000_000,
-            lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=10, delta=0.2, hidden_layers=4,
+            # config/env/sac/reacher.yaml leaves net_layer at 1: two hidden layers; C.1 says four
+            lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=10, delta=0.2, hidden_layers=2,
             vae_lr=5e-4, vae_pretrain_steps=5_000, n_next_samples=200, robust_max_train_steps=50_000,
             train_steps=_m(default=50_000), reward_transform=None, episodes=50,
+            paper_values=_m(hidden_layers=4, **PAPER_LOSSES),
             figure_params=("obs_noise", "joint_damping"),
             sweep_levels=_m(joint_damping=_levels(1.0, 7.0, 1.0), **_NOISE_LEVELS),
         ),
         "halfcheetah": EnvPreset(
             behavior="td3", behavior_steps=1_000_000, epsilon=0.3, samples=1_000_000,
-            lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=32, delta=0.2, hidden_layers=4,
+            # net_layer 2 builds every network with four hidden layers, the VAE too; C.1 gives the VAE two
+            lr=3e-4, dual_lr=5e-5, n_critics=5, latent_dim=32, delta=0.2, hidden_layers=4, vae_hidden_layers=4,
             vae_lr=5e-4, vae_pretrain_steps=100_000, n_next_samples=200, robust_max_train_steps=600_000,
             train_steps=_m(default=500_000), reward_transform=None, episodes=50,
+            paper_values=_m(vae_hidden_layers=2, **PAPER_LOSSES),
             figure_params=("back_damping", "front_stiff", "front_damping", "back_stiff"),
             sweep_levels=_m(back_stiff=_levels(1.0, 1.8, 0.1), back_damping=_levels(1.0, 1.8, 0.1),
                             front_stiff=_levels(1.0, 1.8, 0.1), front_damping=_levels(1.0, 1.8, 0.1),
@@ -212,6 +233,9 @@ def _quick(p: EnvPreset) -> EnvPreset:
         vae_pretrain_steps=min(p.vae_pretrain_steps, 300),
         n_next_samples=32,
         backend="fast",
+        # the suite's earlier losses, action units and clamp of g, which the quick preset's timings and
+        # returns (README) were measured with: the paper's 1/2, eq. 28's VAE, actions in [-1, 1]
+        critic_loss_scale=0.5, generative_model="vae", max_action=1.0, dual_log_bound=12.0,
         robust_max_train_steps=QUICK_POLICY_STEPS + min(p.vae_pretrain_steps, 300),
         # the quick behavior policy trains for too few steps to learn on the authors' schedule
         # (no update before step 10k; 20k steps of it gave data of about -970 per episode)

@@ -170,3 +170,24 @@ def test_reproduce_plans_the_dataset_every_algorithm_and_every_figure_sweep(tmp_
     assert plan.dataset == pipeline.preset_dataset(tmp_path / "d", "pendulum", p)
     assert plan.headline().startswith(f"plan: reproduce pendulum, preset quick: {sum(expected.values())} jobs")
     assert not tmp_path.joinpath("r").exists() and not tmp_path.joinpath("d").exists()
+
+
+def test_a_config_field_added_after_a_run_is_that_run_at_its_default(tmp_path):
+    """A run whose config.json predates a field (no ``max_action``) is the same run where the field
+    is at its default; at another value it differs, and a changed old field still shows."""
+    import json
+
+    from robustbench_rl.algorithms.sac import SACConfig
+
+    config = SACConfig(backend="reference")
+    recorded = json.loads(json.dumps(dataclasses.asdict(config)))
+    for new_field in ("max_action", "critic_loss_scale"):
+        recorded.pop(new_field)
+    run = tmp_path / "run"
+    run.mkdir()
+    manifest = {"sha256": {"observations.npy": "x"}}
+    (run / "config.json").write_text(json.dumps({"steps": 100, "algo_config": recorded, "dataset": {"sha256": manifest["sha256"]}}))
+    assert pipeline.run_differences(run, 100, manifest, "ds", config) == []
+    changed = pipeline.run_differences(run, 100, manifest, "ds", dataclasses.replace(config, max_action=2.0))
+    assert changed == ["max_action None -> 2.0"]
+    assert pipeline.run_differences(run, 100, manifest, "ds", dataclasses.replace(config, lr=1e-3)) == ["lr 0.0005 -> 0.001"]
