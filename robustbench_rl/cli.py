@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import functools
+import math
 import shlex
 from pathlib import Path
 from typing import Optional
@@ -729,13 +730,17 @@ def compare(
     results_dir: Path = RESULTS_DIR,
     data_dir: Path = DATA_DIR,
     preset: str = PRESET,
+    margin: float = typer.Option(5.0, help="Equivalence margin, in normalized-return points of area."),
 ):
-    """Per task: A's area minus B's with its 95% bootstrap CI, and P(A > B)."""
+    """Per task: A's area minus B's paired by seed with its 95% t interval, the equivalence verdict
+    within the margin (two one-sided tests), the smallest detectable difference, and P(A > B)."""
     from robustbench_rl.leaderboard import compare_text
 
     _choice(preset, PRESET_NAMES, "preset")
+    if not (math.isfinite(margin) and margin > 0):
+        fail(f"--margin must be a finite number > 0, got {margin}")
     try:
-        typer.echo(compare_text(results_dir, data_dir, preset, a, b), nl=False)
+        typer.echo(compare_text(results_dir, data_dir, preset, a, b, margin), nl=False)
     except ValueError as e:
         fail(str(e))
 

@@ -19,6 +19,10 @@ from robustbench_rl.evaluation import load_sweeps
 from robustbench_rl.publish import display_name, sort_key, split_label
 
 ONE_SEED = "†"  # marks a cell that rests on one seed (its CI is degenerate)
+# marks an aggregate over a task with fewer than scores.SMALL_N runs: its stratified bootstrap
+# interval is then close to the runs' range, not a 95% interval
+FEW_RUNS = "‡"
+DEFAULT_MARGIN = 5.0  # compare's equivalence margin, in normalized-return points of area
 
 
 @dataclass
@@ -159,8 +163,10 @@ def aggregates(sc: Scores) -> pd.DataFrame:
             for name, fn in scores.AGGREGATES.items():
                 point, lo, hi = scores.stratified_bootstrap_ci(tasks, fn)
                 rows.append({"algo": algo, "metric": metric, "aggregate": name, "value": point, "ci_low": lo,
-                             "ci_high": hi, "tasks": len(tasks), "runs": int(sum(t.size for t in tasks))})
-    return pd.DataFrame(rows, columns=["algo", "metric", "aggregate", "value", "ci_low", "ci_high", "tasks", "runs"])
+                             "ci_high": hi, "tasks": len(tasks), "runs": int(sum(t.size for t in tasks)),
+                             "fewest_runs": int(min(t.size for t in tasks))})
+    return pd.DataFrame(rows, columns=["algo", "metric", "aggregate", "value", "ci_low", "ci_high", "tasks", "runs",
+                                       "fewest_runs"])
 
 
 def pairs(labels: list[str]) -> list[tuple[str, str]]:
@@ -183,15 +189,26 @@ def improvement(sc: Scores, metric: str = "area") -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["x", "y", "p_x_better", "ci_low", "ci_high", "tasks"])
 
 
-def compare(sc: Scores, a: str, b: str) -> pd.DataFrame:
-    """Per task both have: the difference of mean area (A - B) with its CI, and P(A > B) with its CI."""
+def seed_values(sc: Scores, label: str, metric: str) -> dict[tuple[str, str], dict[int, float]]:
+    """Per task: seed -> ``metric`` of ``label``'s run of that seed."""
+    sub = sc.runs[sc.runs["algo"] == label]
+    return {(e, p): dict(zip(g["seed"].astype(int), g[metric].astype(float))) for (e, p), g in sub.groupby(["env", "param"])}
+
+
+def compare(sc: Scores, a: str, b: str, margin: float = DEFAULT_MARGIN) -> pd.DataFrame:
+    """Per task both have: A's area minus B's, paired by seed (:func:`scores.paired_difference`: its
+    t interval, the equivalence test within +-``margin`` and the smallest detectable difference), and
+    P(A > B) with its CI."""
     va, vb = sc.task_values(a, "area"), sc.task_values(b, "area")
+    sa, sb = seed_values(sc, a, "area"), seed_values(sc, b, "area")
     rows = []
     for task in sorted(set(va) & set(vb)):
-        d, dlo, dhi = scores.difference_ci(va[task], vb[task])
+        diff = scores.paired_difference(sa[task], sb[task], margin)
         p, plo, phi = scores.probability_of_improvement([va[task]], [vb[task]])
         rows.append({"env": task[0], "param": task[1], "area_a": float(va[task].mean()), "area_b": float(vb[task].mean()),
-                     "difference": d, "diff_ci_low": dlo, "diff_ci_high": dhi, "p_a_better": p, "p_ci_low": plo,
+                     "difference": diff["difference"], "diff_ci_low": diff["ci_low"], "diff_ci_high": diff["ci_high"],
+                     "pairing": diff["kind"], "pairs": diff["n"], "tost_p": diff["tost_p"],
+                     "detectable": diff["detectable"], "verdict": diff["verdict"], "p_a_better": p, "p_ci_low": plo,
                      "p_ci_high": phi, "seeds_a": int(va[task].size), "seeds_b": int(vb[task].size)})
     return pd.DataFrame(rows)
 
@@ -224,7 +241,8 @@ def leaderboard(sc: Scores, summary: pd.DataFrame, agg: pd.DataFrame) -> tuple[p
             r = agg[(agg["algo"] == algo) & (agg["metric"] == "area") & (agg["aggregate"] == name)]
             if len(r):
                 r = r.iloc[0]
-                cell[f"area {name}"] = fmt_ci(r.value, r.ci_low, r.ci_high) + f" ({r.tasks} tasks, {r.runs} runs)"
+                few = FEW_RUNS if r.fewest_runs < scores.SMALL_N else ""
+                cell[f"area {name}"] = fmt_ci(r.value, r.ci_low, r.ci_high) + f"{few} ({r.tasks} tasks, {r.runs} runs)"
                 num.update({f"area_{name}": r.value, f"area_{name}_ci_low": r.ci_low,
                             f"area_{name}_ci_high": r.ci_high, f"area_{name}_tasks": r.tasks, f"area_{name}_runs": r.runs})
         for env_key, param in sc.tasks:
@@ -278,7 +296,8 @@ def preset_references(preset: str, env_key: str):
         return None
 
 
-def compare_text(results_dir: Path, data_dir: Path | None, preset: str, a: str, b: str) -> str:
+def compare_text(results_dir: Path, data_dir: Path | None, preset: str, a: str, b: str,
+                 margin: float = DEFAULT_MARGIN) -> str:
     """``robustbench compare A B`` as Markdown; ValueError (one line) on labels it does not know."""
     if not any((Path(results_dir) / "sweeps").glob("*/*.csv")):
         raise ValueError(f"no sweeps under {Path(results_dir) / 'sweeps'}; run: robustbench sweep --env <env> --param <param>")
@@ -291,20 +310,29 @@ def compare_text(results_dir: Path, data_dir: Path | None, preset: str, a: str, 
             raise ValueError(f"unknown run label '{name}'; valid: {', '.join(sc.labels)}")
     if la == lb:
         raise ValueError(f"A and B are the same run label '{la}'; valid: {', '.join(sc.labels)}")
-    table = compare(sc, la, lb)
+    table = compare(sc, la, lb, margin)
     if table.empty:
         raise ValueError(f"'{la}' and '{lb}' have no task (env, param) in common")
     name_a, name_b = display_name(la), display_name(lb)
     lines = [f"A = {name_a} ({la}), B = {name_b} ({lb}): area of the final policies, normalized return "
-             f"(0 random, 100 behavior); {scores.CI_LEVEL:.0%} bootstrap CIs over seeds",
-             "", "| env | param | area A | area B | A - B [CI] | P(A > B) [CI] | seeds A | seeds B |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"(0 random, 100 behavior). A - B is paired by seed where both have the same seeds (else Welch), "
+             f"with its {scores.CI_LEVEL:.0%} t interval; equivalence by two one-sided tests within "
+             f"+-{margin:g}; 'detectable' is the difference these seeds would find with 80% power; "
+             f"P(A > B) with its {scores.CI_LEVEL:.0%} bootstrap CI",
+             "", "| env | param | area A | area B | A - B [CI] | pairs | verdict (TOST p) | detectable | "
+             "P(A > B) [CI] | seeds A | seeds B |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     def mark(n: int) -> str:
         return f"{n}{ONE_SEED if n == 1 else ''}"
 
     for r in table.itertuples():
+        if r.pairing == "none":  # a side with one seed: no interval, no test
+            diff, pairs_text, verdict, detectable = f"{r.difference:.1f}", "-", r.verdict, "-"
+        else:
+            diff = fmt_ci(r.difference, r.diff_ci_low, r.diff_ci_high)
+            pairs_text, verdict, detectable = f"{r.pairs} {r.pairing}", f"{r.verdict} ({r.tost_p:.2f})", f"{r.detectable:.1f}"
         lines.append(f"| {r.env} | {r.param} | {r.area_a:.1f} | {r.area_b:.1f} | "
-                     f"{fmt_ci(r.difference, r.diff_ci_low, r.diff_ci_high)} | "
+                     f"{diff} | {pairs_text} | {verdict} | {detectable} | "
                      f"{fmt_ci(r.p_a_better, r.p_ci_low, r.p_ci_high, digits=2)} | {mark(r.seeds_a)} | {mark(r.seeds_b)} |")
     if len(table) > 1:
         va, vb = sc.task_values(la, "area"), sc.task_values(lb, "area")

@@ -45,7 +45,8 @@ def bootstrap_ci(values, level: float = BOOTSTRAP_LEVEL, resamples: int = BOOTST
 
 def curve_table(summary: pd.DataFrame, episodes: pd.DataFrame | None) -> pd.DataFrame:
     """Per (algo, level): the mean return, the std over every episode of every seed (the paper's
-    band; population std), the number of seeds and the bootstrap CI of the mean across seeds."""
+    band; population std), the number of seeds and the CI of the mean across seeds
+    (:func:`scores.mean_ci`: a t interval below 5 seeds, a bootstrap from 5)."""
     if episodes is not None and len(episodes):
         g = episodes.groupby(["algo", "level"])["return"]
         table = g.agg(return_mean="mean", return_std=lambda r: float(np.std(r)), episodes="count").reset_index()
@@ -56,7 +57,7 @@ def curve_table(summary: pd.DataFrame, episodes: pd.DataFrame | None) -> pd.Data
                       episodes=("episodes", "sum")).reset_index()
         table.insert(3, "return_std", np.sqrt(np.maximum(table.pop("second") - table["return_mean"] ** 2, 0.0)))
     per_seed = summary.groupby(["algo", "level"])["return_mean"].apply(list)
-    cis = [bootstrap_ci(per_seed[(a, lv)]) for a, lv in zip(table["algo"], table["level"])]
+    cis = [scores.mean_ci(per_seed[(a, lv)])[1:] for a, lv in zip(table["algo"], table["level"])]
     table["seeds"] = [len(per_seed[(a, lv)]) for a, lv in zip(table["algo"], table["level"])]
     table["seed_mean"] = [float(np.mean(per_seed[(a, lv)])) for a, lv in zip(table["algo"], table["level"])]
     table["ci_low"], table["ci_high"] = [c[0] for c in cis], [c[1] for c in cis]
@@ -380,8 +381,11 @@ def train_commands(results_dir: Path, env_key: str | None = None, learning: bool
 
 
 STD_NOTE = "std: population std (ddof=0) everywhere."
-CI_NOTE = (f"Cells: mean over seeds [{scores.CI_LEVEL:.0%} percentile bootstrap CI over seeds] (n = seeds); "
-           f"{leaderboard.ONE_SEED} one seed (its CI is degenerate).")
+CI_NOTE = (f"Cells: mean over seeds [{scores.CI_LEVEL:.0%} CI over seeds] (n = seeds): a Student t interval "
+           f"below {scores.SMALL_N} seeds, a percentile bootstrap from {scores.SMALL_N}; "
+           f"{leaderboard.ONE_SEED} one seed (its CI is degenerate); {leaderboard.FEW_RUNS} an aggregate over "
+           f"a task with fewer than {scores.SMALL_N} runs, whose stratified bootstrap interval is close to "
+           "the runs' range rather than a 95% interval.")
 
 
 FIGURES = ("aggregates", "performance_profile", "probability_of_improvement")  # under figures/, .png and .pdf

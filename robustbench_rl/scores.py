@@ -144,8 +144,72 @@ def difference_ci(a: Sequence[float], b: Sequence[float], level: float = CI_LEVE
     return float(a.mean() - b.mean()), float(lo), float(hi)
 
 
+# below this many runs a percentile bootstrap of the mean is no interval at all: with 3 runs its 95%
+# interval is the runs' min-max range. A Student t interval over the run means is valid at any n >= 2
+# (for roughly normal scores), so one task's interval takes it below SMALL_N
+SMALL_N = 5
+
+
+def t_interval(values: Sequence[float], level: float = CI_LEVEL) -> tuple[float, float, float]:
+    """(mean, low, high): the Student t interval mean +- t_{(1+level)/2, n-1} s / sqrt(n); one value
+    gives the degenerate (v, v, v)."""
+    from scipy import stats
+
+    v = np.asarray(values, dtype=float)
+    if v.size < 2:
+        return float(v.mean()), float(v.mean()), float(v.mean())
+    half = float(stats.t.ppf((1 + level) / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+    return float(v.mean()), float(v.mean()) - half, float(v.mean()) + half
+
+
 def mean_ci(values: Sequence[float], level: float = CI_LEVEL, resamples: int = RESAMPLES,
             seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
-    """(mean, low, high) of one task's per-seed scores; one seed gives the degenerate (v, v, v)."""
+    """(mean, low, high) of one task's per-seed scores: a t interval below :data:`SMALL_N` seeds
+    (:func:`t_interval`), a percentile bootstrap from there; one seed gives the degenerate (v, v, v)."""
+    if len(values) < SMALL_N:
+        return t_interval(values, level)
     point, lo, hi = stratified_bootstrap_ci([values], AGGREGATES["mean"], level, resamples, seed)
     return point, lo, hi
+
+
+def paired_difference(a: dict, b: dict, margin: float, level: float = CI_LEVEL, power: float = 0.8) -> dict:
+    """A - B over the seeds both have, with its t interval, the two one-sided tests (TOST) of
+    equivalence within +-``margin``, and the smallest difference those seeds could detect.
+
+    ``a`` and ``b`` map a seed to its score. Paired by seed where they share at least 2 seeds (the
+    same dataset and start states; a seed's own luck shared only as far as the two runs share it),
+    else Welch's unpaired comparison. ``tost_p`` is the larger of the two one-sided p-values:
+    equivalent at 1 - level when it is below 1 - level, i.e. when the (2 level - 1) interval lies
+    inside the margin. ``detectable``: the true difference a two-sided test at 1 - level would find
+    with probability ``power``, given the observed spread.
+    """
+    from scipy import stats
+
+    common = sorted(set(a) & set(b))
+    alpha = 1 - level
+    if len(common) >= 2:
+        d = np.array([a[s] - b[s] for s in common], dtype=float)
+        n, mean, se, df, kind = d.size, float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size)), d.size - 1, "paired"
+    else:
+        va, vb = np.asarray(list(a.values()), float), np.asarray(list(b.values()), float)
+        if va.size < 2 or vb.size < 2:
+            return {"kind": "none", "n": int(min(va.size, vb.size)), "difference": float(va.mean() - vb.mean()),
+                    "ci_low": np.nan, "ci_high": np.nan, "p_different": np.nan, "tost_p": np.nan,
+                    "detectable": np.nan, "margin": margin, "verdict": "not resolved (one seed)"}
+        sa, sb = va.var(ddof=1) / va.size, vb.var(ddof=1) / vb.size
+        n, mean, se, kind = int(min(va.size, vb.size)), float(va.mean() - vb.mean()), float(np.sqrt(sa + sb)), "welch"
+        df = (sa + sb) ** 2 / (sa**2 / (va.size - 1) + sb**2 / (vb.size - 1)) if sa + sb > 0 else va.size + vb.size - 2
+    if se == 0.0:
+        se = 1e-12
+    half = float(stats.t.ppf(1 - alpha / 2, df)) * se
+    p_diff = float(2 * stats.t.sf(abs(mean) / se, df))
+    tost = float(max(stats.t.sf((mean + margin) / se, df), stats.t.cdf((mean - margin) / se, df)))
+    detectable = float((stats.t.ppf(1 - alpha / 2, df) + stats.t.ppf(power, df)) * se)
+    if tost < alpha:
+        verdict = f"equivalent within +-{margin:g}"
+    elif p_diff < alpha:
+        verdict = "different"
+    else:
+        verdict = f"not resolved by {n} seeds"
+    return {"kind": kind, "n": int(n), "difference": mean, "ci_low": mean - half, "ci_high": mean + half,
+            "p_different": p_diff, "tost_p": tost, "detectable": detectable, "margin": margin, "verdict": verdict}

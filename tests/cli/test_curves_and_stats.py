@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from robustbench_rl.cli import app
+from robustbench_rl import scores
 from robustbench_rl.report import bootstrap_ci
 
 runner = CliRunner()
@@ -103,7 +104,7 @@ def test_sweep_statistics_carry_a_bootstrap_ci_across_seeds(grid):
     for row in table.itertuples():
         seeds = sweep[(sweep["algo"] == row.algo) & (sweep["level"] == row.level)]["return_mean"]
         assert row.seed_mean == pytest.approx(seeds.mean())
-        assert (row.ci_low, row.ci_high) == pytest.approx(bootstrap_ci(seeds))
+        assert (row.ci_low, row.ci_high) == pytest.approx(scores.mean_ci(seeds)[1:])  # 2 seeds: a t interval
 
 
 def test_bootstrap_ci_closed_forms():

@@ -193,11 +193,15 @@ def test_compare_gives_the_difference_in_area_and_p_a_better(planted, monkeypatc
             for line in out.output.splitlines() if line.startswith("| pendulum")}
     assert set(rows) == {"length", "mass"}
     for cells in rows.values():
-        assert cells[2:4] == ["86.0", "61.0"] and cells[4].startswith("25.0 [") and cells[5] == "1.00 [1.00, 1.00]"
+        assert cells[2:4] == ["86.0", "61.0"] and cells[4].startswith("25.0 [") and cells[5] == "3 paired"
+        assert cells[6].startswith("different") and cells[8] == "1.00 [1.00, 1.00]"
     assert "P(A > B) over the 2 tasks: 1.00" in out.output
     by_name = runner.invoke(app, ["compare", "SAC", "FQI", "--results-dir", str(results), "--preset", "quick"])
-    assert by_name.exit_code == 0 and "| pendulum | length | 61.0 | 50.0 | 11.0 [" in by_name.output
+    # FQI has one seed: no interval (its spread is unknown) and no test
+    assert by_name.exit_code == 0 and "| pendulum | length | 61.0 | 50.0 | 11.0 | - | not resolved (one seed) |" in by_name.output
     assert "one seed" in by_name.output
+    row = next(line for line in by_name.output.splitlines() if line.startswith("| pendulum | length"))
+    assert "nan" not in row and "not resolved (one seed)" in row
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -101,6 +101,42 @@ def test_difference_and_mean_ci():
     assert scores.mean_ci([7.0]) == (7.0, 7.0, 7.0)  # one seed: degenerate
 
 
+def test_small_n_intervals_are_t_intervals():
+    """Below 5 seeds a task's interval is Student's t over the seed means, not the bootstrap (whose 95%
+    interval over 3 seeds is their min-max range)."""
+    from scipy import stats
+
+    v = [72.5, 75.0, 78.9]
+    m, lo, hi = scores.mean_ci(v)
+    half = stats.t.ppf(0.975, 2) * np.std(v, ddof=1) / np.sqrt(3)
+    assert (m, lo, hi) == pytest.approx((np.mean(v), np.mean(v) - half, np.mean(v) + half))
+    assert lo < min(v) and hi > max(v)  # wider than the range, as 3 seeds warrant
+    five = [1.0, 2.0, 3.0, 4.0, 5.0]
+    assert scores.mean_ci(five) == scores.stratified_bootstrap_ci([five], scores.AGGREGATES["mean"])
+
+
+def test_paired_difference_matches_scipy_and_says_what_the_seeds_resolve():
+    from scipy import stats
+
+    a = {0: 10.0, 1: 12.0, 2: 11.0, 3: 13.0, 4: 12.5}
+    b = {0: 9.0, 1: 11.5, 2: 10.0, 3: 12.0, 4: 12.0}
+    out = scores.paired_difference(a, b, margin=2.0)
+    d = np.array([a[s] - b[s] for s in a])
+    assert out["kind"] == "paired" and out["n"] == 5 and out["difference"] == pytest.approx(d.mean())
+    assert out["p_different"] == pytest.approx(stats.ttest_rel(list(a.values()), list(b.values())).pvalue)
+    lo, hi = stats.t.interval(0.95, 4, loc=d.mean(), scale=stats.sem(d))
+    assert (out["ci_low"], out["ci_high"]) == pytest.approx((lo, hi))
+    # TOST within +-2: both one-sided tests reject, so equivalent (the 90% interval is inside the margin)
+    assert out["tost_p"] < 0.05 and out["verdict"] == "equivalent within +-2"
+    assert scores.paired_difference(a, b, margin=0.5)["verdict"] == "different"
+    noisy = scores.paired_difference({0: 0.0, 1: 10.0, 2: -5.0}, {0: 1.0, 1: 2.0, 2: 3.0}, margin=1.0)
+    assert noisy["verdict"] == "not resolved by 3 seeds" and noisy["detectable"] > abs(noisy["difference"])
+    # no common seeds: Welch
+    welch = scores.paired_difference({0: 1.0, 1: 2.0, 2: 3.0}, {5: 0.0, 6: 1.0}, margin=1.0)
+    assert welch["kind"] == "welch"
+    assert welch["p_different"] == pytest.approx(stats.ttest_ind([1.0, 2.0, 3.0], [0.0, 1.0], equal_var=False).pvalue)
+
+
 def test_agreement_with_rliable():
     rly = pytest.importorskip("rliable")
     from rliable import library as rl
