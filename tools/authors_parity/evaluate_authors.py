@@ -1,12 +1,16 @@
 """Evaluate policies trained by the authors' code with their own evaluation, at several lengths.
 
     python tools/authors_parity/evaluate_authors.py AUTHORS_DIR OUT_CSV RUN_DIR[:label] ... \
-        [--levels 1.0,1.1,...] [--episodes 50] [--param length] -- HYDRA_OVERRIDES...
+        [--levels 1.0,1.1,...] [--episodes 50] [--param length] [--seed-base 0] [--episodes-csv FILE] \
+        -- HYDRA_OVERRIDES...
 
 Each RUN_DIR is a Hydra output directory of ``run_authors.py`` (it holds ``models/SAC_model/PV1``).
 The overrides are those the run was trained with (env, robust, seed...): the agent is built from
 the same config. Each level's env is their ``ParameterShiftedPendulum`` and each episode their
-``evaluate_policy`` (deterministic actions), on episode seeds 0..episodes-1 for every run and level.
+``evaluate_policy`` (deterministic actions), on episode seeds seed-base + 0..episodes-1 for every run
+and level: ``--seed-base 100000`` gives the start states of the suite's sweeps (its ``EVAL_SEED``), so
+that both codes' policies are evaluated from the same states, episode by episode. ``--episodes-csv``
+appends every episode's return.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ def main() -> None:
     p.add_argument("--levels", default="1.0,1.1,1.2,1.3,1.4,1.5,1.6")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--param", default="length", choices=["length", "mass", "gravity"])
+    p.add_argument("--seed-base", type=int, default=0)
+    p.add_argument("--episodes-csv", default=None)
     args = p.parse_args(own)
     authors = os.path.abspath(args.authors_dir)
     sys.path.insert(0, authors)
@@ -43,7 +49,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     levels = [float(x) for x in args.levels.split(",")]
-    rows = []
+    rows, episodes = [], []
     for spec in args.runs:
         run_dir, _, label = spec.partition(":")
         run_overrides = overrides + [o for o in label.split(";") if "=" in o]
@@ -62,17 +68,23 @@ def main() -> None:
                                                weights_only=True))
         for level in levels:
             env = gym.make("ParameterShiftedPendulum-v1", **{f"{args.param}_factor": level})
-            scores = [evaluate_policy(env, agent, turns=1, seeds_list=[i]) for i in range(args.episodes)]
+            seeds = [args.seed_base + i for i in range(args.episodes)]
+            scores = [evaluate_policy(env, agent, turns=1, seeds_list=[s]) for s in seeds]
+            episodes += [{"code": "authors", "run": label, "seed": opt["seed"], "param": args.param, "level": level,
+                          "episode_seed": s, "return": r} for s, r in zip(seeds, scores)]
             rows.append({"code": "authors", "run": label, "seed": opt["seed"], "param": args.param,
                          "level": level, "return_mean": float(np.mean(scores)),
                          "return_std": float(np.std(scores)), "episodes": len(scores)})
             print(f"{label} {args.param} x{level}: {np.mean(scores):.1f} +- {np.std(scores):.1f}", flush=True)
-    new = not os.path.exists(args.out_csv)
-    with open(args.out_csv, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        if new:
-            w.writeheader()
-        w.writerows(rows)
+    for path, table in ((args.out_csv, rows), (args.episodes_csv, episodes)):
+        if path is None:
+            continue
+        new = not os.path.exists(path)
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(table[0]))
+            if new:
+                w.writeheader()
+            w.writerows(table)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,9 @@
 #   patch_{on,off}.json, patch.txt  the check that the speed patch changes no number (100 steps)
 #   authors/{sac,drsac}_seed*/    the authors' runs (their Hydra output directories)
 #   authors_sweep.csv             every completed run of theirs at lengths x1.0..x1.6, their
-#                                 evaluation, 50 episodes (episode seeds 0..49)
+#                                 evaluation, 50 episodes (episode seeds SEED_BASE + 0..49; SEED_BASE
+#                                 default 0, 100000 for the suite's start states)
+#   authors_episodes.csv          each of those episodes' return
 set -euo pipefail
 AUTHORS=$(realpath "$1"); DATASET=$(realpath "$2"); OUT=$(realpath -m "$3"); SEEDS=${4:-"0 1 2"}
 ALGOS=${ALGOS:-"sac drsac"}
@@ -25,7 +27,7 @@ COMMON=(env/sac=pendulum device=cpu "data_path=$OUT/data")
 ROBUST=(robust=true delta=0.5 max_train_steps=15000)   # 5k VAE steps (gen_steps) + 10k policy steps
 SAC=(robust=false max_train_steps=10000)
 
-if [ ! -f "$OUT/patch.txt" ]; then   # 1000 VAE steps, then 100 policy steps with and without the patch
+if [[ " $ALGOS " == *" drsac "* ]] && [ ! -f "$OUT/patch.txt" ]; then   # 1000 VAE steps, then 100 policy steps with and without the patch
   for mode in on off; do
     flag=(); [ $mode = off ] && flag=(--no-patch)
     $PY "$HERE/run_authors.py" "$AUTHORS" "${flag[@]}" --fingerprint "$OUT/patch_$mode.json" --steps 100 -- \
@@ -54,5 +56,8 @@ for dir in "$OUT"/authors/*_seed*/; do
   else runs+=("${dir%/}:drsac;seed=$seed;robust=true;delta=0.5"); fi
 done
 tmp="$OUT/authors_sweep.csv.tmp.$$"   # per invocation: two invocations may evaluate at once
-$PY "$HERE/evaluate_authors.py" "$AUTHORS" "$tmp" "${runs[@]}" -- "${COMMON[@]}"
+rm -f "$tmp.episodes"
+$PY "$HERE/evaluate_authors.py" "$AUTHORS" "$tmp" "${runs[@]}" --seed-base "${SEED_BASE:-0}" \
+  --episodes-csv "$tmp.episodes" -- "${COMMON[@]}"
 mv "$tmp" "$OUT/authors_sweep.csv"
+mv "$tmp.episodes" "$OUT/authors_episodes.csv"

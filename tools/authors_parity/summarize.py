@@ -1,6 +1,7 @@
 """Tables of the fidelity comparison, in Markdown.
 
     python tools/authors_parity/summarize.py parity AUTHORS_SWEEP.csv PROJECT_SWEEP.csv[:label] ...
+    python tools/authors_parity/summarize.py paired AUTHORS_SWEEP.csv PROJECT_SWEEP.csv [--margin-frac 0.1] [--algo sac]
     python tools/authors_parity/summarize.py diagnosis RUNS_DIR[:label] ...
     python tools/authors_parity/summarize.py figure OUT.png PROJECT_SWEEP.csv ... [--title TITLE]
 
@@ -67,6 +68,32 @@ def parity(authors_csv: str, project_specs: list[str]) -> str:
     for who, g in df.groupby("who", sort=False):
         cells = [cell(g[g["level"] == lv]["return_mean"]) for lv in levels]
         lines.append(f"| {who} | {g['seed'].nunique()} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def paired(authors_csv: str, project_csv: str, margin_frac: float, algo: str | None = None) -> str:
+    """Per length: the suite's and the authors' mean over seeds, the paired difference (suite minus
+    authors, seed k against seed k, both evaluated from the same start states) with its 95% t
+    interval, the equivalence verdict within +-margin_frac of the authors' mean (two one-sided tests),
+    and the smallest difference the seeds could detect (80% power)."""
+    from robustbench_rl.scores import paired_difference
+
+    a = pd.read_csv(authors_csv)
+    p = pd.read_csv(project_csv)
+    if algo is not None:
+        p = p[p["algo"] == algo]
+    levels = sorted(set(a["level"]) & set(p["level"]))
+    lines = ["| length | suite | authors | suite - authors [95% CI] | pairs | margin | verdict (TOST p) | detectable |",
+             "|---|---|---|---|---|---|---|---|"]
+    for lv in levels:
+        sa = dict(zip(p[p["level"] == lv]["seed"].astype(int), p[p["level"] == lv]["return_mean"]))
+        sb = dict(zip(a[a["level"] == lv]["seed"].astype(int), a[a["level"] == lv]["return_mean"]))
+        margin = margin_frac * abs(float(np.mean(list(sb.values()))))
+        d = paired_difference(sa, sb, margin)
+        lines.append(f"| x{lv:g} | {np.mean(list(sa.values())):.0f} | {np.mean(list(sb.values())):.0f} | "
+                     f"{d['difference']:+.0f} [{d['ci_low']:+.0f}, {d['ci_high']:+.0f}] | {d['n']} {d['kind']} | "
+                     f"+-{margin:.0f} | {d['verdict'].replace(f'+-{margin:g}', f'+-{margin:.0f}')} ({d['tost_p']:.2f}) | "
+                     f"{d['detectable']:.0f} |")
     return "\n".join(lines)
 
 
@@ -137,6 +164,11 @@ def main() -> None:
     a = sub.add_parser("parity")
     a.add_argument("authors_csv")
     a.add_argument("project", nargs="+")
+    q = sub.add_parser("paired")
+    q.add_argument("authors_csv")
+    q.add_argument("project_csv")
+    q.add_argument("--margin-frac", type=float, default=0.1)
+    q.add_argument("--algo", default=None, help="the project CSV's algo label to take (default: all rows)")
     d = sub.add_parser("diagnosis")
     d.add_argument("runs", nargs="+")
     f = sub.add_parser("figure")
@@ -146,6 +178,8 @@ def main() -> None:
     args = p.parse_args()
     if args.what == "figure":
         figure(args.out, args.sweeps, args.title)
+    elif args.what == "paired":
+        print(paired(args.authors_csv, args.project_csv, args.margin_frac, args.algo))
     else:
         print(parity(args.authors_csv, args.project) if args.what == "parity" else diagnosis(args.runs))
 
