@@ -272,6 +272,9 @@ def train(
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
     eval_episodes: Optional[int] = typer.Option(None, help="Nominal-env episodes after training (default: the preset's; 0: none)."),
     eval_every: Optional[int] = typer.Option(None, help="Evaluate on the nominal env every N gradient steps: the learning curve in metrics.csv."),
+    keep_checkpoints: bool = typer.Option(
+        False, "--keep-checkpoints",
+        help="Keep the model at each --eval-every point (checkpoints/ in the run), for sweep --select to choose from."),
     timeouts_as_terminals: Optional[bool] = typer.Option(
         None, "--timeouts-as-terminals/--timeouts-apart",
         help="Mark a time-out as done in the Q target, as the DR-SAC authors' data does (default: the preset's)."),
@@ -298,6 +301,8 @@ def train(
     _choice(preset, PRESET_NAMES, "preset")
     _positive(steps, "--steps")
     _positive(eval_every, "--eval-every")
+    if keep_checkpoints and eval_every is None:
+        fail("--keep-checkpoints keeps the model at each evaluation point: give --eval-every N with it")
     _positive(workers, "--workers")
     _positive(checkpoint_every, "--checkpoint-every")
     executor = _choice(executor, EXECUTORS, "executor")
@@ -320,7 +325,7 @@ def train(
     request = pipeline.TrainRequest(
         algo, env, deltas, steps, tuple(seed_list), dataset, dataset_seed, overrides, force,
         eval_episodes, eval_every, timeouts_as_terminals, executor, workers, address, dry_run, checkpoint_every,
-        preset, data_dir, results_dir, progress)
+        preset, data_dir, results_dir, progress, keep_checkpoints)
     grid = pipeline.plan_train(request, _this_command, typer.echo)
     if not dry_run:
         grid = pipeline.claim(grid, _hold, typer.echo)
@@ -375,6 +380,10 @@ def sweep(
     levels: Optional[str] = typer.Option(None, help="Levels, e.g. 1.0,1.2,1.4 (default: the preset's grid)."),
     episodes: Optional[int] = typer.Option(None, help="Episodes per level (default: the preset's)."),
     algos: Optional[str] = typer.Option(None, help="Only these algorithms, e.g. sac,drsac."),
+    select: str = typer.Option(
+        "final", help="Which model of each run: final (default) | best-nominal:K, the model kept (train "
+        "--keep-checkpoints) with the best mean over K online episodes on the nominal env; its rows are "
+        "labelled ALGO@best-nominal:K and carry the episodes spent."),
     executor: str = typer.Option("local", help="local (a process pool) | ray (--address, or a local Ray instance)."),
     workers: Optional[int] = typer.Option(None, help="Local worker processes (default: the machine's cores)."),
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),
@@ -393,7 +402,7 @@ def sweep(
     executor = _choice(executor, EXECUTORS, "executor")
     _need_ray(executor)
     request = pipeline.SweepRequest(param, env, levels, episodes, algos, executor, workers, address, preset, data_dir,
-                                    results_dir, progress)
+                                    results_dir, progress, select)
     grid = pipeline.plan_sweep(request, _this_command)
     _announce(grid.headline())
     if dry_run:
@@ -463,7 +472,8 @@ def reproduce(
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(plan.dataset) if not dry_run else None, dataset_seed=0, option=[], force=False,
-              eval_episodes=None, eval_every=None, timeouts_as_terminals=None, executor="local", workers=None,
+              eval_episodes=None, eval_every=None, keep_checkpoints=False, timeouts_as_terminals=None,
+              executor="local", workers=None,
               address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,
               progress=progress, checkpoint_every=1000, device=None)
     if dry_run:
@@ -476,7 +486,7 @@ def reproduce(
         if pipeline.sweep_is_complete(results_dir, env, param, p.sweep_levels[param]):
             typer.echo(f"skip (exists): sweep {env} {param}")
             continue
-        sweep(param=param, env=env, levels=None, episodes=None, algos=None, executor="local", workers=None,
+        sweep(param=param, env=env, levels=None, episodes=None, algos=None, select="final", executor="local", workers=None,
               address=None, dry_run=False, preset=preset, data_dir=data_dir, results_dir=results_dir,
               progress=progress)
     report(results_dir=results_dir, data_dir=data_dir, preset=preset)

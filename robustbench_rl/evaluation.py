@@ -27,6 +27,9 @@ if TYPE_CHECKING:
 EVAL_SEED = 100_000
 SWEEP_COLUMNS = ("env", "algo", "seed", "param", "level", "return_mean", "return_std", "episodes")
 EPISODE_COLUMNS = ("env", "algo", "seed", "param", "level", "episode", "return")
+# written after those where a row is of a selected model (sweep --select); a summary without them is
+# of final models only, which spent no online episode
+SELECTION_COLUMNS = ("selection", "selected_step", "selection_episodes")
 
 
 def evaluate(
@@ -78,17 +81,27 @@ class EvalJob:
     level: float
     episodes: int
     checkpoint_sha256: str
+    step: int | None = None  # the kept model a selection chose (sweep --select); None: the final model
+    selection: str = "final"
+    selection_tag: str = ""  # the selection's part of file names ('' for the final model)
+    selection_episodes: int = 0  # online episodes spent choosing the model
+
+    @property
+    def name(self) -> str:
+        """The run's name as the sweep's files know it: with its selection's tag."""
+        return f"{Path(self.run_path).name}{self.selection_tag}"
 
     @property
     def key(self) -> str:
-        return f"{Path(self.run_path).name}__{self.param}={store.fmt_number(self.level)}__ep{self.episodes}"
+        return f"{self.name}__{self.param}={store.fmt_number(self.level)}__ep{self.episodes}"
 
 
 def run_eval_job(job: EvalJob) -> dict:
     """Evaluate one job; the result holds the summary row and the per-episode returns."""
     from robustbench_rl.policy import Policy
 
-    returns = evaluate(Policy(Path(job.run_path)), job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
+    policy = Policy(Path(job.run_path), job.step)
+    returns = evaluate(policy, job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
     return {"checkpoint_sha256": job.checkpoint_sha256, "run": Path(job.run_path).name, "level": float(job.level),
             "episodes": job.episodes, "returns": [float(r) for r in returns]}
 
@@ -110,11 +123,15 @@ def load_job_result(path: Path, job: EvalJob) -> dict | None:
 
 @dataclass(frozen=True)
 class KnownRun:
-    """A complete run of the env as the sweep sees it now: its label, seed and checkpoint hash."""
+    """A complete run of the env as the sweep sees it now: its label, seed and checkpoint hash (of a
+    selection's choice: the chosen model's, with the episodes spent choosing it)."""
 
     label: str
     seed: int
     checkpoint_sha256: str
+    selection: str = "final"
+    selected_step: int | None = None
+    selection_episodes: int = 0
 
 
 def _parse_job_name(name: str, param: str) -> tuple[str, float, int] | None:
@@ -197,21 +214,25 @@ def sweep_runs(
         results[job.key] = result
         bar.update(len(results), {"return": float(np.mean(result["returns"]))})
     bar.close()
-    entries = [(job.level, job.label, job.seed, job.episodes, results[job.key]) for job in jobs if job.key in results]
+    entries = [(job.level, job.label, job.seed, job.episodes, results[job.key],
+                (job.selection, job.step, job.selection_episodes)) for job in jobs if job.key in results]
     if known:
-        here = {(Path(job.run_path).name, float(job.level)) for job in jobs}
+        here = {(job.name, float(job.level)) for job in jobs}
         for (run, level), (episodes, result) in earlier_results(results_dir, env_key, param, known).items():
             if (run, level) not in here:
-                entries.append((level, known[run].label, known[run].seed, episodes, result))
+                k = known[run]
+                entries.append((level, k.label, k.seed, episodes, result,
+                                (k.selection, k.selected_step, k.selection_episodes)))
     rows, episode_rows = [], []
-    for level, label, seed, episodes, result in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
+    for level, label, seed, episodes, result, chosen in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
         returns = np.asarray(result["returns"])
         base = {"env": env_key, "algo": label, "seed": seed, "param": param, "level": float(level)}
         rows.append({**base, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                     "episodes": episodes})
+                     "episodes": episodes, **dict(zip(SELECTION_COLUMNS, chosen))})
         episode_rows += [{**base, "episode": i, "return": float(r)} for i, r in enumerate(returns)]
     summary, episodes_path = store.sweep_paths(results_dir, env_key, param)
-    store.atomic_write_text(summary, _csv(rows, SWEEP_COLUMNS))
+    selected = any(row["selection"] != "final" for row in rows)
+    store.atomic_write_text(summary, _csv(rows, SWEEP_COLUMNS + (SELECTION_COLUMNS if selected else ())))
     store.atomic_write_text(episodes_path, _csv(episode_rows, EPISODE_COLUMNS))
     if broken:
         raise store.StoreError(f"non-finite returns, left out of {summary}: {'; '.join(broken)}; a diverged "
@@ -221,7 +242,7 @@ def sweep_runs(
 
 def _csv(rows: list[dict], columns: Sequence[str]) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns))
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     return buf.getvalue()

@@ -27,6 +27,7 @@ from typing import TypeVar
 from robustbench_rl import store
 from robustbench_rl.options import check_choice, parse_floats
 from robustbench_rl.presets import PRESET_NAMES, EnvPreset, get_preset
+from robustbench_rl.selection import cached_choice, choose, parse_selection, saved_selections
 
 Rerun = Callable[..., str]  # (parameter name -> value) -> the running command's line with those changes
 Say = Callable[..., None]  # say(line, err=False): one line on stdout, or on stderr
@@ -189,7 +190,8 @@ def run_options(overrides: dict, timeouts_as_terminals: bool | None, preset: Env
 
 
 def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: str, config,
-                    eval_every: int | None = None, timeouts_as_terminals: bool | None = None) -> list[str]:
+                    eval_every: int | None = None, timeouts_as_terminals: bool | None = None,
+                    keep_checkpoints: bool = False) -> list[str]:
     """What differs between the complete run at ``run_path`` and the one these settings would train
     on the dataset of ``manifest``: 'steps 2000 -> 50', 'backend fast-compiled -> fast', ...; empty
     when they are the same."""
@@ -202,7 +204,8 @@ def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: st
     as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
     out = [f"{what} {old} -> {new}" for what, old, new in (
         ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
-        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals)) if old != new]
+        ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals),
+        ("keep_checkpoints", bool(cfg.get("keep_checkpoints")), keep_checkpoints)) if old != new]
     if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
         out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
     old_algo = cfg.get("algo_config") or {}
@@ -235,11 +238,13 @@ class RunSpec:
     eval_episodes: int  # nominal-env episodes after training (0: none)
     eval_every: int | None  # the learning curve's period in gradient steps
     timeouts_as_terminals: bool
+    keep_checkpoints: bool = False  # the model at each evaluation point, for sweep --select
 
     def run_config(self) -> dict:
         """What a training job records of the run as given (the head of its ``config.json``)."""
+        kept = {"keep_checkpoints": True} if self.keep_checkpoints else {}  # absent: none kept, as older runs
         return {"env": self.env, "algo": self.algo, "delta": self.delta, "seed": self.seed, "preset": self.preset,
-                "options": dict(self.options), "eval_every": self.eval_every}
+                "options": dict(self.options), "eval_every": self.eval_every, **kept}
 
     def planned_config(self) -> dict:
         """What the run's ``config.json`` will record of its settings, before it trains."""
@@ -273,6 +278,7 @@ class TrainRequest:
     data_dir: Path
     results_dir: Path
     progress: bool
+    keep_checkpoints: bool = False
 
 
 @dataclass(frozen=True)
@@ -431,14 +437,14 @@ def plan_train(r: TrainRequest, rerun: Rerun, say: Say) -> TrainGrid:
         for s in r.seeds:
             run = RunSpec(store.run_dir(r.results_dir, env, r.algo, d, s, name_options), env, r.algo, d, s, r.preset,
                           name_options, n_steps, n_steps + spec.cls.pretrain_steps(config), config,
-                          p.reward_transform, n_eval, r.eval_every, timeouts)
+                          p.reward_transform, n_eval, r.eval_every, timeouts, r.keep_checkpoints)
             if store.is_complete(run.path) and not r.force:
                 # a foreign, old-format or corrupt run is refused, not overwritten
                 store.read_run_config(run.path)
                 store.verify_checkpoint(run.path)
                 if ds is not None:
                     differs = run_differences(run.path, n_steps, ds.manifest, ds.path.name, config, r.eval_every,
-                                              timeouts)
+                                              timeouts, r.keep_checkpoints)
                     if not differs:
                         say(f"skip (complete): {run.path}")
                         continue
@@ -537,6 +543,7 @@ class SweepRequest:
     data_dir: Path
     results_dir: Path
     progress: bool
+    select: str = "final"  # which model of each run: final | best-nominal:K (selection.parse_selection)
 
 
 @dataclass(frozen=True)
@@ -554,6 +561,8 @@ class SweepGrid:
     jobs: tuple  # EvalJob, run by run and level by level
     todo: int  # the jobs not done before
     workers: int
+    selection: object = None  # selection.Selection; None: the final models
+    to_choose: tuple = ()  # (run, number of kept models) whose selection is still to be made
 
     def headline(self) -> str:
         from robustbench_rl import costs
@@ -562,8 +571,13 @@ class SweepGrid:
         what = (f"{n} run{'s' if n != 1 else ''} x {len(self.levels)} levels of {self.param}, "
                 f"{self.episodes} episodes each, {len(self.jobs) - self.todo} done before, {self.workers} worker"
                 f"{'s' if self.workers != 1 else ''}")
-        return costs.plan_line(f"sweep {self.env} {self.param}", self.request.preset, self.todo, what,
-                               costs.sweep_estimate(self.env, self.todo, self.episodes, self.workers))
+        choosing = sum(n_kept for _, n_kept in self.to_choose) * (self.selection.k if self.selection else 0)
+        if self.selection is not None and not self.selection.is_final:
+            what += (f"; models chosen by {self.selection}: {choosing:,} online episodes on the nominal env for "
+                     f"the {len(self.to_choose)} run{'s' if len(self.to_choose) != 1 else ''} not chosen before")
+        jobs = self.todo + (choosing / self.episodes)  # a selection episode costs what a sweep episode does
+        return costs.plan_line(f"sweep {self.env} {self.param}", self.request.preset, max(self.todo, bool(choosing)),
+                               what, costs.sweep_estimate(self.env, jobs, self.episodes, self.workers))
 
     def describe(self) -> list[str]:
         levels = ", ".join(store.fmt_number(lv) for lv in self.levels)
@@ -601,6 +615,11 @@ def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
     labels = dict(zip((r for r, _ in every), store.run_labels([c for _, c in every])))
     known = {r.name: KnownRun(labels[r], int(c["seed"]),
                               store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
+    for r, c in every:  # the models selections chose before, still valid: their rows are kept too
+        for earlier in saved_selections(q.results_dir, env, r):
+            chosen = cached_choice(q.results_dir, env, r, earlier)
+            if chosen is not None:
+                known[r.name + earlier.tag] = _known_choice(labels[r], int(c["seed"]), earlier, chosen)
     configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
     for r, c in configs:  # before any job starts: a corrupt checkpoint, a missing plugin: one line
         store.verify_checkpoint(r)
@@ -612,14 +631,52 @@ def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
         fail(f"no trained runs for {env} under {store.runs_dir(q.results_dir, env)}"
              f"{' for ' + q.algos if q.algos else ''}; run: "
              f"{first_training(env, (wanted or ['sac'])[0], q.preset, q.data_dir, q.results_dir)} && {rerun()}")
+    try:
+        selection = parse_selection(q.select)
+    except ValueError as e:
+        fail(str(e))
+    to_choose = []
+    if not selection.is_final:
+        bare = [r for r, _ in configs if not store.kept_checkpoints(r)]
+        if bare:
+            fail(f"--select {selection} chooses among the models a run kept (train --eval-every N "
+                 f"--keep-checkpoints); {len(bare)} of the runs kept none, e.g. {bare[0]}; --algos sweeps the others")
+        for r, c in configs:
+            chosen = cached_choice(q.results_dir, env, r, selection)
+            if chosen is None:
+                to_choose.append((r, len(store.kept_checkpoints(r))))
+            else:
+                known[r.name + selection.tag] = _known_choice(labels[r], int(c["seed"]), selection, chosen)
     episodes = q.episodes or p.episodes
-    jobs = [EvalJob(str(r), known[r.name].label, known[r.name].seed, env, param, float(lv), episodes,
-                    known[r.name].checkpoint_sha256) for r, _ in configs for lv in levels]
+    jobs = _sweep_jobs(configs, known, selection, env, param, levels, episodes)
     todo = sum(load_job_result(job_path(q.results_dir, j), j) is None for j in jobs)
     workers = min(q.workers or default_workers(), max(1, todo)) if q.executor == "local" else (
         q.workers or default_workers())
     return SweepGrid(q, env, param, tuple(levels), episodes, tuple(r for r, _ in configs), known, tuple(jobs), todo,
-                     workers)
+                     workers, selection, tuple(to_choose))
+
+
+def _known_choice(label: str, seed: int, selection, chosen):
+    from robustbench_rl.evaluation import KnownRun
+
+    return KnownRun(label + selection.label_suffix, seed, chosen.checkpoint_sha256, str(selection), chosen.step,
+                    chosen.episodes)
+
+
+def _sweep_jobs(configs, known: dict, selection, env: str, param: str, levels, episodes: int) -> list:
+    """Every run at every level, each run's model as ``selection`` chose it (a run still to be chosen
+    gets a job that no result on disk matches)."""
+    from robustbench_rl.evaluation import EvalJob
+
+    jobs = []
+    for r, _ in configs:
+        k = known.get(r.name + selection.tag)
+        if k is None:  # still to be chosen: see run_sweep
+            k = dataclasses.replace(known[r.name], label=known[r.name].label + selection.label_suffix,
+                                    checkpoint_sha256="", selection=str(selection))
+        jobs += [EvalJob(str(r), k.label, k.seed, env, param, float(lv), episodes, k.checkpoint_sha256,
+                         k.selected_step, k.selection, selection.tag, k.selection_episodes) for lv in levels]
+    return jobs
 
 
 def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
@@ -635,9 +692,20 @@ def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
     store.check_output_dir(summary_path.parent, 2 * len(grid.jobs) * (grid.episodes * 64 + 512) + 2**20,
                            "--results-dir")
     hold(store.locked(summary_path, q.results_dir, "sweep"))
+    jobs, known = list(grid.jobs), dict(grid.known)
+    if grid.to_choose:  # the selections not made before, then the jobs of the models they chose
+        configs = [(Path(r), None) for r in grid.runs]
+        labels = {name: k.label for name, k in grid.known.items()}
+        for run, _ in grid.to_choose:
+            try:
+                chosen = choose(q.results_dir, grid.env, run, grid.selection, log=print)
+            except store.StoreError as e:
+                fail(str(e))
+            known[run.name + grid.selection.tag] = _known_choice(labels[run.name], known[run.name].seed,
+                                                                 grid.selection, chosen)
+        jobs = _sweep_jobs(configs, known, grid.selection, grid.env, grid.param, grid.levels, grid.episodes)
     t0 = time.perf_counter()
-    summary, ep_path = sweep_runs(list(grid.jobs), q.results_dir, q.executor, q.workers, q.address, q.progress,
-                                  grid.known)
+    summary, ep_path = sweep_runs(jobs, q.results_dir, q.executor, q.workers, q.address, q.progress, known)
     if grid.todo:
         seconds = time.perf_counter() - t0
         steps = grid.todo * grid.episodes * envs.get_spec(grid.env).max_episode_steps

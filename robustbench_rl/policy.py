@@ -20,14 +20,15 @@ def config_from_dict(cls, values: dict):
 
 
 class Policy:
-    """A trained run as a policy over env-space actions: ``policy(obs [N, S]) -> actions [N, A]``."""
+    """A trained run as a policy over env-space actions: ``policy(obs [N, S]) -> actions [N, A]``: its
+    final model, or with ``step`` the model it kept at that gradient step (``train --keep-checkpoints``)."""
 
-    def __init__(self, run_path: Path) -> None:
+    def __init__(self, run_path: Path, step: int | None = None) -> None:
         run_path = Path(run_path)
         if not store.is_complete(run_path):
             raise store.StoreError(f"{run_path}: incomplete run (no {store.COMPLETE} marker); rerun train")
         self.config = store.read_run_config(run_path)
-        ckpt = store.verify_checkpoint(run_path)
+        ckpt = store.verify_checkpoint(run_path) if step is None else store.verify_kept_checkpoint(run_path, step)
         try:
             spec = ALGORITHMS[self.config["algo"]]
         except UnknownAlgorithm as e:  # a plugin's run, the plugin no longer installed (or broken)

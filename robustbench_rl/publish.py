@@ -26,7 +26,9 @@ WIDE_COLUMNS = 6  # a LaTeX table with more columns is scaled to the text width
 
 def split_label(label: str) -> tuple[str, str | None, str | None]:
     """A run label (``store.run_labels``) as (algorithm key, delta text or None, options text or None):
-    'drsac-delta0.5[n_next_samples=8]' -> ('drsac', '0.5', 'n_next_samples=8')."""
+    'drsac-delta0.5[n_next_samples=8]' -> ('drsac', '0.5', 'n_next_samples=8'). A selection's
+    suffix (``@best-nominal:K``, see :func:`split_selection`) is left out."""
+    label = split_selection(label)[0]
     options = None
     if label.endswith("]") and "[" in label:
         label, options = label[:-1].split("[", 1)
@@ -34,6 +36,13 @@ def split_label(label: str) -> tuple[str, str | None, str | None]:
     if "-delta" in label:
         label, delta = label.rsplit("-delta", 1)
     return label, delta, options
+
+
+def split_selection(label: str) -> tuple[str, str | None]:
+    """A label as (the run label, the selection that chose its model or None for the final model):
+    'sac@best-nominal:10' -> ('sac', 'best-nominal:10')."""
+    base, at, selection = label.partition("@")
+    return (base, selection) if at else (label, None)
 
 
 def display_name(label: str, tex: bool = False) -> str:
@@ -46,13 +55,16 @@ def display_name(label: str, tex: bool = False) -> str:
     if options:
         extras.append(", ".join(options.split(",")))
     text = f"{name} ({'; '.join(extras)})" if extras else name
+    selection = split_selection(label)[1]
+    if selection is not None:
+        text += f" @{selection}"
     return tex_escape(text, keep_math=True) if tex else text
 
 
 def sort_key(label: str) -> tuple:
     algo, delta, options = split_label(label)
     rank = ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER)
-    return rank, algo, options or "", float(delta) if delta is not None else -1.0
+    return rank, algo, options or "", float(delta) if delta is not None else -1.0, split_selection(label)[1] or ""
 
 
 def tex_escape(text: str, keep_math: bool = False) -> str:

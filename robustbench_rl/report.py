@@ -389,8 +389,33 @@ CI_NOTE = (f"Cells: mean over seeds [{scores.CI_LEVEL:.0%} CI over seeds] (n = s
 
 
 FIGURES = ("aggregates", "performance_profile", "probability_of_improvement")  # under figures/, .png and .pdf
-TABLES = ("leaderboard", "aggregates", "probability_of_improvement", "references", "learning_best", "training_time",
+TABLES = ("leaderboard", "selection", "aggregates", "probability_of_improvement", "references", "learning_best",
+          "training_time",
           "functional_vs_accurate", "rfqi_dual_steps", "best_delta", "scores", "learning_curves", "training_runs")
+
+
+SELECTION_NOTE = ("ALGO@best-nominal:K: each run's model chosen among the models it kept at its evaluation points, "
+                  "the best mean return over K online episodes on the nominal env (start states apart from the "
+                  "sweeps'). Those episodes are online interaction: such a row is not an offline result.")
+
+
+def selection_table(sweeps: list) -> pd.DataFrame:
+    """Per env and selected algorithm: its runs, the online episodes each spent choosing its model,
+    and the gradient steps chosen. Empty where every sweep row is of a final model."""
+    rows = []
+    for env_key, _, summary, _ in sweeps:
+        if "selection" not in summary.columns:
+            continue
+        chosen = summary[summary["selection"].fillna("final") != "final"]
+        for (algo, selection), g in chosen.groupby(["algo", "selection"]):
+            per_run = g.drop_duplicates("seed").sort_values("seed")
+            episodes = per_run["selection_episodes"].astype(int)
+            rows.append({"env": env_key, "algorithm": display_name(algo), "selection": selection,
+                         "runs": len(per_run),
+                         "online episodes per run": (f"{episodes.iloc[0]:,}" if episodes.nunique() == 1
+                                                     else f"{episodes.min():,}-{episodes.max():,}"),
+                         "chosen steps (by seed)": ", ".join(f"{int(s):,}" for s in per_run["selected_step"])})
+    return pd.DataFrame(rows).drop_duplicates() if rows else pd.DataFrame()
 
 
 def artifact_names(sweeps: list[tuple[str, str]], envs: list[str]) -> tuple[list[str], list[str]]:
@@ -430,6 +455,14 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
                      f"run: robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
     if not sc.runs.empty:
         artifacts += _score_artifacts(sc, tables, figures, train_commands(results_dir) + sweep_cmds + [report_cmd])
+    chosen = selection_table(sweeps)
+    if len(chosen):
+        artifacts.append(write_table(tables, "selection", chosen.set_index(["env", "algorithm"]),
+                                     "Checkpoint selection: online episodes spent", sweep_cmds + [report_cmd],
+                                     SELECTION_NOTE))
+    else:  # a table of an earlier report that no longer has its rows
+        for ext in ("csv", "md", "tex"):
+            (tables / f"selection.{ext}").unlink(missing_ok=True)
     curves = learning_curves(results_dir)
     for env_key, g in curves.groupby("env"):
         for x, name in (("step", "steps"), ("wall_time", "wallclock")):
@@ -496,7 +529,10 @@ def _score_artifacts(sc: leaderboard.Scores, tables: Path, figures: Path, made_b
     poi = leaderboard.improvement(sc)
     cells, numbers = leaderboard.leaderboard(sc, summary, agg)
     norm_note = "Normalized return: 0 = a uniform-random policy, 100 = the dataset's behavior policy (epsilon 0), nominal env."
-    out = [write_table(tables, "leaderboard", cells, "Robustness leaderboard (final policies, normalized return)",
+    selected = any("@" in str(a) for a in sc.runs["algo"])
+    title = ("Robustness leaderboard (normalized return; ALGO@best-nominal:K rows chose their model online: see "
+             "Checkpoint selection)" if selected else "Robustness leaderboard (final policies, normalized return)")
+    out = [write_table(tables, "leaderboard", cells, title,
                        made_by, f"{norm_note} Area: mean normalized return over the grid (trapezoid); worst: the "
                        f"minimum over levels; drop: nominal minus worst. IQM and mean of the area over every run of "
                        f"every task, stratified bootstrap CI. {CI_NOTE}", csv=numbers)]

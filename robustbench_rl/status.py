@@ -240,6 +240,8 @@ def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir
         words += ["--steps", t.steps]
     if cfg.get("eval_every"):
         words += ["--eval-every", cfg["eval_every"]]
+    if cfg.get("keep_checkpoints"):
+        words += ["--keep-checkpoints"]
     if t.eval_episodes is not None:
         words += ["--eval-episodes", t.eval_episodes]
     if t.dataset is not None and (p is None or t.dataset.name != store.dataset_name(

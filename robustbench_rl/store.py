@@ -382,6 +382,8 @@ def retrain_command(run: Path, cfg: dict | None = None) -> str:
     words += option_words(cfg.get("options") or {})
     if cfg.get("eval_every"):
         words += ["--eval-every", str(cfg["eval_every"])]
+    if cfg.get("keep_checkpoints"):
+        words += ["--keep-checkpoints"]
     if cfg.get("preset") and cfg["preset"] != "paper":
         words += ["--preset", str(cfg["preset"])]
     source = cfg.get("dataset") or {}
@@ -407,6 +409,29 @@ def read_run_config(run: Path) -> dict:
         raise StoreError(f"{path}: run of env '{cfg.get('env')}' under runs/{env_dir}/; a results directory "
                          f"from another env? keep each env's runs under runs/<env>/")
     return cfg
+
+
+def kept_checkpoints(run: Path) -> dict[int, str]:
+    """The models a run kept at its evaluation points (``train --keep-checkpoints``): gradient step ->
+    SHA-256, from its COMPLETE marker; empty for a run that kept none."""
+    kept = read_json(Path(run) / COMPLETE).get("kept_checkpoints") or {}
+    return {int(step): sha for step, sha in sorted(kept.items(), key=lambda kv: int(kv[0]))}
+
+
+def verify_kept_checkpoint(run: Path, step: int) -> Path:
+    """The model ``run`` kept at gradient step ``step``, refused (StoreError naming it) unless its
+    SHA-256 is the one the run's COMPLETE marker recorded."""
+    kept = kept_checkpoints(run)
+    path = Path(run) / "checkpoints" / f"step_{step}.pt"
+    if step not in kept:
+        steps = ", ".join(map(str, kept)) or "none"
+        raise StoreError(f"{run}: no model kept at step {step} (kept: {steps})")
+    if not path.is_file():
+        raise StoreError(f"{path}: missing")
+    if sha256_file(path) != kept[step]:
+        raise StoreError(f"{path}: checksum mismatch with the run's {COMPLETE} marker; retrain it: "
+                         f"{retrain_command(run)}")
+    return path
 
 
 def verify_checkpoint(run: Path) -> Path:

@@ -145,7 +145,9 @@ def train_seeds(
     nominal env (``eval_episodes`` or the preset's episodes, batched) into ``eval/return_mean`` and
     ``eval/return_std`` of metrics.csv: the learning curve. ``wall_time`` counts training only, the
     time spent evaluating and checkpointing excluded, so that curves against wall-clock time show
-    training cost.
+    training cost. A run config with ``keep_checkpoints`` also keeps the model at each of these
+    points: ``checkpoints/step_<i>.pt`` in the run directory, each hash in its COMPLETE marker
+    (``kept_checkpoints``), for ``sweep --select`` to choose from. Keeping them changes no number.
 
     Resuming: every ``checkpoint_every`` gradient steps or ``checkpoint_seconds`` seconds, whichever
     comes first, and after the last step, the job writes a resume checkpoint (``store.resume_path``):
@@ -186,6 +188,9 @@ def train_seeds(
     low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
     high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
     curve_episodes = eval_episodes or preset.episodes
+    keep = bool(runs[0][1].get("keep_checkpoints"))
+    if keep and not eval_every:
+        raise ValueError("keep_checkpoints keeps the model at each evaluation point: it needs eval_every")
 
     def curve_point() -> list[dict]:
         from robustbench_rl.evaluation import evaluate
@@ -212,6 +217,7 @@ def train_seeds(
     _remove_leftovers([path for path, _ in runs], resume)
     fingerprint = _fingerprint(runs, steps, config, dataset, preset, log_every, eval_episodes, eval_every,
                                timeouts_as_terminals)
+    kept = kept_dir(resume)
     rows: list[list[dict]] = [[] for _ in seeds]
     keys: list[str] = []
     start, seconds = 0, 0.0
@@ -227,6 +233,8 @@ def train_seeds(
         set_global_rng_state(state["rngs"])
         sys.stderr.write(f"resume: {job} from step {start} of {total}\n")
         sys.stderr.flush()
+    else:  # kept models of another job's settings, or of a run given up: not this run's
+        shutil.rmtree(kept, ignore_errors=True)
     # the rate leaves out the VAE pre-training, the first step (a compiled step compiles there) and
     # the steps of an earlier process
     bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
@@ -251,6 +259,8 @@ def train_seeds(
             if at_eval and not any(bad):
                 te = time.perf_counter()
                 per_seed = [{**m, **pt} for m, pt in zip(per_seed, curve_point())]
+                if keep:
+                    _keep_models(kept, runs, algo, vectorized, i)
                 paused += time.perf_counter() - te
             for k, metrics in enumerate(per_seed):
                 row = {"step": i, "wall_time": wall, **metrics}
@@ -286,7 +296,7 @@ def train_seeds(
                 full_config = _full_config({**run_config, "timeouts_as_terminals": timeouts_as_terminals}, config,
                                            total, dataset, preset, steps, obs_dim, act_dim)
                 _write_run(stack.enter_context(store.staging_dir(run_path)), full_config, model, seed_rows, keys,
-                           seconds, total, len(seeds), evaluation)
+                           seconds, total, len(seeds), evaluation, kept / run_path.name if keep else None)
     except OSError as e:  # a full disk or a lost permission after the checks: the training is kept
         where = f" ({e.filename})" if e.filename else ""
         raise store.StoreError(
@@ -294,7 +304,36 @@ def train_seeds(
             f"make room (or fix the permission) and rerun the same command, which finishes from it") from None
     resume.unlink(missing_ok=True)
     recovery.unlink(missing_ok=True)
+    shutil.rmtree(kept, ignore_errors=True)
     return [run_path for run_path, _ in runs]
+
+
+def kept_dir(resume: Path) -> Path:
+    """Where a training job keeps its models at the evaluation points until its runs are written:
+    beside its resume checkpoint, one folder per run."""
+    return resume.with_name(resume.stem + ".kept")
+
+
+def kept_name(step: int) -> str:
+    return f"step_{step}.pt"
+
+
+def _state_bytes(model) -> bytes:
+    # through a buffer: torch.save names the archive inside a file after the file (here a random
+    # temporary name); this way the same state gives the same bytes
+    buf = io.BytesIO()
+    save_state(model.state_dict(), buf)
+    return buf.getvalue()
+
+
+def _keep_models(kept: Path, runs, algo, vectorized: bool, step: int) -> None:
+    """Each seed's model at gradient step ``step``, as its run's checkpoint.pt would hold it."""
+    for k, (run_path, _) in enumerate(runs):
+        model = algo.member(k) if vectorized else algo
+        folder = kept / Path(run_path).name
+        folder.mkdir(parents=True, exist_ok=True)
+        data = _state_bytes(model)
+        store.atomic_write(folder / kept_name(step), lambda p, data=data: p.write_bytes(data))
 
 
 def _evaluate(algo, env: str, preset: EnvPreset, eval_episodes: int | None, low, high) -> dict | None:
@@ -345,15 +384,23 @@ def _metrics_csv(rows: list[dict], keys: list[str]) -> str:
     return buf.getvalue()
 
 
-def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_in_model, evaluation) -> None:
+def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_in_model, evaluation,
+               kept: Path | None = None) -> None:
     store.atomic_write_json(tmp / "config.json", full_config)
     store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(rows, keys))
-    # through a buffer: torch.save names the archive inside a file after the file (here a random
-    # temporary name); this way the same state gives the same bytes
-    buf = io.BytesIO()
-    save_state(algo.state_dict(), buf)
-    store.atomic_write(tmp / "checkpoint.pt", lambda p: p.write_bytes(buf.getvalue()))
+    data = _state_bytes(algo)
+    store.atomic_write(tmp / "checkpoint.pt", lambda p: p.write_bytes(data))
     ckpt_hash = store.sha256_file(tmp / "checkpoint.pt")
+    marker = {"checkpoint_sha256": ckpt_hash}
+    if kept is not None:  # the models at the evaluation points, by gradient step
+        steps = [int(r["step"]) for r in rows if r.get("eval/return_mean", "") != ""]
+        (tmp / "checkpoints").mkdir()
+        hashes = {}
+        for step in steps:
+            target = tmp / "checkpoints" / kept_name(step)
+            shutil.copyfile(kept / kept_name(step), target)
+            hashes[str(step)] = store.sha256_file(target)
+        marker["kept_checkpoints"] = hashes
     # seeds trained as one model share its wall-clock time
     store.atomic_write_json(
         tmp / "training_time.json",
@@ -363,7 +410,7 @@ def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_i
     )
     if evaluation is not None:
         store.atomic_write_json(tmp / "evaluation.json", evaluation)
-    store.atomic_write_json(tmp / store.COMPLETE, {"checkpoint_sha256": ckpt_hash})
+    store.atomic_write_json(tmp / store.COMPLETE, marker)
 
 
 # -- resuming ---------------------------------------------------------------------------------------

@@ -29,6 +29,8 @@ TINY_DR = [*TINY, "--option", "vae_hidden=32", "--option", "n_next_samples=8"]
 # (algo, its arguments, the steps after which a run is interrupted, one interruption per run)
 CASES = {
     "sac": (["sac", "--seeds", "0,1", "--steps", "100", *TINY], [33, 71]),
+    # the models at the evaluation points (25, 50, 75, 100) kept across the kills, the same files
+    "sac-kept": (["sac", "--seeds", "0,1", "--steps", "100", *TINY, "--keep-checkpoints"], [33, 71]),
     # a kill inside the VAE pre-training (30 steps), another after it; diagnostics draw from generators of their own
     "drsac": (["drsac", "--seeds", "0,1", "--steps", "50", *TINY_DR, "--option", "vae_pretrain_steps=30",
                "--option", "diagnose_every=20"], [17, 45]),
@@ -42,7 +44,7 @@ CASES = {
     "d3rlpy-bear": (["d3rlpy-bear", "--steps", "60", *TINY, "--option", "warmup_steps=20",
                      "--option", "n_action_samples=10"], [17, 45]),
 }
-UPDATE = {"sac": SAC, "drsac": DRSAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm, "fqi": FQI}  # whose update a kill interrupts
+UPDATE = {"sac": SAC, "sac-kept": SAC, "drsac": DRSAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm, "fqi": FQI}  # whose update a kill interrupts
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +106,11 @@ def assert_same_runs(a, b):
                 rows = [[{k: v for k, v in row.items() if k != "wall_time"}
                          for row in csv.DictReader(open(run / name / f, newline=""))] for run in (runs_a, runs_b)]
                 assert rows[0] == rows[1], name
+            elif (runs_a / name / f).is_dir():  # checkpoints/: the kept models
+                kept = sorted(p.name for p in (runs_a / name / f).iterdir())
+                assert kept and kept == sorted(p.name for p in (runs_b / name / f).iterdir())
+                for k in kept:
+                    assert (runs_a / name / f / k).read_bytes() == (runs_b / name / f / k).read_bytes(), f"{name}/{f}/{k}"
             elif f != "training_time.json":  # checkpoint.pt too: the same bytes
                 assert (runs_a / name / f).read_bytes() == (runs_b / name / f).read_bytes(), f"{name}/{f}"
 
