@@ -189,18 +189,24 @@ def gen_data(
     checkpoint_every: Optional[int] = typer.Option(
         None, help="Checkpoint the behavior training and the collection every this many env steps (default "
         "50,000; and every 5 minutes): a rerun of an interrupted command resumes there."),
+    behavior_engine: str = typer.Option(
+        "suite", help="suite (d3rlpy's TD3/SAC networks, optimizers and updates on the suite's lean step, "
+        "several times faster) | d3rlpy (d3rlpy's own fit_online step). Both give the same dataset bit for "
+        "bit, and either resumes the other's checkpoints."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     progress: bool = PROGRESS,
 ):
-    """Train a behavior policy with d3rlpy and collect an epsilon-greedy offline dataset."""
+    """Train a behavior policy (d3rlpy's TD3 or SAC) online and collect an epsilon-greedy offline dataset."""
     from robustbench_rl import costs
-    from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS, generate_dataset, load_dataset, saved_progress
+    from robustbench_rl.datasets import (BEHAVIORS, ENGINES, PROTOCOLS, generate_dataset, load_dataset,
+                                         saved_progress)
 
     env = _env(env)
     p = _preset(preset, env)
     behavior = _choice(behavior or p.behavior, BEHAVIORS, "behavior algorithm")
     protocol = _choice(protocol or p.data_protocol, PROTOCOLS, "data protocol")
+    engine = _choice(behavior_engine, ENGINES, "behavior engine")
     _positive(behavior_steps, "--behavior-steps")
     _positive(samples, "--samples")
     _ints(str(seed), "--seed")
@@ -242,7 +248,7 @@ def gen_data(
     # thread count stays torch's, which its arrays depend on (the manifest records it)
     register_process()
     path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol,
-                            checkpoint_every=checkpoint_every)
+                            checkpoint_every=checkpoint_every, engine=engine)
     timing = store.read_json(path / "manifest.json")["behavior"]
     behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
     costs.record(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps)
@@ -467,8 +473,8 @@ def reproduce(
         typer.echo(f"skip (exists): dataset {plan.dataset.name}")
     else:
         gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0,
-                 force=False, dry_run=dry_run, checkpoint_every=None, preset=preset, data_dir=data_dir,
-                 progress=progress)
+                 force=False, dry_run=dry_run, checkpoint_every=None, behavior_engine="suite", preset=preset,
+                 data_dir=data_dir, progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
               dataset=str(plan.dataset) if not dry_run else None, dataset_seed=0, option=[], force=False,

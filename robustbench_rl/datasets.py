@@ -1,4 +1,4 @@
-"""Offline datasets: a behavior policy trained online with d3rlpy, then epsilon-greedy collection.
+"""Offline datasets: a behavior policy trained online (d3rlpy's TD3 or SAC), then epsilon-greedy collection.
 
 A dataset is a directory of ``.npy`` arrays and a ``manifest.json`` holding the env, the behavior
 algorithm and its steps, epsilon, seed, counts, library versions, what its bits depend on
@@ -131,13 +131,19 @@ def fit_online_settings(protocol: str, steps: int) -> dict:
     return {"update_interval": 1, "n_updates": 1, "update_start_step": warmup, "random_steps": warmup}
 
 
+EXPLORATION_STD = 0.1  # the project protocol's TD3 exploration: d3rlpy's NormalNoise(std=0.1)
+# who runs the behavior training: the suite's lean step on d3rlpy's networks (robustbench_rl.behavior_engine),
+# or d3rlpy's own fit_online step; the same weights bit for bit, so the same dataset
+ENGINES = ("suite", "d3rlpy")
+
+
 def _behavior_algo(behavior: str, protocol: str):
     """The d3rlpy algorithm of a behavior policy and its explorer (None: the policy's own sampling)."""
     d3rlpy = import_d3rlpy()
 
     if behavior == "td3":
         algo = d3rlpy.algos.TD3Config(batch_size=256).create(device="cpu:0")
-        return algo, d3rlpy.algos.NormalNoise(std=0.1) if protocol == "project" else None
+        return algo, d3rlpy.algos.NormalNoise(std=EXPLORATION_STD) if protocol == "project" else None
     if behavior == "sac":
         return d3rlpy.algos.SACConfig(batch_size=256).create(device="cpu:0"), None
     raise ValueError(f"unknown behavior algorithm '{behavior}'; valid: {', '.join(BEHAVIORS)}")
@@ -150,21 +156,105 @@ def _model_bytes(algo) -> bytes:
     return f.getvalue()
 
 
+class _D3rlpyStep:
+    """d3rlpy's own step: its replay buffer, ``sample_action`` or explorer, and ``update``."""
+
+    def __init__(self, algo, explorer, buffer) -> None:
+        self.algo, self.explorer, self.buffer = algo, explorer, buffer
+
+    def act(self, observation: np.ndarray, step: int) -> np.ndarray:
+        if self.explorer is not None:
+            return self.explorer.sample(self.algo, observation[np.newaxis], step)[0]
+        return self.algo.sample_action(observation[np.newaxis])[0]
+
+    def store(self, observation, action, reward, next_observation, terminated: bool, truncated: bool) -> None:
+        self.buffer.append(observation, action, float(reward))
+        if terminated or truncated:
+            self.buffer.clip_episode(terminated)
+
+    @property
+    def transition_count(self) -> int:
+        return self.buffer.transition_count
+
+    def update(self) -> None:
+        self.algo.update(self.buffer.sample_transition_batch(self.algo.batch_size))
+
+    def finish(self) -> None:
+        self.buffer.clip_episode(False)
+
+    def state(self) -> dict:
+        return {"grad_step": self.algo.grad_step, "buffer": self.buffer}
+
+
+class _SuiteStep:
+    """The suite's step (robustbench_rl.behavior_engine): the same draws, transitions and updates."""
+
+    def __init__(self, algo, explorer, buffer) -> None:
+        from robustbench_rl.behavior_engine import Learner
+
+        self.algo, self.noise, self.buffer = algo, explorer is not None, buffer
+        self.learner = Learner(algo, algo.batch_size)
+
+    def act(self, observation: np.ndarray, step: int) -> np.ndarray:
+        if self.noise:  # d3rlpy's NormalNoise: the greedy action plus N(0, std), clipped to [-1, 1]
+            action = self.learner.act(observation, sample=False)
+            return np.clip(action + np.random.normal(0.0, EXPLORATION_STD, size=action.shape), -1.0, 1.0)
+        return self.learner.act(observation, sample=True)
+
+    def store(self, observation, action, reward, next_observation, terminated: bool, truncated: bool) -> None:
+        self.buffer.store(observation, action, float(reward), next_observation, terminated, truncated)
+
+    @property
+    def transition_count(self) -> int:
+        return self.buffer.count
+
+    def update(self) -> None:
+        self.learner.update(self.buffer.sample(self.algo.batch_size))
+
+    def finish(self) -> None:
+        self.algo._grad_step = self.learner.grad_step
+
+    def state(self) -> dict:
+        return {"grad_step": self.learner.grad_step, "transitions": self.buffer.state()}
+
+
+def _check_engine(engine: str) -> None:
+    if engine not in ENGINES:
+        raise ValueError(f"unknown behavior engine '{engine}'; valid: {', '.join(ENGINES)}")
+
+
+def _resumed_buffer(saved: dict, engine: str, env: gym.Env, limit: int):
+    """The replay buffer of a checkpoint, in the engine's form: either engine resumes the other's."""
+    from robustbench_rl.behavior_engine import TransitionBuffer
+
+    dims = env.observation_space.shape[0], env.action_space.shape[0]
+    if engine == "d3rlpy":
+        if "buffer" in saved:
+            return saved["buffer"]
+        return TransitionBuffer.from_state(saved["transitions"], limit).to_d3rlpy(env, limit)
+    if "transitions" in saved:
+        return TransitionBuffer.from_state(saved["transitions"], limit)
+    return TransitionBuffer.from_d3rlpy(saved["buffer"], limit, *dims)
+
+
 def train_behavior_policy(
     env_key: str, behavior: str, steps: int, seed: int, progress: bool = True, protocol: str = "project",
-    checkpoint: Stage | None = None,
+    checkpoint: Stage | None = None, engine: str = "suite",
 ):
-    """Train TD3 or SAC online with d3rlpy on the nominal env; returns the d3rlpy algorithm.
+    """Train TD3 or SAC online with d3rlpy's algorithm on the nominal env; returns the d3rlpy algorithm.
 
     The loop is d3rlpy's ``fit_online`` step for step (the same draws from the same generators, the
     same updates), written out so that it can stop and go on: with ``checkpoint`` it saves its state
     (networks, optimizers, update count, replay buffer, env, every generator) when due, and the
     trained policy at the end, and starts from the last one saved, which gives the weights an
-    uninterrupted run gives.
+    uninterrupted run gives. ``engine`` (ENGINES) runs each step: "d3rlpy", d3rlpy's own buffer,
+    acting and update; "suite", the same on flat arrays (robustbench_rl.behavior_engine), with the
+    same weights bit for bit. Either resumes the other's checkpoints.
     """
     d3rlpy = import_d3rlpy()
     from d3rlpy.algos.utility import assert_action_space_with_env, build_scalers_with_env
 
+    _check_engine(engine)
     schedule = fit_online_settings(protocol, steps)
     d3rlpy.seed(seed)
     env = envs.make(env_key, seed=seed)
@@ -179,7 +269,9 @@ def train_behavior_policy(
         algo.build_with_env(env)
         algo.impl.load_model(io.BytesIO(saved["model"]))
         return algo
-    buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=max(steps, 1_000), env=env)
+    limit = max(steps, 1_000)
+    # made by both engines: its signatures draw from numpy's generator
+    buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=limit, env=env)
     assert_action_space_with_env(algo, env)
     build_scalers_with_env(algo, env)
     algo.build_with_env(env)
@@ -189,37 +281,38 @@ def train_behavior_policy(
         observation = checkpoint.replay(env, saved["env"])
         algo.impl.load_model(io.BytesIO(saved["model"]))
         algo._grad_step = saved["grad_step"]  # TD3 updates its actor every other update: counted from here
-        buffer = saved["buffer"]
+        buffer = _resumed_buffer(saved, engine, env, limit)
         set_space_state(env.action_space, saved["action_space"])
         set_global_rng_state(saved["rng"])
         first = saved["step"] + 1
         print(f"resume: behavior training from step {saved['step']}", flush=True)
+    elif engine == "suite":
+        from robustbench_rl.behavior_engine import TransitionBuffer
+
+        buffer = TransitionBuffer(limit, env.observation_space.shape[0], env.action_space.shape[0])
+    run = (_SuiteStep if engine == "suite" else _D3rlpyStep)(algo, explorer, buffer)
     # the rate leaves out the steps before the first update, which cost a fraction of one after it
     bar = Progress(steps, f"behavior {behavior}", enabled=progress, warmup=schedule["update_start_step"])
     for step in range(first, steps + 1):
         if step < schedule["random_steps"]:
             action = env.action_space.sample()
-        elif explorer is not None:
-            action = explorer.sample(algo, observation[np.newaxis], step)[0]
         else:
-            action = algo.sample_action(observation[np.newaxis])[0]
+            action = run.act(observation, step)
         next_observation, reward, terminated, truncated, _ = env.step(action)
-        buffer.append(observation, action, float(reward))
+        run.store(observation, action, reward, next_observation, terminated, truncated)
         if terminated or truncated:
-            buffer.clip_episode(terminated)
             observation, _ = env.reset()
         else:
             observation = next_observation
-        if step > schedule["update_start_step"] and buffer.transition_count > algo.batch_size:
+        if step > schedule["update_start_step"] and run.transition_count > algo.batch_size:
             if step % schedule["update_interval"] == 0:
                 for _ in range(schedule["n_updates"]):
-                    algo.update(buffer.sample_transition_batch(algo.batch_size))
+                    run.update()
         bar.update(step)
         if checkpoint is not None and step < steps and checkpoint.due(step):
-            checkpoint.save(step, {"step": step, "model": _model_bytes(algo), "grad_step": algo.grad_step,
-                                   "buffer": buffer, "env": env.snapshot(), "rng": global_rng_state(),
-                                   "action_space": space_state(env.action_space)})
-    buffer.clip_episode(False)
+            checkpoint.save(step, {"step": step, "model": _model_bytes(algo), **run.state(), "env": env.snapshot(),
+                                   "rng": global_rng_state(), "action_space": space_state(env.action_space)})
+    run.finish()
     bar.close()
     if checkpoint is not None:
         checkpoint.save(steps, {"step": steps, "model": _model_bytes(algo)})
@@ -361,7 +454,7 @@ def saved_progress(data_dir: Path, env_key: str, behavior: str, behavior_steps: 
 
 def generate_dataset(
     data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
-    progress: bool = True, protocol: str = "project", checkpoint_every: int | None = None,
+    progress: bool = True, protocol: str = "project", checkpoint_every: int | None = None, engine: str = "suite",
 ) -> Path:
     """Train the behavior policy, collect, and write the dataset directory atomically.
 
@@ -369,16 +462,19 @@ def generate_dataset(
     CHECKPOINT_STEPS) and every CHECKPOINT_SECONDS, in ``store.dataset_resume_dir``; a rerun with the
     same settings resumes from there and writes the dataset an uninterrupted run writes (the same
     arrays and policy file, so the same SHA-256s; only ``train_seconds`` and ``collect_seconds``,
-    which measure time, differ). The directory is removed once the dataset is written.
+    which measure time, differ). The directory is removed once the dataset is written. ``engine``
+    (ENGINES) runs the behavior training; it changes no bit of the dataset, and a rerun with the
+    other engine resumes the same checkpoints.
     """
     _check_protocol(protocol)
+    _check_engine(engine)
     name = store.dataset_name(behavior, behavior_steps, epsilon, samples, seed, protocol)
     final = store.dataset_dir(data_dir, env_key, name)
     checkpoints = Checkpoints(store.dataset_resume_dir(data_dir, env_key, name),
                               generation_settings(env_key, behavior, behavior_steps, samples, epsilon, seed, protocol),
                               every=checkpoint_every or CHECKPOINT_STEPS)
     training = checkpoints.stage("behavior", "behavior training")
-    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol, training)
+    algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol, training, engine)
     train_seconds = training.seconds()
     # the collection's checkpoints hold for this policy only
     collection = checkpoints.stage("collect", "collection", policy=hashlib.sha256(_model_bytes(algo)).hexdigest())
@@ -387,7 +483,7 @@ def generate_dataset(
         arrays = collect_episodes(env_key, algo.predict, samples, epsilon, seed, progress, collection)
     else:
         arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress, checkpoint=collection)
-    behavior_info = {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy",
+    behavior_info = {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy", "engine": engine,
                      "train_seconds": round(train_seconds, 2), "protocol": protocol,
                      "collect_seconds": round(collection.seconds(), 2),
                      "fit_online": fit_online_settings(protocol, behavior_steps),

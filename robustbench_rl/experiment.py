@@ -16,7 +16,7 @@ The schema (every key but ``envs`` and ``algorithms`` may be left out)::
     deltas: [0.5]           # KL radii of the robust algorithms (default: the preset's)
     seeds: [0, 1, 2]
     options: {sac: {use_v_network: false}}   # per algorithm, as train --option key=value
-    dataset: {preset, protocol, behavior, behavior_steps, samples, epsilon, seed, checkpoint_every}
+    dataset: {preset, protocol, behavior, behavior_steps, samples, epsilon, seed, checkpoint_every, behavior_engine}
     train: {steps, eval_every, eval_episodes, timeouts_as_terminals, checkpoint_every}
     sweeps: [length, {param: mass, levels: [1.0, 1.4], envs: [pendulum], episodes: 20}]
     episodes: 50            # episodes per sweep level (default: the preset's)
@@ -86,6 +86,7 @@ class DatasetSettings:
     epsilon: float | None = field(default=None, metadata=_bounds(0.0, 1.0))
     seed: int = field(default=0, metadata=SEEDS)
     checkpoint_every: int | None = field(default=None, metadata=COUNT)
+    behavior_engine: str | None = None  # suite | d3rlpy (the same dataset either way)
 
 
 @dataclass(frozen=True)
@@ -435,7 +436,7 @@ def _check(exp: Experiment) -> Experiment:
     """The experiment with its names checked against the registries and its options typed."""
     from robustbench_rl import envs as env_registry
     from robustbench_rl.algorithms import ALGORITHMS
-    from robustbench_rl.datasets import BEHAVIORS, PROTOCOLS
+    from robustbench_rl.datasets import BEHAVIORS, ENGINES, PROTOCOLS
     from robustbench_rl.executors import EXECUTORS
     from robustbench_rl.report import artifact_names
 
@@ -452,6 +453,8 @@ def _check(exp: Experiment) -> Experiment:
         _at("dataset.protocol", check_choice, d.protocol, PROTOCOLS, "data protocol")
     if d.behavior is not None:
         _at("dataset.behavior", check_choice, d.behavior, BEHAVIORS, "behavior algorithm")
+    if d.behavior_engine is not None:
+        _at("dataset.behavior_engine", check_choice, d.behavior_engine, ENGINES, "behavior engine")
     _at("executor.name", check_choice, exp.executor.name, EXECUTORS, "executor")
     options = {}
     for algo, raw in exp.options.items():
@@ -651,7 +654,8 @@ def gen_data_words(r: Resolved, ds: DatasetPlan) -> list[str]:
     return (["gen-data", ds.env] + _flag("--behavior", d.behavior) + _flag("--behavior-steps", d.behavior_steps)
             + _flag("--samples", d.samples) + _flag("--epsilon", None if d.epsilon is None else repr(d.epsilon))
             + _flag("--protocol", d.protocol) + (["--seed", str(d.seed)] if d.seed else [])
-            + _flag("--checkpoint-every", d.checkpoint_every) + _common(r, ds.preset, results=False))
+            + _flag("--checkpoint-every", d.checkpoint_every) + _flag("--behavior-engine", d.behavior_engine)
+            + _common(r, ds.preset, results=False))
 
 
 def train_words(r: Resolved, t: TrainPlan, ds: DatasetPlan) -> list[str]:
