@@ -6,7 +6,6 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from robustbench_rl.algorithms import ALGORITHMS, UnknownAlgorithm
 from robustbench_rl import store
@@ -38,7 +37,11 @@ class Policy:
             values["device"] = "cpu"
         config = config_from_dict(spec.config_cls, values)
         self.algo = spec.cls(self.config["obs_dim"], self.config["act_dim"], config, seed=self.config["seed"])
-        self.algo.load_state_dict(torch.load(ckpt, weights_only=False))
+        try:  # never runs code: tensors and plain data only
+            state = store.load_tensors(ckpt)
+        except store.StoreError as e:
+            raise store.StoreError(f"{e}; retrain it: {store.retrain_command(run_path)}") from None
+        self.algo.load_state_dict(state)
         self.low = np.asarray(self.config["action_low"], dtype=np.float32)
         self.high = np.asarray(self.config["action_high"], dtype=np.float32)
 

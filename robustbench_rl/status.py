@@ -11,7 +11,6 @@ their coverage (which runs x levels have a finished evaluation job).
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import os
@@ -158,15 +157,13 @@ def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> l
         found.setdefault(path.name, []).append(path)
     if not found:
         return []
-    import torch
-
     from robustbench_rl.algorithms import ALGORITHMS
 
     out = []
     for paths in found.values():
         for path in paths:
             try:
-                state = torch.load(io.BytesIO(store.read_checked(path)), map_location="cpu", weights_only=False)
+                state = store.load_tensors(store.read_checked(path), str(path))
                 fp = state["fingerprint"]
                 names, cfgs = [r[0] for r in fp["runs"]], [r[1] for r in fp["runs"]]
                 step, steps, cfg = int(state["step"]), int(fp["steps"]), dict(cfgs[0])

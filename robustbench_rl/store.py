@@ -411,6 +411,32 @@ def read_run_config(run: Path) -> dict:
     return cfg
 
 
+def load_tensors(source, what: str | None = None):
+    """A file torch.save wrote (a path, or its bytes), read as tensors and plain data only: torch's
+    weights-only unpickler, which also lets numpy arrays of numbers (a generator's state) through and
+    nothing else. A file that would need any other object to load is refused (StoreError naming ``what``);
+    it never runs code."""
+    import io
+
+    import numpy as np
+    import torch
+
+    try:
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # numpy 1
+        from numpy.core.multiarray import _reconstruct
+    numeric = [type(np.dtype(t)) for t in ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32",
+                                           "uint64", "float16", "float32", "float64")]
+    data = io.BytesIO(source) if isinstance(source, bytes) else source
+    try:
+        with torch.serialization.safe_globals([_reconstruct, np.ndarray, np.dtype, *numeric]):
+            return torch.load(data, map_location="cpu", weights_only=True)
+    except Exception as e:
+        name = what or (str(source) if not isinstance(source, bytes) else "a checkpoint")
+        raise StoreError(f"{name}: not loaded: it holds more than tensors and plain data "
+                         f"({type(e).__name__})") from None
+
+
 def kept_checkpoints(run: Path) -> dict[int, str]:
     """The models a run kept at its evaluation points (``train --keep-checkpoints``): gradient step ->
     SHA-256, from its COMPLETE marker; empty for a run that kept none."""

@@ -463,7 +463,7 @@ def _read_resume(path: Path, fingerprint: dict, job: str, quiet: bool = False) -
     if not path.is_file():
         return None
     try:
-        state = torch.load(io.BytesIO(store.read_checked(path)), weights_only=False)
+        state = store.load_tensors(store.read_checked(path), str(path))
         if state["fingerprint"] == fingerprint:
             return state
         why = f"{path}: a resume checkpoint of other settings"
