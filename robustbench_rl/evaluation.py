@@ -100,7 +100,7 @@ def run_eval_job(job: EvalJob) -> dict:
     """Evaluate one job; the result holds the summary row and the per-episode returns."""
     from robustbench_rl.policy import Policy
 
-    policy = Policy(Path(job.run_path), job.step)
+    policy = Policy(Path(job.run_path)) if job.step is None else Policy(Path(job.run_path), job.step)
     returns = evaluate(policy, job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
     return {"checkpoint_sha256": job.checkpoint_sha256, "run": Path(job.run_path).name, "level": float(job.level),
             "episodes": job.episodes, "returns": [float(r) for r in returns]}

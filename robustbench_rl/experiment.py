@@ -17,8 +17,8 @@ The schema (every key but ``envs`` and ``algorithms`` may be left out)::
     seeds: [0, 1, 2]
     options: {sac: {use_v_network: false}}   # per algorithm, as train --option key=value
     dataset: {preset, protocol, behavior, behavior_steps, samples, epsilon, seed, checkpoint_every, behavior_engine}
-    train: {steps, eval_every, eval_episodes, timeouts_as_terminals, checkpoint_every}
-    sweeps: [length, {param: mass, levels: [1.0, 1.4], envs: [pendulum], episodes: 20}]
+    train: {steps, eval_every, eval_episodes, timeouts_as_terminals, checkpoint_every, keep_checkpoints}
+    sweeps: [length, {param: mass, levels: [1.0, 1.4], envs: [pendulum], episodes: 20, select: best-nominal:10}]
     episodes: 50            # episodes per sweep level (default: the preset's)
     executor: {name: local, workers: null, address: null}
     report: {enabled: true, figures: [pendulum_length], tables: [leaderboard], output: null}
@@ -51,6 +51,7 @@ from robustbench_rl import costs, store
 from robustbench_rl.options import (MAX_DELTA, MAX_EPISODES, MAX_SEED, MAX_STEPS, OptionError, check_choice, describe,
                                     field_types, in_range, parse_value, range_text)
 from robustbench_rl.presets import PRESET_NAMES, EnvPreset, get_preset
+from robustbench_rl.selection import cached_choice, parse_selection
 
 
 class ExperimentError(OptionError):
@@ -98,6 +99,7 @@ class TrainSettings:
     eval_episodes: int | None = field(default=None, metadata=_bounds(0, MAX_EPISODES))
     timeouts_as_terminals: bool | None = None
     checkpoint_every: int = field(default=1000, metadata=COUNT)
+    keep_checkpoints: bool = False  # the model at each eval_every point, for a sweep's select
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,7 @@ class SweepSettings:
     levels: tuple[float, ...] | None = field(default=None, metadata=NONEMPTY)
     envs: tuple[str, ...] | None = field(default=None, metadata=ENV_NAMES)
     episodes: int | None = field(default=None, metadata=EPISODES)
+    select: str = "final"  # final | best-nominal:K (sweep --select)
 
 
 @dataclass(frozen=True)
@@ -468,9 +471,13 @@ def _check(exp: Experiment) -> Experiment:
         if entry.deltas is not None and not spec.robust:
             raise ExperimentError(f"{path}.deltas: {entry.name} is not robust; it takes no deltas")
         entries.append(dataclasses.replace(entry, options=_typed_options(entry.options, spec, f"{path}.options")))
+    if exp.train.keep_checkpoints and exp.train.eval_every is None:
+        raise ExperimentError("train.keep_checkpoints: keeps the model at each evaluation point; give "
+                              "train.eval_every with it")
     tasks = []
     for i, sweep in enumerate(exp.sweeps):
         path = f"sweeps.{i}"
+        _at(f"{path}.select", parse_selection, sweep.select)
         for j, env in enumerate(sweep.envs or ()):
             if env not in exp.envs:
                 raise ExperimentError(f"{path}.envs.{j}: '{env}' is not an env of the experiment; envs: "
@@ -673,6 +680,8 @@ def train_words(r: Resolved, t: TrainPlan, ds: DatasetPlan) -> list[str]:
         words.append("--timeouts-as-terminals" if tr.timeouts_as_terminals else "--timeouts-apart")
     if tr.checkpoint_every != 1000:
         words += ["--checkpoint-every", str(tr.checkpoint_every)]
+    if tr.keep_checkpoints:
+        words.append("--keep-checkpoints")
     return words + _executor(exp) + _common(r, exp.preset)
 
 
@@ -682,6 +691,8 @@ def sweep_words(r: Resolved, s: SweepPlan) -> list[str]:
     if s.sweep.levels is not None:
         words += ["--levels", _numbers(s.levels)]
     words += _flag("--episodes", s.sweep.episodes or exp.episodes)
+    if s.sweep.select != "final":
+        words += ["--select", s.sweep.select]
     return words + ["--algos", ",".join(r.algorithms)] + _executor(exp) + _common(r, exp.preset)
 
 
@@ -731,7 +742,7 @@ def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> St
             continue
         differs = [] if manifest is None else run_differences(
             path, t.steps, manifest, ds.path.name, t.configs[t.deltas.index(delta)], exp.train.eval_every,
-            t.timeouts_as_terminals)
+            t.timeouts_as_terminals, exp.train.keep_checkpoints)
         if differs:
             refused.append(f"{path} ({'; '.join(differs)})")
     jobs = [len(job) for seeds in todo.values() for job in group_jobs(spec.seed_vectorized, seeds)]
@@ -766,9 +777,13 @@ def _sweep_stage(r: Resolved, s: SweepPlan, planned: list[Path]) -> Stage:
     for run in runs:
         if not store.is_complete(run):
             continue
-        sha = store.read_json(run / store.COMPLETE).get("checkpoint_sha256", "")
+        selection = parse_selection(s.sweep.select)
+        chosen = cached_choice(r.results_dir, s.env, run, selection)  # None: a selection still to make
+        if chosen is None:
+            continue
         for lv in s.levels:
-            job = EvalJob(str(run), "", 0, s.env, s.sweep.param, float(lv), s.episodes, sha)
+            job = EvalJob(str(run), "", 0, s.env, s.sweep.param, float(lv), s.episodes, chosen.checkpoint_sha256,
+                          chosen.step, str(selection), selection.tag, chosen.episodes)
             done += load_job_result(job_path(r.results_dir, job), job) is not None
     total = len(runs) * len(s.levels)
     x = exp.executor

@@ -135,3 +135,25 @@ def test_selection_names_parse_and_round_trip():
     for bad in ("", "best-nominal:", "best-nominal:0", "best-nominal:10001", "best-nominal:1.5"):
         with pytest.raises(ValueError, match="valid: final, best-nominal:K"):
             parse_selection(bad)
+
+
+@pytest.mark.slow
+def test_an_experiment_file_keeps_models_and_sweeps_a_selection(kept, tmp_path):
+    exp = tmp_path / "chosen.yaml"
+    exp.write_text(
+        "preset: quick\nenvs: [pendulum]\nalgorithms: [sac]\nseeds: [5]\n"
+        "train: {steps: 20, eval_every: 10, eval_episodes: 1, keep_checkpoints: true}\n"
+        "sweeps: [{param: length, levels: [1.0], episodes: 2, select: 'best-nominal:2'}]\n"
+        "report: {enabled: false}\n")
+    dirs = ["--data-dir", kept / "d", "--results-dir", tmp_path / "r"]
+    out = invoke("run", exp, *dirs, "--no-progress")
+    assert out.exit_code == 0, out.output
+    assert "--keep-checkpoints" in out.output and "--select best-nominal:2" in out.output
+    rows = pd.read_csv(tmp_path / "r" / "sweeps" / "pendulum" / "length.csv")
+    assert list(rows["algo"]) == ["sac@best-nominal:2"] and list(rows["selection_episodes"]) == [4]
+    again = invoke("run", exp, *dirs, "--dry-run")
+    assert again.exit_code == 0 and "1 of 1 jobs done before" in again.output, again.output
+    for bad, says in (("sweeps.0.select=best-nominal:0", "sweeps.0.select: unknown selection"),
+                      ("train.eval_every=null", "train.keep_checkpoints: keeps the model")):
+        out = invoke("run", exp, bad, *dirs, "--dry-run")
+        assert out.exit_code == 2 and says in out.output, (bad, out.output)
