@@ -695,6 +695,30 @@ def list_envs():
         typer.echo("    " + ", ".join(envs.PERTURBATION_KINDS) + "  (level = std / scale / probability)")
 
 
+@command("doctor")
+def doctor(
+    json_path: Optional[Path] = typer.Option(None, "--json", help="Also write the facts as JSON to this file."),
+):
+    """What a bug report needs: versions, CPU flags and the precision "auto" resolves to, threads, CUDA,
+    extras, and one step of every env (exit code 1 if an env cannot be made)."""
+    import json
+
+    from robustbench_rl import doctor as doc
+
+    if json_path is not None:
+        if json_path.is_dir():
+            fail(f"--json {json_path} is a directory; give a file path")
+        store.check_output_dir(json_path.parent, 2**20, "--json")
+    env, checks = doc.environment(), doc.check_envs()
+    for line in doc.format_report(env, checks):
+        typer.echo(line)
+    if json_path is not None:
+        json_path.write_text(json.dumps({"environment": env, "envs": checks}, indent=1, allow_nan=False) + "\n")
+        typer.echo(f"wrote {json_path}")
+    if not all(c["made"] for c in checks):
+        raise typer.Exit(1)
+
+
 @command("algos")
 def list_algos(
     env: str = typer.Option("pendulum", help="Env whose preset fills the configs."),
