@@ -31,6 +31,7 @@ from robustbench_rl.algorithms import ALGORITHMS, AlgoSpec
 from robustbench_rl.algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
+from robustbench_rl.doctor import environment
 from robustbench_rl.policy import to_env_action
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
@@ -348,7 +349,7 @@ def _evaluate(algo, env: str, preset: EnvPreset, eval_episodes: int | None, low,
 
 def _full_config(run_config, config, total, dataset, preset, steps, obs_dim, act_dim) -> dict:
     """A run's config.json: its run config, steps, the resolved algorithm config, the dataset (a
-    Minari dataset's id and the checksum of its files too) and versions."""
+    Minari dataset's id and the checksum of its files too), versions and the machine (doctor's facts)."""
     source = {"path": str(dataset.path), "name": dataset.path.name, "sha256": dataset.manifest["sha256"],
               "transitions": len(dataset)}
     if "minari" in dataset.manifest:
@@ -365,6 +366,7 @@ def _full_config(run_config, config, total, dataset, preset, steps, obs_dim, act
         "action_low": dataset.manifest["action_low"],
         "action_high": dataset.manifest["action_high"],
         "versions": versions(run_config["algo"]),
+        "environment": environment(),  # as robustbench doctor reports it: CPU flags, precision, threads, CUDA
         "format_version": store.RUN_FORMAT_VERSION,
     }
 

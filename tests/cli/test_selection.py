@@ -59,6 +59,8 @@ def test_kept_models_are_the_runs_at_its_evaluation_points_and_change_nothing(ke
         pd.testing.assert_frame_equal(a.drop(columns="wall_time"), b.drop(columns="wall_time"))
         assert marker["checkpoint_sha256"] == json.loads((plain / store.COMPLETE).read_text())["checkpoint_sha256"]
         assert json.loads((run / "config.json").read_text())["keep_checkpoints"] is True
+        env = json.loads((run / "config.json").read_text())["environment"]  # the machine, as doctor reports it
+        assert env["cpu"]["model"] and "precision_auto" in env and "threads" in env
         assert "keep_checkpoints" not in json.loads((plain / "config.json").read_text())
     # the kept model at step 10 acts otherwise than the final one
     run = kept / "r" / "runs" / "pendulum" / "sac_seed0"
