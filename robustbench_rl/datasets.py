@@ -3,7 +3,7 @@
 A dataset is a directory of ``.npy`` arrays and a ``manifest.json`` holding the env, the behavior
 algorithm and its steps, epsilon, seed, counts, library versions, what its bits depend on
 (:func:`determinism`) and the SHA-256 of every array file; :func:`load_dataset` verifies every hash.
-Actions are stored in the env's own action space; ``terminated`` and ``truncated`` are kept apart (a
+Beside them, the behavior policy's parameters (robustbench_rl.behavior_policy), hashed likewise. Actions are stored in the env's own action space; ``terminated`` and ``truncated`` are kept apart (a
 time-out is not a terminal state).
 
 The same settings and seed give the same bits on the same machine and thread count, and so does a
@@ -22,6 +22,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from robustbench_rl import behavior_policy as policy_file
 from robustbench_rl import envs
 from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
 from robustbench_rl import store
@@ -183,7 +184,12 @@ class _D3rlpyStep:
         self.buffer.clip_episode(False)
 
     def state(self) -> dict:
-        return {"grad_step": self.algo.grad_step, "buffer": self.buffer}
+        """As the suite's step saves it: d3rlpy's buffer as the suite's arrays (plain data, the same transitions)."""
+        from robustbench_rl.behavior_engine import TransitionBuffer
+
+        dims = self.algo.impl.observation_shape[0], self.algo.impl.action_size
+        transitions = TransitionBuffer.from_d3rlpy(self.buffer, max(self.buffer.transition_count, 1), *dims)
+        return {"grad_step": self.algo.grad_step, "transitions": transitions.state()}
 
 
 class _SuiteStep:
@@ -224,17 +230,12 @@ def _check_engine(engine: str) -> None:
 
 
 def _resumed_buffer(saved: dict, engine: str, env: gym.Env, limit: int):
-    """The replay buffer of a checkpoint, in the engine's form: either engine resumes the other's."""
+    """The replay buffer of a checkpoint (both engines save the suite's arrays), in the engine's form:
+    either engine resumes the other's."""
     from robustbench_rl.behavior_engine import TransitionBuffer
 
-    dims = env.observation_space.shape[0], env.action_space.shape[0]
-    if engine == "d3rlpy":
-        if "buffer" in saved:
-            return saved["buffer"]
-        return TransitionBuffer.from_state(saved["transitions"], limit).to_d3rlpy(env, limit)
-    if "transitions" in saved:
-        return TransitionBuffer.from_state(saved["transitions"], limit)
-    return TransitionBuffer.from_d3rlpy(saved["buffer"], limit, *dims)
+    buffer = TransitionBuffer.from_state(saved["transitions"], limit)
+    return buffer.to_d3rlpy(env, limit) if engine == "d3rlpy" else buffer
 
 
 def train_behavior_policy(
@@ -267,7 +268,7 @@ def train_behavior_policy(
     saved = checkpoint.load() if checkpoint is not None else None
     if saved is not None and saved["step"] == steps:
         algo.build_with_env(env)
-        algo.impl.load_model(io.BytesIO(saved["model"]))
+        policy_file.load_model_state(algo, saved["model"], str(checkpoint.saved_in))
         return algo
     limit = max(steps, 1_000)
     # made by both engines: its signatures draw from numpy's generator
@@ -279,7 +280,7 @@ def train_behavior_policy(
     first = 1
     if saved is not None:
         observation = checkpoint.replay(env, saved["env"])
-        algo.impl.load_model(io.BytesIO(saved["model"]))
+        policy_file.load_model_state(algo, saved["model"], str(checkpoint.saved_in))
         algo._grad_step = saved["grad_step"]  # TD3 updates its actor every other update: counted from here
         buffer = _resumed_buffer(saved, engine, env, limit)
         set_space_state(env.action_space, saved["action_space"])
@@ -310,12 +311,13 @@ def train_behavior_policy(
                     run.update()
         bar.update(step)
         if checkpoint is not None and step < steps and checkpoint.due(step):
-            checkpoint.save(step, {"step": step, "model": _model_bytes(algo), **run.state(), "env": env.snapshot(),
-                                   "rng": global_rng_state(), "action_space": space_state(env.action_space)})
+            checkpoint.save(step, {"step": step, "model": policy_file.model_state(algo), **run.state(),
+                                   "env": env.snapshot(), "rng": global_rng_state(),
+                                   "action_space": space_state(env.action_space)})
     run.finish()
     bar.close()
     if checkpoint is not None:
-        checkpoint.save(steps, {"step": steps, "model": _model_bytes(algo)})
+        checkpoint.save(steps, {"step": steps, "model": policy_file.model_state(algo)})
     return algo
 
 
@@ -492,8 +494,7 @@ def generate_dataset(
                      "collection": "episodes, deterministic action" if protocol == "authors"
                      else "16 streams in lockstep"}
     try:
-        path = write_dataset(final, env_key, arrays, behavior_info, epsilon, seed,
-                             behavior_model=lambda path: algo.save(str(path)))
+        path = write_dataset(final, env_key, arrays, behavior_info, epsilon, seed, behavior_policy=algo)
     except OSError as e:  # a full disk or a lost permission after the checks: the training is kept
         where = f" ({e.filename})" if e.filename else ""
         raise store.StoreError(
@@ -505,10 +506,11 @@ def generate_dataset(
 
 
 def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], behavior: dict, epsilon: float,
-                  seed: int, behavior_model=None) -> Path:
+                  seed: int, behavior_policy=None) -> Path:
     """Write the arrays and their manifest in a staging directory, then rename it to ``final``.
 
-    ``behavior_model(path)``, if given, saves the behavior policy (d3rlpy's ``.d3`` file) beside them.
+    ``behavior_policy`` (a d3rlpy algorithm), if given, is saved beside them as its parameters and its
+    config (robustbench_rl.behavior_policy).
     """
     spec = envs.get_spec(env_key)
     space = envs.make(env_key).action_space
@@ -517,9 +519,9 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
         for k in ARRAYS:
             np.save(tmp / f"{k}.npy", arrays[k])
             hashes[f"{k}.npy"] = store.sha256_file(tmp / f"{k}.npy")
-        if behavior_model is not None:
-            behavior_model(tmp / "behavior_policy.d3")
-            hashes["behavior_policy.d3"] = store.sha256_file(tmp / "behavior_policy.d3")
+        if behavior_policy is not None:
+            (tmp / policy_file.FILE).write_bytes(_model_bytes(behavior_policy))
+            hashes[policy_file.FILE] = store.sha256_file(tmp / policy_file.FILE)
         manifest = {
             "format_version": store.DATASET_FORMAT_VERSION,
             "kind": "robustbench-dataset",
@@ -543,6 +545,8 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
             "determinism": determinism(),
             "sha256": hashes,
         }
+        if behavior_policy is not None:
+            manifest["behavior_policy"] = policy_file.manifest_entry(behavior_policy)
         store.atomic_write_json(tmp / "manifest.json", manifest)
     return final
 

@@ -206,7 +206,12 @@ def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: st
         ("steps", cfg.get("steps"), steps), ("eval_every", cfg.get("eval_every"), eval_every),
         ("timeouts_as_terminals", cfg.get("timeouts_as_terminals"), timeouts_as_terminals),
         ("keep_checkpoints", bool(cfg.get("keep_checkpoints")), keep_checkpoints)) if old != new]
-    if cfg.get("dataset", {}).get("sha256") != manifest["sha256"]:
+    # the arrays a run trained on; the behavior policy's file is not one of them (it was d3rlpy's
+    # pickled .d3 before it became behavior_policy.pt: a dataset made again is the same data)
+    def arrays(hashes) -> dict:
+        return {k: v for k, v in (hashes or {}).items() if k.endswith(".npy")}
+
+    if arrays(cfg.get("dataset", {}).get("sha256")) != arrays(manifest["sha256"]):
         out.append(f"dataset {cfg.get('dataset', {}).get('name')} -> {dataset_name} (another sha256)")
     old_algo = cfg.get("algo_config") or {}
     # a field added to the config after a run was made, at its default, is that run's behaviour

@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from robustbench_rl import behavior_policy as policy_file
 from robustbench_rl import envs
 from robustbench_rl import store
 from robustbench_rl.evaluation import EVAL_SEED, evaluate
-
-BEHAVIOR_FILE = "behavior_policy.d3"
 
 
 def references_path(results_dir: Path, env_key: str, dataset_name: str) -> Path:
@@ -33,20 +32,20 @@ def random_policy(env_key: str, seed: int = EVAL_SEED):
     return lambda obs: rng.uniform(low, high, size=(len(obs), low.size)).astype(space.dtype)
 
 
+def behavior_sha256(manifest: dict) -> str | None:
+    """The SHA-256 of the dataset's behavior policy file (``behavior_policy.pt``, or an older dataset's
+    ``behavior_policy.d3``), which names the references made from it."""
+    name = policy_file.policy_file(manifest)
+    return None if name is None else manifest["sha256"][name]
+
+
 def behavior_policy(dataset_dir: Path, manifest: dict):
-    """The dataset's behavior policy (d3rlpy's saved model) acting as it did at collection, without
-    the epsilon-random actions: the ``authors`` protocol passes its action to the env as it is, the
-    ``project`` protocol maps it from [-1, 1] to the env's action box."""
-    from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
+    """The dataset's behavior policy (robustbench_rl.behavior_policy, read without running code) acting
+    as it did at collection, without the epsilon-random actions: the ``authors`` protocol passes its
+    action to the env as it is, the ``project`` protocol maps it from [-1, 1] to the env's action box."""
     from robustbench_rl.policy import to_env_action
 
-    path = Path(dataset_dir) / BEHAVIOR_FILE
-    if not path.is_file():
-        raise store.StoreError(f"{path}: missing; the normalized score needs the behavior policy "
-                               f"(regenerate the dataset, or set the env's references in the preset)")
-    if store.sha256_file(path) != manifest["sha256"].get(BEHAVIOR_FILE):
-        raise store.StoreError(f"{path}: checksum mismatch with the dataset's manifest")
-    algo = import_d3rlpy().load_learnable(str(path), device="cpu:0")
+    algo = policy_file.load(dataset_dir, manifest)
     if manifest["behavior"].get("protocol", "project") == "authors":
         return lambda obs: np.asarray(algo.predict(np.asarray(obs, dtype=np.float32)))
     low = np.asarray(manifest["action_low"], dtype=np.float32)
@@ -64,7 +63,7 @@ def measure(env_key: str, dataset_dir: Path, episodes: int) -> dict:
     behavior = evaluate(behavior_policy(dataset_dir, manifest), env_key, None, episodes)
     random = evaluate(random_policy(env_key), env_key, None, episodes)
     return {"env": env_key, "dataset": Path(dataset_dir).name, "source": "measured", "eval_seed": EVAL_SEED,
-            "behavior_sha256": manifest["sha256"].get(BEHAVIOR_FILE), "epsilon": 0.0,
+            "behavior_sha256": behavior_sha256(manifest), "epsilon": 0.0,
             "random": _summary(random), "behavior": _summary(behavior)}
 
 
@@ -77,7 +76,7 @@ def load_or_measure(results_dir: Path, env_key: str, dataset_dir: Path, episodes
             ref = store.read_json(path)
         except store.StoreError:
             ref = {}
-        if (ref.get("behavior_sha256") == manifest["sha256"].get(BEHAVIOR_FILE)
+        if (ref.get("behavior_sha256") == behavior_sha256(manifest)
                 and ref.get("behavior", {}).get("episodes") == episodes and ref.get("eval_seed") == EVAL_SEED):
             return ref
     ref = measure(env_key, dataset_dir, episodes)

@@ -1,20 +1,25 @@
 """Checkpoints of a long stage (behavior training, collection) that a rerun resumes bit for bit.
 
 A stage's checkpoint is two files in the generation's own directory (store.dataset_resume_dir):
-``<stage>-<progress>.pkl``, the pickled state, and ``<stage>.json``, naming that file with its
-SHA-256, the progress and the settings it was made with. Both are written atomically, the JSON
-last, so a kill at any point leaves the previous checkpoint readable. A checkpoint is used only
-when its settings are the current ones and its file has its recorded hash; otherwise one warning
-line says why and the stage starts over.
+``<stage>-<progress>.pt``, the state, and ``<stage>.json``, naming that file with its SHA-256, the
+progress and the settings it was made with. Both are written atomically, the JSON last, so a kill at
+any point leaves the previous checkpoint readable. A checkpoint is used only when its settings are
+the current ones and its file has its recorded hash; otherwise one warning line says why and the
+stage starts over.
 
-The state of a stage is its own data plus every random generator it draws from and, for an env
-mid-episode, a :class:`Replayable` snapshot: how its episode started and the actions since.
+The state of a stage is plain data only (containers, numbers, strings, bytes, numpy arrays of numbers,
+tensors): its own data (networks and optimizers as state_dicts, a replay buffer as arrays) plus the
+state of every random generator it draws from and, for an env mid-episode, a :class:`Replayable`
+snapshot: how its episode started and the actions since. It is written by ``torch.save`` and read by
+torch's weights-only unpickler (``store.load_tensors``), so loading a checkpoint never runs code. A
+checkpoint of format 1 (a pickle, of versions before) is never read: one warning line, and its stage
+starts over.
 """
 
 from __future__ import annotations
 
 import hashlib
-import pickle
+import io
 import random
 import shutil
 import sys
@@ -27,7 +32,7 @@ import numpy as np
 
 from robustbench_rl import store
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 1: pickles (never loaded)
 CHECKPOINT_STEPS = 50_000  # env steps of behavior training, or transitions collected, between checkpoints
 CHECKPOINT_SECONDS = 300.0  # and at most this long between two
 
@@ -103,6 +108,24 @@ def set_space_state(space: gym.Space, state: dict) -> None:
     space.np_random.bit_generator.state = state
 
 
+def plain(state, where: str = "state"):
+    """``state`` as the plain data a checkpoint holds (numpy scalars as Python numbers); TypeError naming
+    the first value that is not plain data, which a checkpoint could only hold as a pickled object."""
+    import torch
+
+    if isinstance(state, dict):
+        return {k: plain(v, f"{where}[{k!r}]") for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(plain(v, f"{where}[{i}]") for i, v in enumerate(state))
+    if isinstance(state, np.generic) and (np.issubdtype(state.dtype, np.number) or state.dtype == np.bool_):
+        return state.item()
+    if isinstance(state, np.ndarray) and (np.issubdtype(state.dtype, np.number) or state.dtype == np.bool_):
+        return state
+    if state is None or isinstance(state, (bool, int, float, str, bytes, torch.Tensor)):
+        return state
+    raise TypeError(f"a checkpoint holds plain data only; {where} is a {type(state).__name__}")
+
+
 def _warn(line: str) -> None:
     print(f"warning: {line}", file=sys.stderr, flush=True)
 
@@ -138,6 +161,9 @@ class Stage:
         meta_path = self._meta(folder)
         try:
             meta = store.read_json(meta_path)
+            if meta.get("format") == 1 and meta.get("stage") == self.name:
+                raise store.StoreError(f"{meta_path}: a checkpoint of an older version (a pickle, which this "
+                                       f"suite never loads)")
             if meta.get("format") != CHECKPOINT_FORMAT or meta.get("stage") != self.name:
                 raise store.StoreError(f"{meta_path}: not a checkpoint of format {CHECKPOINT_FORMAT}")
             if meta.get("settings") != self.settings:
@@ -148,7 +174,7 @@ class Stage:
             raw = file.read_bytes()
             if hashlib.sha256(raw).hexdigest() != meta.get("sha256"):
                 raise store.StoreError(f"{file}: checksum mismatch with {meta_path.name}")
-            state = pickle.loads(raw)
+            state = store.load_tensors(raw, str(file))
             progress, seconds = int(meta["progress"]), float(meta.get("seconds", 0.0))
         except Exception as e:  # noqa: BLE001 - any unreadable checkpoint is ignored the same way
             reason = str(e) if isinstance(e, store.StoreError) else f"{meta_path}: unreadable ({type(e).__name__})"
@@ -194,7 +220,11 @@ class Stage:
     def save(self, progress: int, state: Any) -> None:
         """Save a checkpoint; where the checkpoint directory cannot take it (a full disk, a lost
         permission), in its recovery location (``store.recovery_path``)."""
-        raw = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        import torch
+
+        buf = io.BytesIO()
+        torch.save(plain(state), buf)
+        raw = buf.getvalue()
         try:
             self._save_in(self.path, progress, raw)
         except OSError:
@@ -202,18 +232,19 @@ class Stage:
         self._mark = (int(progress), time.monotonic())
 
     def _save_in(self, folder: Path, progress: int, raw: bytes) -> None:
-        file = folder / f"{self.name}-{progress}.pkl"
+        file = folder / f"{self.name}-{progress}.pt"
         store.atomic_write(file, lambda p: p.write_bytes(raw))
         store.atomic_write_json(self._meta(folder), {
             "format": CHECKPOINT_FORMAT, "stage": self.name, "progress": int(progress), "file": file.name,
             "sha256": hashlib.sha256(raw).hexdigest(), "settings": self.settings, "seconds": self.seconds(),
         })
-        for old in folder.glob(f"{self.name}-*.pkl"):
+        for old in (*folder.glob(f"{self.name}-*.pt"), *folder.glob(f"{self.name}-*.pkl")):  # .pkl: format 1
             if old != file:
                 old.unlink(missing_ok=True)
         other = self.recovery if folder == self.path else self.path
-        for stale in (self._meta(other), *other.glob(f"{self.name}-*.pkl")) if other.is_dir() else ():
-            stale.unlink(missing_ok=True)  # the newer checkpoint is here
+        if other.is_dir():  # the newer checkpoint is here
+            for stale in (self._meta(other), *other.glob(f"{self.name}-*.pt"), *other.glob(f"{self.name}-*.pkl")):
+                stale.unlink(missing_ok=True)
         self.saved_in = folder
 
 

@@ -115,12 +115,16 @@ def _last_step_and_finite(metrics: Path) -> tuple[int | None, bool]:
 def _resumable(path: Path, recovery: Path | None = None) -> tuple[dict, dict[str, int]] | None:
     """The settings and stage -> progress of a generation's checkpoints (robustbench_rl.resume), or
     None when none is readable; a stage's checkpoint in ``path``, else in ``recovery`` (its recovery
-    location), as the generation loads it."""
+    location), as the generation loads it; one of an older format, which it never loads, is left out."""
+    from robustbench_rl.resume import CHECKPOINT_FORMAT
+
     settings, progress = {}, {}
     metas = {m.name: m for folder in (recovery, path) if folder is not None for m in folder.glob("*.json")}
     for meta in (metas[k] for k in sorted(metas)):
         try:
             data = store.read_json(meta)
+            if data.get("format") != CHECKPOINT_FORMAT:
+                continue
             progress[str(data["stage"])] = int(data["progress"])
             settings = settings or dict(data["settings"])
         except (store.StoreError, KeyError, TypeError, ValueError):

@@ -329,23 +329,68 @@ def resume_path(runs: list[Path]) -> Path:
 
 
 def recovery_root() -> Path:
-    """``$ROBUSTBENCH_RECOVERY``, default the system's temporary directory's ``robustbench-recovery``."""
-    return Path(os.environ.get("ROBUSTBENCH_RECOVERY") or Path(tempfile.gettempdir()) / "robustbench-recovery")
+    """``$ROBUSTBENCH_RECOVERY``, default this user's own ``robustbench/recovery`` under
+    ``$XDG_STATE_HOME`` (else ``~/.local/state``; with no home directory, the system's temporary
+    directory's ``robustbench-recovery-<uid>``)."""
+    if os.environ.get("ROBUSTBENCH_RECOVERY"):
+        return Path(os.environ["ROBUSTBENCH_RECOVERY"])
+    state = os.environ.get("XDG_STATE_HOME")
+    if state and os.path.isabs(state):
+        return Path(state) / "robustbench" / "recovery"
+    try:
+        return Path.home() / ".local" / "state" / "robustbench" / "recovery"
+    except RuntimeError:  # no home directory to be found
+        return Path(tempfile.gettempdir()) / f"robustbench-recovery-{os.getuid()}"
+
+
+def _own_recovery_root(create: bool) -> Path | None:
+    """The recovery location, made (mode 0700) when ``create`` and it is missing; None where it is
+    missing. StoreError naming it where it is not this user's alone: owned by another user, or
+    writable by group or others (whoever can write there can plant the checkpoints a rerun loads)."""
+    import stat
+
+    root = recovery_root()
+    if create and not os.path.lexists(root):
+        try:
+            root.parent.mkdir(parents=True, exist_ok=True)
+            os.mkdir(root, 0o700)
+            os.chmod(root, 0o700)  # mkdir's mode is cut by the umask
+        except FileExistsError:
+            pass
+        except OSError:
+            return None  # it cannot be made: a checkpoint saved there fails as the folder it stands in for did
+    try:
+        link, st = os.lstat(root), os.stat(root)
+    except FileNotFoundError:
+        return None
+    fix = "set ROBUSTBENCH_RECOVERY to a directory of your own (mode 0700)"
+    if not stat.S_ISDIR(st.st_mode):
+        raise StoreError(f"recovery location {root}: not a directory; {fix}")
+    for what in (link, st):
+        if what.st_uid != os.getuid():
+            raise StoreError(f"recovery location {root}: owned by another user (uid {what.st_uid}); a checkpoint "
+                             f"kept there could be anyone's; {fix}")
+    if st.st_mode & 0o022:
+        mode = stat.S_IMODE(st.st_mode)
+        raise StoreError(f"recovery location {root}: writable by group or others (mode {mode:04o}); a checkpoint "
+                         f"kept there could be anyone's; chmod 700 it or {fix}")
+    return root
 
 
 def recovery_path(resume: Path) -> Path:
     """Where a resume checkpoint goes when its results directory cannot take it (a full disk, a lost
-    permission): under :func:`recovery_root`, in a folder named by a hash of the checkpoint's own
-    path, so a rerun finds it."""
+    permission): under :func:`recovery_root` (made, this user's alone, or StoreError), in a folder
+    named by a hash of the checkpoint's own path, so a rerun finds it."""
     key = hashlib.sha256(str(Path(resume).resolve()).encode()).hexdigest()[:20]
-    return recovery_root() / key / Path(resume).name
+    return (_own_recovery_root(create=True) or recovery_root()) / key / Path(resume).name
 
 
 def recovered(folder: Path, pattern: str) -> list[Path]:
     """The checkpoints named like ``pattern`` (a glob) that belong in ``folder`` but were saved in
-    the recovery location (:func:`recovery_path`) because the folder could not take them."""
-    root = recovery_root()
-    if not root.is_dir():
+    the recovery location (:func:`recovery_path`) because the folder could not take them (none where
+    it does not exist; StoreError where it is not this user's alone)."""
+    root = _own_recovery_root(create=False)
+    if root is None or not root.is_dir():
         return []
     return sorted(p for p in root.glob(f"*/{pattern}") if recovery_path(Path(folder) / p.name) == p)
 

@@ -191,3 +191,24 @@ def test_a_config_field_added_after_a_run_is_that_run_at_its_default(tmp_path):
     changed = pipeline.run_differences(run, 100, manifest, "ds", dataclasses.replace(config, max_action=2.0))
     assert changed == ["max_action None -> 2.0"]
     assert pipeline.run_differences(run, 100, manifest, "ds", dataclasses.replace(config, lr=1e-3)) == ["lr 0.0005 -> 0.001"]
+
+
+def test_a_dataset_is_its_arrays_whatever_its_behavior_policy_file(tmp_path):
+    """A run trained on a dataset whose behavior policy was d3rlpy's pickled ``.d3`` is the same run on
+    the dataset made again, its arrays byte for byte and its policy in ``behavior_policy.pt``; another
+    array's hash is another dataset."""
+    import json
+
+    from robustbench_rl.algorithms.sac import SACConfig
+
+    config = SACConfig(backend="reference")
+    arrays = {"observations.npy": "a", "actions.npy": "b", "rewards.npy": "c"}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({
+        "steps": 100, "algo_config": json.loads(json.dumps(dataclasses.asdict(config))),
+        "dataset": {"name": "ds", "sha256": {**arrays, "behavior_policy.d3": "old"}}}))
+    again = {"sha256": {**arrays, "behavior_policy.pt": "new"}}
+    assert pipeline.run_differences(run, 100, again, "ds", config) == []
+    other = {"sha256": {**arrays, "rewards.npy": "d", "behavior_policy.pt": "new"}}
+    assert pipeline.run_differences(run, 100, other, "ds", config) == ["dataset ds -> ds (another sha256)"]

@@ -92,7 +92,7 @@ def test_a_corrupt_or_foreign_checkpoint_is_ignored_with_one_warning(uninterrupt
         interrupt_at(m, "behavior", 290)
         assert gen_data(tmp_path, "--checkpoint-every", "40").exit_code == 130
     resume = store.dataset_resume_dir(tmp_path, "pendulum", _name("td3", "project"))
-    (pkl,) = resume.glob("behavior-*.pkl")
+    (pkl,) = resume.glob("behavior-*.pt")
     raw = bytearray(pkl.read_bytes())
     raw[len(raw) // 2] ^= 0x01
     pkl.write_bytes(bytes(raw))

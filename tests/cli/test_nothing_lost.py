@@ -455,7 +455,7 @@ def test_gen_data_when_the_disk_fills_keeps_its_behavior_policy_in_the_recovery_
     out = invoke(*args, "--data-dir", d)  # room again: the behavior policy is not trained again
     assert out.exit_code == 0, out.output
     assert "resume: " in out.output  # from the behavior training or the collection saved there
-    assert not any((tmp_path / "recovery").rglob("*.pkl"))
+    assert not any((tmp_path / "recovery").rglob("*.pt"))
     ours, theirs = (json.loads(next((x / "pendulum").glob("td3*")).joinpath("manifest.json").read_text())
                     for x in (d, tmp_path / "ref"))
     assert ours["sha256"] == theirs["sha256"]

@@ -44,9 +44,9 @@ def test_dataset_directory_and_manifest(workdir):
         "algorithm": "td3", "steps": 300, "library": "d3rlpy", "protocol": "project"}  # the quick preset's
     assert behavior["fit_online"]["update_interval"] == 1 and behavior["exploration"] == "NormalNoise(0.1)"
     assert manifest["epsilon"] == 0.5 and manifest["counts"]["transitions"] == 1200
-    assert set(manifest["sha256"]) == {"behavior_policy.d3"} | {f"{k}.npy" for k in (
+    assert set(manifest["sha256"]) == {"behavior_policy.pt"} | {f"{k}.npy" for k in (
         "observations", "actions", "rewards", "next_observations", "terminated", "truncated")}
-    assert (ds / "behavior_policy.d3").stat().st_size > 1000
+    assert (ds / "behavior_policy.pt").stat().st_size > 1000
     # Pendulum never terminates; its 200-step time-outs are truncations, stored apart
     assert manifest["counts"]["terminated"] == 0 and manifest["counts"]["truncated"] >= 1200 // 200
     assert {"gymnasium", "d3rlpy", "torch", "numpy"} <= set(manifest["versions"])
@@ -370,7 +370,7 @@ def test_report_measures_the_references_once_per_dataset_on_the_sweeps_episodes(
     path = results / "references" / "pendulum" / f"{ds.name}.json"
     ref = json.loads(path.read_text())
     manifest = json.loads((ds / "manifest.json").read_text())
-    assert ref["source"] == "measured" and ref["behavior_sha256"] == manifest["sha256"]["behavior_policy.d3"]
+    assert ref["source"] == "measured" and ref["behavior_sha256"] == manifest["sha256"]["behavior_policy.pt"]
     assert ref["random"]["episodes"] == ref["behavior"]["episodes"] == 3  # the sweep's episodes
     assert ref["random"]["return_mean"] < 0 and ref["behavior"]["return_mean"] < 0  # Pendulum's returns
     before = path.stat().st_mtime_ns

@@ -196,7 +196,8 @@ def _interrupted_at_behavior_step(monkeypatch, done: int) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "authors")])
-@pytest.mark.parametrize("first,then", [("suite", "suite"), ("d3rlpy", "suite"), ("suite", "d3rlpy")])
+@pytest.mark.parametrize("first,then", [("suite", "suite"), ("d3rlpy", "suite"), ("suite", "d3rlpy"),
+                                        ("d3rlpy", "d3rlpy")])
 def test_interrupted_then_resumed_by_either_engine_gives_the_uninterrupted_dataset(
         behavior, protocol, first, then, early_updates, tmp_path, monkeypatch):
     r = _gen_data(tmp_path / "whole", behavior, protocol, "suite")
