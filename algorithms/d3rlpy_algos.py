@@ -222,12 +222,15 @@ class D3RLPyAlgorithm(AlgorithmDefaults):
                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(), "act_rng": self.act_rng}
 
     def load_state_dict(self, state: dict) -> None:
-        self.algo.impl.load_model(io.BytesIO(state["d3rlpy_model"]))
+        import torch
+
+        # d3rlpy's Checkpointer.load, with the weights-only unpickler named: these bytes never run code
+        saved = torch.load(io.BytesIO(state["d3rlpy_model"]), map_location="cpu", weights_only=True)
+        for k, module in self.algo.impl.modules.create_checkpointer("cpu:0").modules.items():
+            module.load_state_dict(saved[k])
         self.step = int(state["step"])
         self.algo._grad_step = int(state.get("d3rlpy_grad_step", self.step))
         if "torch_rng" in state:
-            import torch
-
             torch.set_rng_state(state["torch_rng"])
         if "numpy_rng" in state:
             np.random.set_state(state["numpy_rng"])

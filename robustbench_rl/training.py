@@ -366,9 +366,18 @@ def _full_config(run_config, config, total, dataset, preset, steps, obs_dim, act
         "action_low": dataset.manifest["action_low"],
         "action_high": dataset.manifest["action_high"],
         "versions": versions(run_config["algo"]),
-        "environment": environment(),  # as robustbench doctor reports it: CPU flags, precision, threads, CUDA
+        "environment": _machine(),
         "format_version": store.RUN_FORMAT_VERSION,
     }
+
+
+def _machine() -> dict:
+    """The machine as robustbench doctor reports it (versions, CPU flags, the precision auto resolves
+    to, CUDA, extras), but for what changes while it runs: the threads the cores' sharing gives are
+    left out, the settings that bound them kept, so that a resumed run writes the same config.json."""
+    machine = environment()
+    machine["threads"] = {k: machine["threads"].get(k) for k in ("cores_usable", "OMP_NUM_THREADS", "ROBUSTBENCH_THREADS")}
+    return machine
 
 
 def versions(algo: str) -> dict:
