@@ -70,13 +70,17 @@ def policy_file(manifest: dict) -> str | None:
 
 def regenerate_command(manifest: dict, dataset_dir: Path) -> str:
     """The gen-data command that writes this dataset again (``--force``)."""
+    return rebuild_command(manifest, dataset_dir) + " --force"
+
+
+def rebuild_command(manifest: dict, dataset_dir: Path) -> str:
+    """The gen-data command of this dataset: where only its recipe is kept, it writes the arrays again."""
     behavior = manifest.get("behavior") or {}
     words = ["robustbench", "gen-data", str(manifest.get("env")), "--behavior", str(behavior.get("algorithm")),
              "--behavior-steps", str(behavior.get("steps")),
              "--samples", str((manifest.get("counts") or {}).get("transitions")),
              "--epsilon", store.fmt_number(float(manifest.get("epsilon", 0.0))), "--seed", str(manifest.get("seed")),
-             "--protocol", str(behavior.get("protocol", "project")), "--data-dir", str(Path(dataset_dir).parent.parent),
-             "--force"]
+             "--protocol", str(behavior.get("protocol", "project")), "--data-dir", str(Path(dataset_dir).parent.parent)]
     return " ".join(shlex.quote(w) for w in words)
 
 

@@ -199,8 +199,8 @@ def gen_data(
 ):
     """Train a behavior policy (d3rlpy's TD3 or SAC) online and collect an epsilon-greedy offline dataset."""
     from robustbench_rl import costs
-    from robustbench_rl.datasets import (BEHAVIORS, ENGINES, PROTOCOLS, generate_dataset, load_dataset,
-                                         saved_progress)
+    from robustbench_rl.datasets import (BEHAVIORS, ENGINES, PROTOCOLS, generate_dataset, is_recipe, load_dataset,
+                                         rebuild_dataset, saved_progress)
 
     env = _env(env)
     p = _preset(preset, env)
@@ -221,10 +221,13 @@ def gen_data(
         need = 2 * n * (4 * (2 * spec.obs_dim + spec.act_dim + 1) + 2) + 64 * 2**20
         store.check_output_dir(existing.parent, need, "--data-dir")
         _hold(store.locked(existing, data_dir, "dataset"))
-    exists = existing.is_dir() and not force
+    recipe = existing.is_dir() and not force and is_recipe(existing)
+    exists = existing.is_dir() and not force and not recipe
     what = f"{behavior}, {steps:,} behavior steps, {protocol} protocol, {n:,} transitions at epsilon {eps:g}"
     if dry_run:
-        typer.echo(f"dataset {existing}: {'exists, skipped' if exists else 'would be generated'}")
+        state = "exists, skipped" if exists else "its recipe only, the arrays would be rebuilt" if recipe \
+            else "would be generated"
+        typer.echo(f"dataset {existing}: {state}")
         typer.echo(f"  env={env} behavior={behavior} behavior_steps={steps} samples={n} epsilon={eps:g} "
                    f"protocol={protocol} seed={seed}")
     if exists:
@@ -234,6 +237,9 @@ def gen_data(
         typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
         return
     done = saved_progress(data_dir, env, behavior, steps, n, eps, seed, protocol)
+    if recipe:  # no behavior training: the manifest's policy collects
+        what += "; rebuilt from its behavior policy"
+        done = (steps, done[1])
     if done[1]:
         what += f"; resumes at {done[1]:,} transitions"
     elif done[0]:
@@ -247,6 +253,16 @@ def gen_data(
     # counted among the cores' users, so that a training beside it takes fewer threads; its own
     # thread count stays torch's, which its arrays depend on (the manifest records it)
     register_process()
+    if recipe:
+        path, differ = rebuild_dataset(existing, progress=progress, checkpoint_every=checkpoint_every)
+        if differ:
+            typer.echo(f"warning: {path}: the arrays rebuilt on this machine differ from its recipe's "
+                       f"({', '.join(differ)}); the manifest now names this machine's, and keeps the recipe's "
+                       f"under 'rebuilt'", err=True)
+        else:
+            typer.echo("rebuilt: every array's SHA-256 is the recipe's")
+        typer.echo(f"dataset: {path}")
+        return
     path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol,
                             checkpoint_every=checkpoint_every, engine=engine)
     timing = store.read_json(path / "manifest.json")["behavior"]

@@ -478,13 +478,8 @@ def generate_dataset(
     training = checkpoints.stage("behavior", "behavior training")
     algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol, training, engine)
     train_seconds = training.seconds()
-    # the collection's checkpoints hold for this policy only
-    collection = checkpoints.stage("collect", "collection", policy=hashlib.sha256(_model_bytes(algo)).hexdigest())
-    collection.resuming = training.resumed == behavior_steps  # the policy was trained by an earlier run
-    if protocol == "authors":
-        arrays = collect_episodes(env_key, algo.predict, samples, epsilon, seed, progress, collection)
-    else:
-        arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress, checkpoint=collection)
+    arrays, collection = _collect_with(algo, checkpoints, env_key, samples, epsilon, seed, protocol, progress,
+                                       resuming=training.resumed == behavior_steps)
     behavior_info = {"algorithm": behavior, "steps": behavior_steps, "library": "d3rlpy", "engine": engine,
                      "train_seconds": round(train_seconds, 2), "protocol": protocol,
                      "collect_seconds": round(collection.seconds(), 2),
@@ -503,6 +498,73 @@ def generate_dataset(
             f"finishes from it") from None
     checkpoints.remove()
     return path
+
+
+def _collect_with(algo, checkpoints: Checkpoints, env_key: str, samples: int, epsilon: float, seed: int,
+                  protocol: str, progress: bool, resuming: bool) -> tuple[dict[str, np.ndarray], Stage]:
+    """The protocol's collection with the behavior policy ``algo``, checkpointed in ``checkpoints``'
+    collection stage (which holds for this policy only); ``resuming``: the policy was trained by an
+    earlier run."""
+    collection = checkpoints.stage("collect", "collection", policy=hashlib.sha256(_model_bytes(algo)).hexdigest())
+    collection.resuming = resuming
+    if protocol == "authors":
+        arrays = collect_episodes(env_key, algo.predict, samples, epsilon, seed, progress, collection)
+    else:
+        arrays = collect(env_key, algo.predict, samples, epsilon, seed, progress=progress, checkpoint=collection)
+    return arrays, collection
+
+
+def is_recipe(path: Path) -> bool:
+    """Whether ``path`` holds a dataset's recipe only: its manifest and behavior policy, none of its arrays
+    (a dataset kept where arrays are not, a repository: :func:`rebuild_dataset` writes them again)."""
+    path = Path(path)
+    return ((path / "manifest.json").is_file() and not any((path / f"{k}.npy").exists() for k in ARRAYS)
+            and any((path / name).is_file() for name in (policy_file.FILE, policy_file.LEGACY_FILE)))
+
+
+def rebuild_dataset(path: Path, progress: bool = True, checkpoint_every: int | None = None) -> tuple[Path, list[str]]:
+    """Write the arrays of a dataset kept as its recipe (:func:`is_recipe`) again: the manifest's
+    collection with the manifest's behavior policy (no behavior training), on the thread count the
+    manifest records. Returns the path and the arrays whose bytes differ from the manifest's SHA-256
+    (none: the dataset is the one the manifest names, bit for bit). Where some differ (another CPU kind
+    or library version), the arrays written are this machine's and the manifest records it: its
+    SHA-256s become theirs, and ``rebuilt`` keeps the recipe's, with this machine's determinism facts,
+    so that no run trained on one is taken for a run on the other."""
+    import torch
+
+    path = Path(path)
+    manifest = _check_manifest(path / "manifest.json", store.read_json(path / "manifest.json"))
+    algo = policy_file.load(path, manifest)
+    env_key, epsilon, seed = str(manifest["env"]), float(manifest["epsilon"]), int(manifest["seed"])
+    behavior = manifest["behavior"]
+    samples, protocol = int(manifest["counts"]["transitions"]), str(behavior.get("protocol", "project"))
+    settings = generation_settings(env_key, str(behavior["algorithm"]), int(behavior["steps"]), samples, epsilon,
+                                   seed, protocol)
+    checkpoints = Checkpoints(store.dataset_resume_dir(path.parent.parent, env_key, path.name), settings,
+                              every=checkpoint_every or CHECKPOINT_STEPS)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(manifest.get("determinism", {}).get("torch_threads", threads)))
+    try:
+        arrays, _ = _collect_with(algo, checkpoints, env_key, samples, epsilon, seed, protocol, progress, False)
+    finally:
+        torch.set_num_threads(threads)
+    raw = {}
+    for k in ARRAYS:
+        buf = io.BytesIO()
+        np.save(buf, arrays[k])
+        raw[f"{k}.npy"] = buf.getvalue()
+    hashes = {name: hashlib.sha256(data).hexdigest() for name, data in raw.items()}
+    differ = [name for name in raw if hashes[name] != manifest["sha256"].get(name)]
+    for name, data in raw.items():
+        store.atomic_write(path / name, lambda p, data=data: p.write_bytes(data))
+    if differ:
+        recipe = {name: manifest["sha256"].get(name) for name in raw}
+        manifest["rebuilt"] = {"from": policy_file.policy_file(manifest), "recipe_sha256": recipe,
+                               "determinism": determinism(), "versions": library_versions(), "differ": differ}
+        manifest["sha256"].update(hashes)
+        store.atomic_write_json(path / "manifest.json", manifest)
+    checkpoints.remove()
+    return path, differ
 
 
 def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], behavior: dict, epsilon: float,
@@ -551,20 +613,27 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
     return final
 
 
-def load_dataset(path: Path) -> Dataset:
-    """Read a dataset directory, verifying its format version and the SHA-256 of every array."""
-    path = Path(path)
-    manifest_path = path / "manifest.json"
-    manifest = store.read_json(manifest_path)
+def _check_manifest(manifest_path: Path, manifest: dict) -> dict:
     if manifest.get("kind") != "robustbench-dataset" or manifest.get("format_version") != store.DATASET_FORMAT_VERSION:
         raise store.StoreError(
             f"{manifest_path}: not a robustbench dataset of format version {store.DATASET_FORMAT_VERSION} "
             f"(found kind={manifest.get('kind')!r}, format_version={manifest.get('format_version')!r})"
         )
+    return manifest
+
+
+def load_dataset(path: Path) -> Dataset:
+    """Read a dataset directory, verifying its format version and the SHA-256 of every array."""
+    path = Path(path)
+    manifest_path = path / "manifest.json"
+    manifest = _check_manifest(manifest_path, store.read_json(manifest_path))
     arrays = {}
     for k in ARRAYS:
         f = path / f"{k}.npy"
         if not f.is_file():
+            if is_recipe(path):
+                raise store.StoreError(f"{path}: its arrays are not here, only its recipe; "
+                                       f"{policy_file.rebuild_command(manifest, path)} writes them again")
             raise store.StoreError(f"{f}: missing")
         digest = store.sha256_file(f)
         if digest != manifest["sha256"].get(f"{k}.npy"):

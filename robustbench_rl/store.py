@@ -4,6 +4,8 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
 
     datasets/<env>/<behavior><steps>_eps<epsilon>_n<samples>_seed<seed>/  arrays *.npy + manifest.json
     datasets/<env>/.<dataset>.resume/                  an unfinished gen-data's checkpoints (robustbench_rl.resume)
+                                                       (a dataset's recipe: manifest.json and its behavior policy
+                                                       alone, which gen-data writes the arrays of again)
     results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
                                                           training_time.json, COMPLETE
                                                           (a diverged run: config.json, metrics.csv, DIVERGED)
