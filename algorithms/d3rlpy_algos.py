@@ -221,6 +221,24 @@ class D3RLPyAlgorithm(AlgorithmDefaults):
         return {"d3rlpy_model": buf.getvalue(), "step": self.step, "d3rlpy_grad_step": self.algo.grad_step,
                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(), "act_rng": self.act_rng}
 
+    def _acting(self) -> dict:
+        """d3rlpy's modules but the optimizers and the target networks, which ``predict`` never uses."""
+        modules = self.algo.impl.modules.create_checkpointer("cpu:0").modules
+        return {k: v for k, v in modules.items() if "optim" not in k and not k.startswith("targ_")}
+
+    def policy_state_dict(self) -> dict:
+        buf = io.BytesIO()
+        save_state({k: v.state_dict() for k, v in self._acting().items()}, buf)
+        return {"d3rlpy_model": buf.getvalue(), "step": self.step, "act_rng": self.act_rng}
+
+    def load_policy_state_dict(self, state: dict) -> None:
+        import torch
+
+        saved = torch.load(io.BytesIO(state["d3rlpy_model"]), map_location="cpu", weights_only=True)
+        for k, module in self._acting().items():
+            module.load_state_dict(saved[k])
+        self.step, self.act_rng = int(state["step"]), state["act_rng"]
+
     def load_state_dict(self, state: dict) -> None:
         import torch
 

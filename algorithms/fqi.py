@@ -476,6 +476,21 @@ class FQI(AlgorithmDefaults):
         state["config"] = asdict(self.config)
         return state
 
+    def _acting(self) -> dict[str, nn.Module]:
+        """The modules ``act`` may use: every one but the optimizers and the target networks."""
+        return {k: m for k, m in self._modules().items()
+                if not isinstance(m, torch.optim.Optimizer) and not k.endswith("_target")}
+
+    def policy_state_dict(self) -> dict:
+        state = {k: to_cpu(m.state_dict()) for k, m in self._acting().items()}
+        return {**state, "step": self.step, "seed": self.seed, "config": asdict(self.config)}
+
+    def load_policy_state_dict(self, state: dict) -> None:
+        state = copy.deepcopy(state)
+        for k, m in self._acting().items():
+            m.load_state_dict(state[k])
+        self.step, self.seed = int(state["step"]), int(state["seed"])
+
     def load_state_dict(self, state: dict) -> None:
         state = copy.deepcopy(state)  # optimizers keep the loaded tensors: never alias the caller's
         for k, m in self._modules().items():

@@ -18,7 +18,8 @@ and a trained run, evaluated, is ``cls(obs_dim, act_dim, config, seed)`` then
 ``load_state_dict(torch.load(checkpoint.pt))`` then ``act(observations)``.
 
 :class:`AlgorithmDefaults` gives the optional capabilities their defaults: a class that inherits it
-writes the constructor, ``update``, ``act``, ``state_dict``, ``load_state_dict`` and sets ``step``.
+writes the constructor, ``update``, ``act``, ``state_dict``, ``load_state_dict`` and sets ``step``
+(``policy_state_dict`` is then the whole state).
 """
 
 from __future__ import annotations
@@ -67,6 +68,15 @@ class Algorithm(Protocol):
     def load_state_dict(self, state: dict) -> None:
         """Restore a ``state_dict`` into a model built with the same ``(obs_dim, act_dim, config)``."""
 
+    def policy_state_dict(self) -> dict:
+        """What ``act`` needs of the state, ``torch.save``-able: a run's ``policy.pt``, the small file kept
+        where the whole state is not (a repository of results). Without optimizer states and target
+        networks, it cannot continue training."""
+
+    def load_policy_state_dict(self, state: dict) -> None:
+        """Restore a ``policy_state_dict`` into a fresh model built with the same ``(obs_dim, act_dim,
+        config, seed)``: ``act`` then gives the actions of the model it was taken from."""
+
     @property
     def batch_size(self) -> int:
         """Rows per minibatch the suite's sampler draws."""
@@ -107,6 +117,13 @@ class AlgorithmDefaults:
     def minibatches(self, mdp_dataset: Any) -> Callable[[], Any]:
         """d3rlpy's uniform transition picker, ``batch_size`` transitions a draw."""
         return lambda: mdp_dataset.sample_transition_batch(self.batch_size)
+
+    def policy_state_dict(self) -> dict:
+        """The whole state (an algorithm that knows which part ``act`` uses keeps that part only)."""
+        return self.state_dict()
+
+    def load_policy_state_dict(self, state: dict) -> None:
+        self.load_state_dict(state)
 
     def member(self, i: int) -> Algorithm:
         if i != 0:

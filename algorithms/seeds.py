@@ -174,6 +174,27 @@ class SeedStack(AlgorithmDefaults):
         state["config"] = asdict(self.config)
         return state
 
+    def policy_state_dict(self) -> dict:
+        """The state without the optimizers and the target networks, which ``act`` never uses."""
+        state = self.state_dict()
+        for name in (*self.optimizers, *self._targets):
+            state.pop(name, None)
+        return state
+
+    def load_policy_state_dict(self, state: dict) -> None:
+        if len(state["seeds"]) != self.n_seeds:
+            raise ValueError(f"policy holds {len(state['seeds'])} seeds, this model {self.n_seeds}")
+        state = copy.deepcopy(state)
+        for k, m in self._modules().items():
+            if m is not None and k not in self.optimizers and k not in self._targets:
+                m.load_state_dict(state[k])
+        with torch.no_grad():
+            for name in self._stacked_tensors:
+                getattr(self, name).copy_(state[name])
+        self.step = int(state["step"])
+        for g, s in zip(self.generators, state["generators"]):
+            g.set_state(s)
+
     def load_state_dict(self, state: dict) -> None:
         if len(state["seeds"]) != self.n_seeds:
             raise ValueError(f"checkpoint holds {len(state['seeds'])} seeds, this model {self.n_seeds}")

@@ -41,7 +41,10 @@ class Policy:
             state = store.load_tensors(ckpt)
         except store.StoreError as e:
             raise store.StoreError(f"{e}; retrain it: {store.retrain_command(run_path)}") from None
-        self.algo.load_state_dict(state)
+        if ckpt.name == store.POLICY_FILE:  # a run kept with its policy alone
+            self.algo.load_policy_state_dict(state)
+        else:
+            self.algo.load_state_dict(state)
         self.low = np.asarray(self.config["action_low"], dtype=np.float32)
         self.high = np.asarray(self.config["action_high"], dtype=np.float32)
 

@@ -7,7 +7,7 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
                                                        (a dataset's recipe: manifest.json and its behavior policy
                                                        alone, which gen-data writes the arrays of again)
     results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
-                                                          training_time.json, COMPLETE
+                                                          policy.pt, training_time.json, COMPLETE
                                                           (a diverged run: config.json, metrics.csv, DIVERGED)
     results/runs/<env>/.resume-<hash of the job's run names>.pt   a training job's resume checkpoint, deleted
                                                           once its run directories are complete
@@ -507,11 +507,22 @@ def verify_kept_checkpoint(run: Path, step: int) -> Path:
     return path
 
 
+CHECKPOINT_FILE = "checkpoint.pt"  # a run's whole final state
+POLICY_FILE = "policy.pt"  # what its policy acts with (the algorithm's policy_state_dict), kept where the whole is not
+
+
 def verify_checkpoint(run: Path) -> Path:
-    """The run's checkpoint.pt, refused (StoreError naming it) unless its SHA-256 is the one its
-    COMPLETE marker recorded: a flipped byte, a truncated copy or a swapped file never loads."""
-    ckpt = Path(run) / "checkpoint.pt"
+    """The run's final model: its checkpoint.pt, else (a run kept without it, in a repository of
+    results) its policy.pt; refused (StoreError naming it) unless its SHA-256 is the one its COMPLETE
+    marker recorded: a flipped byte, a truncated copy or a swapped file never loads."""
+    ckpt = Path(run) / CHECKPOINT_FILE
     marker = read_json(Path(run) / COMPLETE)
+    policy = Path(run) / POLICY_FILE
+    if not ckpt.is_file() and policy.is_file() and marker.get("policy_sha256"):
+        if sha256_file(policy) != marker["policy_sha256"]:
+            raise StoreError(f"{policy}: checksum mismatch with the run's {COMPLETE} marker; retrain it: "
+                             f"{retrain_command(run)}")
+        return policy
     if not ckpt.is_file():
         raise StoreError(f"{ckpt}: missing")
     if sha256_file(ckpt) != marker.get("checkpoint_sha256"):

@@ -319,11 +319,11 @@ def kept_name(step: int) -> str:
     return f"step_{step}.pt"
 
 
-def _state_bytes(model) -> bytes:
+def _state_bytes(model, policy_only: bool = False) -> bytes:
     # through a buffer: torch.save names the archive inside a file after the file (here a random
     # temporary name); this way the same state gives the same bytes
     buf = io.BytesIO()
-    save_state(model.state_dict(), buf)
+    save_state(model.policy_state_dict() if policy_only else model.state_dict(), buf)
     return buf.getvalue()
 
 
@@ -400,9 +400,11 @@ def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_i
     store.atomic_write_json(tmp / "config.json", full_config)
     store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(rows, keys))
     data = _state_bytes(algo)
-    store.atomic_write(tmp / "checkpoint.pt", lambda p: p.write_bytes(data))
-    ckpt_hash = store.sha256_file(tmp / "checkpoint.pt")
-    marker = {"checkpoint_sha256": ckpt_hash}
+    store.atomic_write(tmp / store.CHECKPOINT_FILE, lambda p: p.write_bytes(data))
+    policy = _state_bytes(algo, policy_only=True)
+    store.atomic_write(tmp / store.POLICY_FILE, lambda p: p.write_bytes(policy))
+    marker = {"checkpoint_sha256": store.sha256_file(tmp / store.CHECKPOINT_FILE),
+              "policy_sha256": store.sha256_file(tmp / store.POLICY_FILE)}
     if kept is not None:  # the models at the evaluation points, by gradient step
         steps = [int(r["step"]) for r in rows if r.get("eval/return_mean", "") != ""]
         (tmp / "checkpoints").mkdir()

@@ -71,6 +71,39 @@ def test_every_registered_algorithm_satisfies_the_contract(name):
     np.testing.assert_array_equal(again.act(obs), algo.act(obs))
 
 
+def _saved(state: dict) -> bytes:
+    import io
+
+    from robustbench_rl.algorithms.common import save_state
+
+    buf = io.BytesIO()
+    save_state(state, buf)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_the_policy_state_acts_as_the_whole_state(name):
+    """policy.pt (what act needs) in a fresh model gives the trained model's actions, read back by the
+    weights-only unpickler; the suite's own algorithms leave the optimizers and target networks out."""
+    from robustbench_rl import store
+
+    spec = ALGORITHMS[name]
+    config = tiny_config(spec)
+    algo = spec.cls(OBS, ACT, config, seed=3)
+    data = transitions()
+    for _ in range(3):
+        algo.update(draw(algo, data))
+    obs = np.random.default_rng(1).uniform(-1, 1, (6, OBS)).astype(np.float32)
+    policy = _saved(algo.policy_state_dict())
+    whole = _saved(algo.state_dict())
+    expected = algo.act(obs)
+    fresh = spec.cls(OBS, ACT, config, seed=3)
+    fresh.load_policy_state_dict(store.load_tensors(policy, "policy.pt"))
+    np.testing.assert_array_equal(fresh.act(obs), expected)
+    assert fresh.step == 3
+    assert len(policy) < 0.75 * len(whole)
+
+
 @pytest.mark.parametrize("name", sorted(n for n in ALGORITHMS if ALGORITHMS[n].seed_vectorized))
 def test_a_vectorized_model_holds_each_seed_as_if_alone(name):
     spec = ALGORITHMS[name]
