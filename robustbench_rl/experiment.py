@@ -12,7 +12,7 @@ The schema (every key but ``envs`` and ``algorithms`` may be left out)::
     name: figure1a          # the saved copy's name (default: the file's name without .yaml)
     preset: paper           # quick | paper
     envs: [pendulum]
-    algorithms: [sac, drsac, {name: drsac, options: {latent_dim: 20}, deltas: [0.1], steps: 500}]
+    algorithms: [sac, drsac, {name: drsac, options: {latent_dim: 20}, deltas: [0.1], seeds: [0, 1, 2, 3, 4], steps: 500}]
     deltas: [0.5]           # KL radii of the robust algorithms (default: the preset's)
     seeds: [0, 1, 2]
     options: {sac: {use_v_network: false}}   # per algorithm, as train --option key=value
@@ -104,12 +104,13 @@ class TrainSettings:
 
 @dataclass(frozen=True)
 class AlgorithmEntry:
-    """An algorithm to train; ``options``, ``deltas`` and ``steps`` go over the experiment's."""
+    """An algorithm to train; ``options``, ``deltas``, ``seeds`` and ``steps`` go over the experiment's."""
 
     SHORT: ClassVar[str] = "name"
     name: str
     options: dict[str, object] = field(default_factory=dict)
     deltas: tuple[float, ...] | None = field(default=None, metadata=DELTAS)
+    seeds: tuple[int, ...] | None = field(default=None, metadata=SEEDS)
     steps: int | None = field(default=None, metadata=COUNT)
 
 
@@ -554,6 +555,7 @@ class TrainPlan:
     configs: tuple  # the algorithm's config for each delta
     runs: tuple  # (delta, seed, run directory)
     timeouts_as_terminals: bool
+    seeds: tuple[int, ...]  # the entry's, else the experiment's
 
 
 @dataclass(frozen=True)
@@ -608,14 +610,14 @@ def resolve(exp: Experiment, data_dir: Path, results_dir: Path) -> Resolved:
             name_options, timeouts = run_options(options, exp.train.timeouts_as_terminals, p)
             steps = entry.steps or exp.train.steps or p.steps_for(entry.name)
             runs = tuple((delta, s, store.run_dir(results_dir, env, entry.name, delta, s, name_options))
-                         for delta in deltas for s in exp.seeds)
+                         for delta in deltas for s in entry.seeds or exp.seeds)
             for _, _, path in runs:
                 if entry_of.setdefault(path, i) != i:
                     raise ExperimentError(f"algorithms.{i}: trains {path.name} of {env} as algorithms.{entry_of[path]} "
                                           f"does; give one entry per run")
             trainings.append(TrainPlan(env, entry, options, deltas, steps,
                                        steps + spec.cls.pretrain_steps(configs[0]), configs, runs,
-                                       timeouts))
+                                       timeouts, tuple(entry.seeds or exp.seeds)))
         for sweep in exp.sweeps:
             if env in (sweep.envs or exp.envs):
                 levels = sweep.levels or p.sweep_levels.get(sweep.param)
@@ -671,7 +673,7 @@ def train_words(r: Resolved, t: TrainPlan, ds: DatasetPlan) -> list[str]:
     if t.deltas != (None,) and (entry.deltas or exp.deltas):
         words += ["--delta", _numbers(t.deltas)]
     words += _flag("--steps", entry.steps or exp.train.steps)
-    words += ["--seeds", ",".join(map(str, exp.seeds)), "--dataset", ds.path.name]
+    words += ["--seeds", ",".join(map(str, t.seeds)), "--dataset", ds.path.name]
     for key, value in t.options.items():
         words += ["--option", f"{key}={_option_text(value)}"]
     tr = exp.train
@@ -754,7 +756,7 @@ def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> St
     n_todo = sum(map(len, todo.values()))
     label = t.entry.name + (f"[{store.options_tag(t.options)}]" if t.options else "")
     deltas = "" if t.deltas == (None,) else f" x {len(t.deltas)} delta{'s' if len(t.deltas) > 1 else ''}"
-    detail = (f"{len(exp.seeds)} seed{'s' if len(exp.seeds) > 1 else ''}{deltas}, {t.gradient_steps:,} gradient "
+    detail = (f"{len(t.seeds)} seed{'s' if len(t.seeds) > 1 else ''}{deltas}, {t.gradient_steps:,} gradient "
               f"steps each: {len(t.runs) - n_todo} of {len(t.runs)} runs complete before")
     complete = {path for delta, seed, path in t.runs if seed not in todo.get(delta, [])}
     runs = f"{t.runs[0][2].parent}/: " + ", ".join(path.name + (" (complete)" if path in complete else "")

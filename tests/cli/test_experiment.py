@@ -161,6 +161,20 @@ def test_overrides_change_the_plan_and_a_dry_run_writes_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.yaml"]
 
 
+def test_an_entry_trains_its_own_seeds(tmp_path):
+    doc = {**TINY, "seeds": [0, 1], "algorithms": [{"name": "sac", "seeds": [0, 1, 2, 3, 4]},
+                                                     {"name": "drsac", "options": DRSAC_OPTIONS, "steps": 20}]}
+    exp = write_experiment(tmp_path, doc)
+    out = invoke("run", exp, "--data-dir", tmp_path / "d", "--results-dir", tmp_path / "r", "--dry-run")
+    assert out.exit_code == 0, out.output
+    assert "train sac on pendulum: 5 seeds, 40 gradient steps each: 0 of 5 runs complete before" in out.stdout
+    assert "--seeds 0,1,2,3,4 --dataset" in out.stdout
+    assert "train drsac[" in out.stdout and "2 seeds x 1 delta" in out.stdout
+    assert "sac_seed4" in out.stdout and "_seed2" not in out.stdout.split("train drsac")[1]
+    bad = invoke("run", exp, "algorithms.0.seeds=0,0", "--data-dir", tmp_path / "d", "--dry-run")
+    assert bad.exit_code == 2 and "algorithms.0.seeds: 0 is given twice" in bad.stderr
+
+
 @pytest.mark.parametrize("doc, overrides, message", [
     (TINY, ["train.stepz=5"], "train.stepz: unknown key (did you mean 'steps'?); valid: steps, eval_every"),
     (TINY, ["train.steps=abc"], "train.steps: takes an integer in [1, 100,000,000] or null, got 'abc' (command line)"),
