@@ -245,7 +245,7 @@ def gen_data(
     elif done[0]:
         what += f"; resumes at {done[0]:,} behavior steps"
     _announce(costs.plan_line(f"gen-data {env}", preset, 1, what,
-                              costs.gen_data_estimate(env, behavior, steps, n, protocol, done)))
+                              costs.gen_data_estimate(env, behavior, steps, n, protocol, done, engine)))
     if dry_run:
         return
     from robustbench_rl.runtime import register_process
@@ -267,7 +267,7 @@ def gen_data(
                             checkpoint_every=checkpoint_every, engine=engine)
     timing = store.read_json(path / "manifest.json")["behavior"]
     behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
-    costs.record(costs.behavior_key(env, behavior, protocol), costs.behavior_updates(protocol, steps)
+    costs.record(costs.behavior_key(env, behavior, protocol, engine), costs.behavior_updates(protocol, steps)
                  / max(behavior_seconds, 1e-3), unit="updates/s")
     costs.record(costs.collect_key(env, protocol), n / max(collect_seconds, 1e-3), unit="transitions/s")
     typer.echo(f"dataset: {path}")

@@ -26,7 +26,7 @@ from pathlib import Path
 REFERENCE_RATES = {
     "train/quick/sac": 85.0, "train/quick/drsac": 16.2,
     "train/paper/sac": 95.7 * 3, "train/paper/drsac": 8.4 * 3,
-    "behavior/td3": 65.5, "collect/project": 22_400.0, "eval": 2_200.0,
+    "behavior/td3/d3rlpy": 65.5, "collect/project": 22_400.0, "eval": 2_200.0,
     # the authors' FQI (PQL-BCQ): 100 candidate actions and 100 state-VAE draws per next state, about
     # 280 GFLOP a critic step at batch 1000; measured on an AMD EPYC (avx2, no avx512), one thread,
     # beside two other jobs, 2026-12-17: 0.59 s a state-VAE step, 10.6 s a critic step (paper);
@@ -38,7 +38,7 @@ REFERENCE_RATES = {
     # d3rlpy SAC as a behavior policy (Cartpole, the authors' protocol: 50 updates every 50 env steps),
     # the same machine, one thread beside a DR-SAC training and tests, 2026-12-17: 115,750 updates in
     # 6,334 s (18.3 a second; 23 in its last stretch)
-    "behavior/sac": 18.3,
+    "behavior/sac/d3rlpy": 18.3,
 }
 # The same for a CPU without native bf16 (no AMX, no avx512-bf16), where SAC's and DR-SAC's "auto"
 # precision is fp32, and for a run that asks fp32 (``--option train_precision=float32``, the
@@ -51,7 +51,10 @@ REFERENCE_RATES = {
 REFERENCE_RATES_FP32 = {
     "train/quick/sac": 35.9, "train/quick/drsac": 6.9,
     "train/paper/sac": 39.7, "train/paper/drsac": 4.3,
-    "behavior/td3": 29.9, "collect/authors": 3_690.0, "collect/project": 11_400.0,
+    "behavior/td3/d3rlpy": 29.9, "collect/authors": 3_690.0, "collect/project": 11_400.0,
+    # the suite's behavior engine, the authors' protocol (one update an env step after step 10,000), one
+    # thread beside another gen-data (2026-12-22): Cartpole SAC 500,000 steps, Pendulum TD3 50,000
+    "behavior/sac/suite": 76.0, "behavior/td3/suite": 110.0,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a behavior
 # update of another algorithm, the authors' protocol's one-env collection
@@ -101,8 +104,10 @@ def options_key(overrides: dict | None) -> str:
     return f"[{store.options_tag(timed).replace('/', '-')}]" if timed else ""
 
 
-def behavior_key(env: str, behavior: str, protocol: str) -> str:
-    return f"behavior/{env}/{behavior}/{protocol}"
+def behavior_key(env: str, behavior: str, protocol: str, engine: str = "suite") -> str:
+    """A behavior training's rate: its env, algorithm, protocol and the engine that runs its steps
+    (gen-data --behavior-engine; rates measured before engines were told apart are not read)."""
+    return f"behavior/{env}/{behavior}/{protocol}/{engine}"
 
 
 def collect_key(env: str, protocol: str) -> str:
@@ -130,8 +135,12 @@ def _reference(key: str) -> float:
     if parts[0] == "train":  # train/<env>/<algo>/<preset>[/s<seeds>[options]]
         short = f"train/{parts[3]}/{parts[2]}"
         options = parts[4][parts[4].find("["):] if len(parts) > 4 and "[" in parts[4] else ""
-    elif parts[0] in ("behavior", "collect"):  # behavior/<env>/<behavior>/<protocol>, collect/<env>/<protocol>
-        short, options = f"{parts[0]}/{parts[2]}", ""
+    elif parts[0] == "behavior":  # behavior/<env>/<behavior>/<protocol>/<engine>
+        short, options = f"behavior/{parts[2]}/{parts[4]}", ""
+        # d3rlpy's networks train in fp32 on every CPU: the rates measured on the slowest kind
+        return REFERENCE_RATES_FP32.get(short, REFERENCE_RATES.get(short, FALLBACK_RATES["behavior"]))
+    elif parts[0] == "collect":  # collect/<env>/<protocol>
+        short, options = f"collect/{parts[2]}", ""
     else:
         return REFERENCE_RATES["eval"]
     if short in REFERENCE_RATES_FP32 and runs_fp32(options):
@@ -206,13 +215,13 @@ def _episode_steps(env: str) -> int:
 
 
 def gen_data_estimate(env: str, behavior: str, steps: int, samples: int, protocol: str,
-                      done: tuple[int, int] = (0, 0)) -> Estimate:
+                      done: tuple[int, int] = (0, 0), engine: str = "suite") -> Estimate:
     """A dataset's time: its behavior policy's updates and its collection, less the behavior steps and
     transitions ``done`` by an earlier run that this one resumes."""
     trained, collected = done
     est = Estimate()
     updates = behavior_updates(protocol, steps) - (behavior_updates(protocol, trained) if trained else 0)
-    est.add(behavior_key(env, behavior, protocol), max(updates, 0))
+    est.add(behavior_key(env, behavior, protocol, engine), max(updates, 0))
     return est.add(collect_key(env, protocol), max(samples - collected, 0))
 
 

@@ -720,11 +720,17 @@ class Stage:
 
 
 def _gen_data_stage(r: Resolved, ds: DatasetPlan) -> Stage:
-    exists = ds.path.is_dir()  # as gen-data decides (and then verifies)
+    from robustbench_rl.datasets import is_recipe
+
+    recipe = is_recipe(ds.path)  # as gen-data decides (and then verifies)
+    exists = ds.path.is_dir() and not recipe
     detail = (f"{ds.path}: exists" if exists else f"{ds.path}: {ds.behavior}, {ds.behavior_steps:,} behavior steps, "
-              f"{ds.protocol} protocol, {ds.samples:,} transitions at epsilon {ds.epsilon:g}")
-    est = costs.Estimate() if exists else costs.gen_data_estimate(ds.env, ds.behavior, ds.behavior_steps, ds.samples,
-                                                                    ds.protocol)
+              f"{ds.protocol} protocol, {ds.samples:,} transitions at epsilon {ds.epsilon:g}"
+              + ("; its recipe only, the arrays rebuilt from its behavior policy" if recipe else ""))
+    engine = r.experiment.dataset.behavior_engine or "suite"
+    est = costs.Estimate() if exists else costs.gen_data_estimate(
+        ds.env, ds.behavior, ds.behavior_steps, ds.samples, ds.protocol,
+        (ds.behavior_steps, 0) if recipe else (0, 0), engine)
     return Stage("gen-data", f"gen-data {ds.env}", tuple(gen_data_words(r, ds)), 0 if exists else 1,
                  1 if exists else 0, detail, est)
 

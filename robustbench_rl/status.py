@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robustbench_rl import store
+from robustbench_rl.datasets import is_recipe
 from robustbench_rl.presets import PRESETS, get_preset
 
 
@@ -26,10 +27,10 @@ from robustbench_rl.presets import PRESETS, get_preset
 class DatasetStatus:
     env: str
     name: str
-    state: str  # complete | resumable | partial
+    state: str  # complete | recipe (its manifest and behavior policy, no arrays) | resumable | partial
     transitions: int | None = None
     preset: str | None = None  # the preset whose key this dataset is
-    settings: dict = field(default_factory=dict)  # resumable: the settings of its gen-data
+    settings: dict = field(default_factory=dict)  # resumable, recipe: the settings of its gen-data
     progress: dict[str, int] = field(default_factory=dict)  # resumable: stage -> steps or transitions done
     pid: int | None = None  # resumable: the process that generates it now; None: interrupted
 
@@ -277,13 +278,19 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                 datasets.append(DatasetStatus(env_dir.name, staged, "partial"))
             elif not d.name.startswith(".") and (d / "manifest.json").is_file():
                 try:
-                    n = int(store.read_json(d / "manifest.json")["counts"]["transitions"])
+                    manifest = store.read_json(d / "manifest.json")
+                    n = int(manifest["counts"]["transitions"])
                 except (store.StoreError, KeyError, TypeError, ValueError):
-                    n = None
+                    manifest, n = {}, None
+                if is_recipe(d) and _recipe_settings(manifest):
+                    datasets.append(DatasetStatus(env_dir.name, d.name, "recipe", n, _dataset_preset(env_dir.name, d.name),
+                                                  settings=_recipe_settings(manifest),
+                                                  pid=_lock_holder(store.lock_path(d, data_dir))))
+                    continue
                 datasets.append(DatasetStatus(env_dir.name, d.name, "complete", n, _dataset_preset(env_dir.name, d.name)))
     by_hashes = {}  # the complete datasets by their manifest's hashes: what a resume checkpoint names
     for d in datasets:
-        if d.state == "complete":
+        if d.state in ("complete", "recipe"):
             try:
                 manifest = store.read_json(Path(data_dir) / d.env / d.name / "manifest.json")
                 by_hashes[json.dumps(manifest["sha256"], sort_keys=True)] = Path(data_dir) / d.env / d.name
@@ -365,13 +372,15 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
     for d in st.datasets:
         if d.state == "resumable" and d.pid is None:
             todo.append((_gen_data_command(d, cmd, data_dir), f"resume the interrupted gen-data of {d.name}"))
+        if d.state == "recipe" and d.pid is None:
+            todo.append((_gen_data_command(d, cmd, data_dir), f"write the arrays of {d.name} again from its recipe"))
     for t in st.trainings:
         if t.pid is None and t.dataset is not None:
             todo.append((_resume_training_command(t, cmd, data_dir, results_dir),
                          f"resume the interrupted training of {_job_text(t)} at step {t.step:,}"))
     envs_with_data = {d.env for d in st.datasets if d.state == "complete"}
     envs_with_runs = {r.env for r in st.runs} | {t.env for t in st.trainings}
-    busy = any(d.state == "resumable" and d.pid is not None for d in st.datasets) or any(
+    busy = any(d.state in ("resumable", "recipe") and d.pid is not None for d in st.datasets) or any(
         t.pid is not None for t in st.trainings)
     if not envs_with_data and not envs_with_runs:
         return todo if todo or busy else [(cmd("gen-data", "pendulum", preset="quick", data_dir=data_dir),
@@ -419,11 +428,25 @@ def _gen_data_command(d: DatasetStatus, cmd, data_dir: Path) -> str:
     return cmd(*words, data_dir=data_dir)
 
 
+def _recipe_settings(manifest: dict) -> dict:
+    """A recipe's gen-data settings, from its manifest ({}: not readable)."""
+    try:
+        b = manifest["behavior"]
+        return {"behavior": b["algorithm"], "behavior_steps": int(b["steps"]),
+                "samples": int(manifest["counts"]["transitions"]), "epsilon": float(manifest["epsilon"]),
+                "protocol": b.get("protocol", "project"), "seed": int(manifest["seed"])}
+    except (KeyError, TypeError, ValueError):
+        return {}
+
+
 def _generation_left(d: DatasetStatus):
-    """The estimate (costs.Estimate) of what a resumable generation has left, as its gen-data plans it."""
+    """The estimate (costs.Estimate) of what a resumable generation has left, as its gen-data plans it
+    (a recipe's: its collection)."""
     from robustbench_rl import costs
 
     s, p = d.settings, d.progress
+    if d.state == "recipe":
+        p = {"behavior": s.get("behavior_steps", 0), **p}
     try:
         steps, samples = int(s["behavior_steps"]), int(s["samples"])
         return costs.gen_data_estimate(d.env, s["behavior"], steps, samples, s["protocol"],
@@ -449,6 +472,11 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             extra = f", the {d.preset} preset's" if d.preset else ""
             lines.append(f"  {d.env}  {d.name}  complete: {d.transitions:,} transitions{extra}"
                          if d.transitions is not None else f"  {d.env}  {d.name}  complete{extra}")
+        elif d.state == "recipe":
+            left = _generation_left(d)
+            left = f"; estimate {left.text()}" if left else ""
+            now = f"being written now (process {d.pid})" if d.pid is not None else "its gen-data writes them again"
+            lines.append(f"  {d.env}  {d.name}  recipe only (manifest and behavior policy, no arrays): {now}{left}")
         elif d.state == "resumable":
             left = _generation_left(d)
             left = f"; left: {left.text()}" if left else ""

@@ -51,6 +51,12 @@ def test_the_recipe_gives_the_same_arrays_bit_for_bit(made, tmp_path):
     assert "only its recipe" in line and "robustbench gen-data pendulum" in line and "--force" not in line
     r = gen_data(tmp_path, *args, "--dry-run")
     assert r.exit_code == 0 and "its recipe only, the arrays would be rebuilt" in r.output
+    r = runner.invoke(app, ["status", "--data-dir", str(tmp_path), "--results-dir", str(tmp_path / "results")])
+    assert r.exit_code == 0, r.output
+    (line,) = [ln for ln in r.output.splitlines() if path.name in ln and "recipe only" in ln]
+    assert "its gen-data writes them again; estimate" in line
+    (todo,) = [ln for ln in r.output.splitlines() if "from its recipe" in ln]
+    assert "robustbench gen-data pendulum" in todo and f"--data-dir {tmp_path}" in todo
     assert not (recipe / "observations.npy").exists()
     r = gen_data(tmp_path, *args)
     assert r.exit_code == 0, r.output

@@ -72,7 +72,7 @@ def test_every_stage_announces_preset_jobs_and_estimate_before_its_work(tiny_qui
     assert first.startswith("plan: gen-data pendulum, preset quick: 1 job") and "estimate" in first
     assert out.stdout.index("plan:") < out.stdout.index("dataset:")
     rates = json.loads(Path(os.environ["ROBUSTBENCH_RATES"]).read_text())
-    assert rates["behavior/pendulum/td3/project"]["rate"] > 0 and rates["collect/pendulum/project"]["rate"] > 0
+    assert rates["behavior/pendulum/td3/project/suite"]["rate"] > 0 and rates["collect/pendulum/project"]["rate"] > 0
     # a second dataset's estimate now comes from this machine's rates
     again = invoke("gen-data", "pendulum", "--preset", "quick", "--samples", 800, "--data-dir", d, "--dry-run")
     assert "this machine's measured rates" in again.stdout and not (d / "pendulum" / "td3300_eps0.5_n800_seed0").exists()
@@ -109,6 +109,10 @@ def test_a_resumed_generations_estimate_leaves_out_what_is_done(monkeypatch):
     assert trained.seconds == pytest.approx(300_000 / behavior + 1_000_000 / collect)
     collecting = costs.gen_data_estimate("cartpole", "sac", 500_000, 1_000_000, "authors", done=(500_000, 250_000))
     assert collecting.seconds == pytest.approx(750_000 / collect)
+    # each engine at its own rate: d3rlpy's online loop is the slower
+    d3rlpy = costs.gen_data_estimate("cartpole", "sac", 500_000, 1_000_000, "authors", engine="d3rlpy")
+    slow = costs._reference(costs.behavior_key("cartpole", "sac", "authors", "d3rlpy"))
+    assert d3rlpy.seconds == pytest.approx(490_000 / slow + 1_000_000 / collect) and slow < behavior
 
 
 @pytest.mark.parametrize("native_bf16", [True, False])
