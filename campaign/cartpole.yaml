@@ -5,6 +5,10 @@ name: cartpole
 preset: paper
 envs: [cartpole]
 seeds: [0, 1, 2, 3, 4]
+# fp32 on every CPU kind a piece may run on ("auto" would train in bf16 where the CPU has AMX)
+options:
+  sac: {train_precision: float32}
+  drsac: {train_precision: float32}
 algorithms:
   - sac
   - drsac

@@ -7,7 +7,7 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
                                                        (a dataset's recipe: manifest.json and its behavior policy
                                                        alone, which gen-data writes the arrays of again)
     results/runs/<env>/<algo>[_delta<delta>][_<options>]_seed<seed>/   config.json, metrics.csv, checkpoint.pt,
-                                                          policy.pt, training_time.json, COMPLETE
+                                                          policy.pt, training_time.json, provenance.json, COMPLETE
                                                           (a diverged run: config.json, metrics.csv, DIVERGED)
     results/runs/<env>/.resume-<hash of the job's run names>.pt   a training job's resume checkpoint, deleted
                                                           once its run directories are complete
