@@ -802,6 +802,11 @@ def compare(
 
 
 def main() -> None:
+    import os
+    import sys
+
+    # the command as typed, which each run records in its provenance.json (worker processes inherit it)
+    os.environ.setdefault("ROBUSTBENCH_COMMAND", shlex.join(["robustbench", *sys.argv[1:]]))
     app()
 
 

@@ -395,9 +395,36 @@ def _metrics_csv(rows: list[dict], keys: list[str]) -> str:
     return buf.getvalue()
 
 
+def provenance() -> dict:
+    """Where a run came from, beyond its settings (config.json): the suite's commit (and whether its
+    files differed from it), the command as typed, and when. Kept apart from config.json, which a
+    resumed run writes as the uninterrupted one did."""
+    import datetime
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    commit, dirty = None, None
+    try:
+        if not (root / "pyproject.toml").is_file():  # an installed copy: no checkout of its own
+            raise OSError
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                    capture_output=True, text=True, timeout=10, check=True).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass  # not a git checkout (an installed wheel), or no git
+    from robustbench_rl import __version__
+
+    return {"version": __version__, "commit": commit, "uncommitted_changes": dirty,
+            "command": os.environ.get("ROBUSTBENCH_COMMAND"),
+            "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
 def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_in_model, evaluation,
                kept: Path | None = None) -> None:
     store.atomic_write_json(tmp / "config.json", full_config)
+    store.atomic_write_json(tmp / "provenance.json", provenance())
     store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(rows, keys))
     data = _state_bytes(algo)
     store.atomic_write(tmp / store.CHECKPOINT_FILE, lambda p: p.write_bytes(data))

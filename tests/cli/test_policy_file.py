@@ -67,6 +67,24 @@ def test_the_policy_alone_sweeps_to_the_rows_of_the_whole_run(trained):
 
 
 @pytest.mark.slow
+def test_a_run_records_its_commit_and_command(trained, monkeypatch):
+    import subprocess
+
+    run = trained / "whole" / "runs" / "pendulum" / "sac_seed0"
+    prov = json.loads((run / "provenance.json").read_text())
+    root = store.__file__.rsplit("/robustbench_rl/", 1)[0]
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
+    assert prov["commit"] == head and isinstance(prov["uncommitted_changes"], bool)
+    assert prov["written"].endswith("+00:00")
+    monkeypatch.setenv("ROBUSTBENCH_COMMAND", "robustbench train ddpg --seed 5")
+    out = invoke("train", "ddpg", "--steps", 2, "--seed", 5, "--eval-episodes", 0, "--data-dir", trained / "d",
+                 "--results-dir", trained / "whole", *COMMON)
+    assert out.exit_code == 0, out.output
+    prov = json.loads((trained / "whole" / "runs" / "pendulum" / "ddpg_seed5" / "provenance.json").read_text())
+    assert prov["command"] == "robustbench train ddpg --seed 5"
+
+
+@pytest.mark.slow
 def test_a_swapped_policy_file_is_refused(trained):
     kept = policy_only(trained, "swapped")
     runs = kept / "runs" / "pendulum"

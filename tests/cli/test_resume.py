@@ -94,7 +94,8 @@ def interrupted_after(monkeypatch, cls, step):
 
 
 def assert_same_runs(a, b):
-    """The same run directories: every file equal, metrics.csv but its wall_time, training_time.json aside."""
+    """The same run directories: every file equal, metrics.csv but its wall_time, provenance.json but its
+    time and command, training_time.json aside."""
     runs_a, runs_b = store.runs_dir(a, "pendulum"), store.runs_dir(b, "pendulum")
     names = sorted(p.name for p in runs_a.iterdir())
     assert names == sorted(p.name for p in runs_b.iterdir())  # no resume checkpoint left behind either
@@ -111,6 +112,10 @@ def assert_same_runs(a, b):
                 assert kept and kept == sorted(p.name for p in (runs_b / name / f).iterdir())
                 for k in kept:
                     assert (runs_a / name / f / k).read_bytes() == (runs_b / name / f / k).read_bytes(), f"{name}/{f}/{k}"
+            elif f == "provenance.json":  # the commit; when and how it was typed aside (in-process: no command)
+                prov = [json.loads((run / name / f).read_text()) for run in (runs_a, runs_b)]
+                assert [{k: v for k, v in x.items() if k not in ("written", "command")} for x in prov] == [
+                    {k: v for k, v in prov[0].items() if k not in ("written", "command")}] * 2, name
             elif f != "training_time.json":  # checkpoint.pt too: the same bytes
                 assert (runs_a / name / f).read_bytes() == (runs_b / name / f).read_bytes(), f"{name}/{f}"
 
