@@ -289,7 +289,9 @@ def train(
     dataset: Optional[str] = typer.Option(
         None, help="Dataset directory or name (default: the preset's key), or minari:ID, a Minari dataset in "
         "Minari's local datasets path ($MINARI_DATASETS_PATH, else ~/.minari/datasets)."),
-    dataset_seed: int = typer.Option(0, help="Seed of the dataset to use when --dataset is not given."),
+    dataset_seed: Optional[int] = typer.Option(
+        None, help="Seed of the preset's dataset to use when --dataset is not given (that dataset or an error; "
+        "default: seed 0, or else the env's one dataset)."),
     option: list[str] = typer.Option([], "--option", help="Algorithm config override key=value (repeatable)."),
     force: bool = typer.Option(False, help="Retrain runs that are already complete."),
     eval_episodes: Optional[int] = typer.Option(None, help="Nominal-env episodes after training (default: the preset's; 0: none)."),
@@ -493,7 +495,7 @@ def reproduce(
                  data_dir=data_dir, progress=progress)
     for algo in p.algorithms:
         train(algo=algo, env=env, delta=None, steps=None, seeds=",".join(map(str, seed_list)), seed=None,
-              dataset=str(plan.dataset) if not dry_run else None, dataset_seed=0, option=[], force=False,
+              dataset=str(plan.dataset) if not dry_run else None, dataset_seed=None, option=[], force=False,
               eval_episodes=None, eval_every=None, keep_checkpoints=False, timeouts_as_terminals=None,
               executor="local", workers=None,
               address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,

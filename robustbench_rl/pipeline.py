@@ -115,9 +115,11 @@ def preset_dataset(data_dir: Path, env: str, preset: EnvPreset, seed: int = 0) -
     return store.dataset_dir(data_dir, env, name)
 
 
-def resolve_dataset(data_dir: Path, env: str, preset: EnvPreset, dataset: str | None, seed: int, preset_name: str,
-                    rerun: Rerun, missing_ok: bool = False) -> Path | None:
-    """The dataset a training uses; with ``missing_ok``, None where the preset's is still to be made."""
+def resolve_dataset(data_dir: Path, env: str, preset: EnvPreset, dataset: str | None, seed: int | None,
+                    preset_name: str, rerun: Rerun, missing_ok: bool = False) -> Path | None:
+    """The dataset a training uses; with ``missing_ok``, None where the preset's is still to be made.
+    Without ``dataset``: the preset's dataset of ``seed`` (None: seed 0, or else the env's one dataset,
+    whatever its settings); a ``seed`` given is that dataset or an error, never another."""
     from robustbench_rl.datasets import find_datasets
 
     if dataset is not None:
@@ -128,16 +130,22 @@ def resolve_dataset(data_dir: Path, env: str, preset: EnvPreset, dataset: str | 
             available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
             fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
         return path
-    path = preset_dataset(data_dir, env, preset, seed)
+    path = preset_dataset(data_dir, env, preset, seed or 0)
     if (path / "manifest.json").is_file():
         return path
     found = find_datasets(data_dir, env)
+    if seed is not None and not missing_ok:
+        fail(f"no dataset of seed {seed} for {env} under {data_dir} ({path.name}; datasets of {env}: "
+             f"{', '.join(p.name for p in found) or 'none'}); run: "
+             f"{gen_data_command(env, preset_name, data_dir, seed)} && {rerun()}")
+    if seed is not None:
+        return None
     if len(found) == 1:
         return found[0]
     if not found:
         if missing_ok:
             return None
-        fail(f"no dataset for {env} under {data_dir}; run: {gen_data_command(env, preset_name, data_dir, seed)} "
+        fail(f"no dataset for {env} under {data_dir}; run: {gen_data_command(env, preset_name, data_dir, 0)} "
              f"&& {rerun()}")
     fail(f"several datasets for {env} under {data_dir}, none named {path.name}; choose one with --dataset: "
          + ", ".join(p.name for p in found) + f"; e.g. {rerun(dataset=found[0].name)}")
@@ -268,7 +276,7 @@ class TrainRequest:
     steps: int | None
     seeds: tuple[int, ...]
     dataset: str | None
-    dataset_seed: int
+    dataset_seed: int | None  # None: not given (the preset's seed 0, or the env's one dataset)
     overrides: dict
     force: bool
     eval_episodes: int | None
@@ -464,8 +472,8 @@ def plan_train(r: TrainRequest, rerun: Rerun, say: Say) -> TrainGrid:
             todo.append(run)
         jobs += [tuple(group) for group in group_jobs(spec.seed_vectorized, todo)]
     dataset_text = ds_ref if ds_ref is not None else (
-        f"{preset_dataset(r.data_dir, env, p, r.dataset_seed)} (not there yet: "
-        f"{gen_data_command(env, r.preset, r.data_dir, r.dataset_seed)} makes it)")
+        f"{preset_dataset(r.data_dir, env, p, r.dataset_seed or 0)} (not there yet: "
+        f"{gen_data_command(env, r.preset, r.data_dir, r.dataset_seed or 0)} makes it)")
     return TrainGrid(r, env, p, deltas, ds, ds_ref, dataset_text, n_steps, spec.cls.pretrain_steps(configs[0]),
                      timeouts, tuple(jobs))
 

@@ -408,10 +408,19 @@ def option_words(options: dict) -> list[str]:
     return words
 
 
+def _evaluation_episodes(run: Path) -> int | None:
+    """The nominal-env episodes a run was evaluated on after training (its evaluation.json; 0: a
+    complete run without one), None where that is not known."""
+    try:
+        return int(json.loads((Path(run) / "evaluation.json").read_text(encoding="utf-8"))["episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0 if (Path(run) / COMPLETE).is_file() and not (Path(run) / "evaluation.json").exists() else None
+
+
 def retrain_command(run: Path, cfg: dict | None = None) -> str:
     """The full ``robustbench train`` command that writes this run directory again (``--force``):
-    its algo, env, seed, delta and options from its config.json (or, unreadable, its name), its
-    results directory and its dataset."""
+    its algo, env, seed, delta, options, steps, evaluation and time-out setting from its config.json
+    (or, unreadable, its name), its results directory and its dataset."""
     import shlex
 
     run = Path(run)
@@ -427,8 +436,15 @@ def retrain_command(run: Path, cfg: dict | None = None) -> str:
     if cfg.get("delta") is not None:
         words += ["--delta", fmt_number(cfg["delta"])]
     words += option_words(cfg.get("options") or {})
+    if cfg.get("steps"):
+        words += ["--steps", str(cfg["steps"])]
     if cfg.get("eval_every"):
         words += ["--eval-every", str(cfg["eval_every"])]
+    episodes = _evaluation_episodes(run)
+    if episodes is not None:
+        words += ["--eval-episodes", str(episodes)]
+    if cfg.get("timeouts_as_terminals") is not None:
+        words += ["--timeouts-as-terminals" if cfg["timeouts_as_terminals"] else "--timeouts-apart"]
     if cfg.get("keep_checkpoints"):
         words += ["--keep-checkpoints"]
     if cfg.get("preset") and cfg["preset"] != "paper":

@@ -14,7 +14,7 @@ from robustbench_rl.presets import get_preset
 
 
 def request(tmp_path: Path, algo: str, **changes) -> pipeline.TrainRequest:
-    values = dict(algo=algo, env="pendulum", deltas=None, steps=None, seeds=(0,), dataset=None, dataset_seed=0,
+    values = dict(algo=algo, env="pendulum", deltas=None, steps=None, seeds=(0,), dataset=None, dataset_seed=None,
                   overrides={}, force=False, eval_episodes=None, eval_every=None, timeouts_as_terminals=None,
                   executor="local", workers=None, address=None, dry_run=True, checkpoint_every=1000, preset="quick",
                   data_dir=tmp_path / "d", results_dir=tmp_path / "r", progress=False)

@@ -1,0 +1,66 @@
+"""Explicit settings are kept: --dataset-seed names one dataset (that one, or one line and exit 2, never
+another), and the command suggested for a corrupt run makes that run again, every setting included."""
+
+import json
+import shlex
+
+import pytest
+from typer.testing import CliRunner
+
+from robustbench_rl.cli import app
+
+runner = CliRunner()
+COMMON = ["--preset", "quick", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("explicit") / "d"
+    out = runner.invoke(app, ["gen-data", "pendulum", "--behavior-steps", "200", "--samples", "600",
+                              "--data-dir", str(d), *COMMON])
+    assert out.exit_code == 0, out.output
+    return d
+
+
+def train(data, tmp_path, *extra):
+    return runner.invoke(app, ["train", "sac", "--steps", "2", "--eval-episodes", "0", "--data-dir", str(data),
+                               "--results-dir", str(tmp_path / "r"), *COMMON, *extra])
+
+
+@pytest.mark.parametrize("seed", ["5", "0"])
+def test_a_dataset_seed_given_is_that_dataset_or_an_error(data, tmp_path, seed):
+    out = train(data, tmp_path, "--dataset-seed", seed)
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    assert f"no dataset of seed {seed} for pendulum" in line and "td3200_eps0.5_n600_seed0" in line
+    assert ("--seed 5" in line) == (seed == "5") and "robustbench gen-data pendulum" in line
+    assert not (tmp_path / "r").exists()
+
+
+def test_without_it_the_envs_one_dataset_is_used(data, tmp_path):
+    out = train(data, tmp_path)
+    assert out.exit_code == 0, out.output
+    assert (tmp_path / "r" / "runs" / "pendulum" / "sac_seed0" / "COMPLETE").is_file()
+
+
+@pytest.mark.slow
+def test_the_suggested_retrain_command_makes_the_same_run_again(data, tmp_path):
+    out = train(data, tmp_path, "--steps", "7", "--eval-episodes", "2", "--eval-every", "3", "--seed", "4",
+                "--timeouts-as-terminals", "--option", "hidden=16")
+    assert out.exit_code == 0, out.output
+    (run,) = (tmp_path / "r" / "runs" / "pendulum").iterdir()
+    before = {f: (run / f).read_bytes() for f in ("config.json", "checkpoint.pt", "policy.pt", "evaluation.json")}
+    (run / "checkpoint.pt").write_bytes(b"corrupt")
+    out = runner.invoke(app, ["sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", "1",
+                              "--results-dir", str(tmp_path / "r"), *COMMON])
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    command = line.split("retrain it: ", 1)[1]
+    words = shlex.split(command)
+    assert words[:2] == ["robustbench", "train"] and "--steps" in words and "--eval-episodes" in words
+    out = runner.invoke(app, [*words[1:], "--no-progress"])
+    assert out.exit_code == 0, out.output
+    after = {f: (run / f).read_bytes() for f in before}
+    assert json.loads(after["config.json"]) == json.loads(before["config.json"])
+    assert after["checkpoint.pt"] == before["checkpoint.pt"] and after["policy.pt"] == before["policy.pt"]
+    assert after["evaluation.json"] == before["evaluation.json"]
