@@ -105,9 +105,14 @@ def _load(dataset_dir: Path, manifest: dict):
         spec = (manifest.get("behavior_policy") or {}).get("d3rlpy_config")
         if not isinstance(spec, dict):
             raise store.StoreError(f"{dataset_dir / 'manifest.json'}: no d3rlpy_config for {FILE}")
-        model = raw
-    else:
-        model, spec = _read_d3(raw, path)
+        return build(raw, spec, path)
+    return build(*read_learnable(raw, path), path)
+
+
+def build(model: bytes, spec: dict, path: Path):
+    """The d3rlpy algorithm of config ``spec`` (``LearnableConfigWithShape``'s dict, as d3rlpy's
+    ``params.json`` holds it) on the CPU, with the networks of ``model`` (``save_model``'s bytes)
+    read by the weights-only unpickler; StoreError naming ``path`` where either does not fit."""
     from robustbench_rl.algorithms.d3rlpy_algos import import_d3rlpy
 
     import_d3rlpy()
@@ -122,7 +127,7 @@ def _load(dataset_dir: Path, manifest: dict):
     return algo
 
 
-def _read_d3(raw: bytes, path: Path) -> tuple[bytes, dict]:
+def read_learnable(raw: bytes, path: Path) -> tuple[bytes, dict]:
     """The model bytes and the config of d3rlpy's ``save_learnable`` file, read without unpickling it."""
     try:
         ops = [(op.name, arg) for op, arg, _ in pickletools.genops(raw)]
