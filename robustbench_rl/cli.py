@@ -421,6 +421,48 @@ def sweep(
 
 
 @command()
+def evaluate(
+    policy: str = typer.Argument(
+        ..., help="The policy: a TorchScript file (a module from a float32 observation tensor [N, obs_dim] to "
+        "actions [N, act_dim] in the env's action space); d3rlpy's save_learnable .d3 file; d3rlpy's save_model "
+        ".pt file with --d3rlpy-config; or module:callable, a Python function from observations (numpy float32 "
+        "[N, obs_dim]) to actions (numpy [N, act_dim]). Files are never unpickled; module:callable IMPORTS that "
+        "module, which runs its code: name only your own code or code you trust."),
+    env: str = typer.Option(..., help="Env key, see `robustbench envs`."),
+    param: str = typer.Option(..., help="Env parameter or perturbation kind (obs_noise, obs_cauchy, random_action)."),
+    levels: Optional[str] = typer.Option(None, help="Levels, e.g. 1.0,1.2,1.4 (default: the preset's grid, as sweep's)."),
+    episodes: Optional[int] = typer.Option(None, help="Episodes per level (default: the preset's, as sweep's)."),
+    name: Optional[str] = typer.Option(None, help="The label of its rows in the sweeps, the report and compare "
+                                       "(default: the file's stem or the callable's name)."),
+    d3rlpy_config: Optional[Path] = typer.Option(
+        None, "--d3rlpy-config", help="With d3rlpy's save_model .pt file: the params.json that d3rlpy's fit writes "
+        "in its log directory (the algorithm's config and shapes)."),
+    workers: Optional[int] = typer.Option(None, help="Local worker processes (default: the machine's cores)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Check the policy, print the levels, jobs and estimate; "
+                                 "evaluate nothing, write nothing."),
+    preset: str = PRESET,
+    results_dir: Path = RESULTS_DIR,
+    progress: bool = PROGRESS,
+):
+    """Evaluate a policy the suite did not train at each level of one perturbation, as sweep does the
+    suite's runs: the same episodes and start states, its rows in the same sweep files (finished jobs
+    are kept and skipped on a rerun; a changed policy is evaluated again)."""
+    _positive(episodes, "--episodes", MAX_EPISODES)
+    _positive(workers, "--workers")
+    request = pipeline.SweepRequest(param, env, levels, episodes, None, "local", workers, None, preset,
+                                    Path("datasets"), results_dir, progress)
+    grid = pipeline.plan_evaluate(request, policy, name, d3rlpy_config, _this_command, typer.echo)
+    _announce(grid.headline())
+    if dry_run:
+        for line in grid.describe():
+            typer.echo(line)
+        return
+    summary, ep_path = pipeline.run_sweep(grid, _hold)
+    typer.echo(f"sweep: {summary}")
+    typer.echo(f"episodes: {ep_path}")
+
+
+@command()
 def report(
     results_dir: Path = RESULTS_DIR,
     data_dir: Path = DATA_DIR,

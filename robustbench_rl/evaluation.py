@@ -24,6 +24,8 @@ from robustbench_rl.progress import Progress
 if TYPE_CHECKING:
     import pandas as pd
 
+    from robustbench_rl.external_policy import ExternalPolicy
+
 EVAL_SEED = 100_000
 SWEEP_COLUMNS = ("env", "algo", "seed", "param", "level", "return_mean", "return_std", "episodes")
 EPISODE_COLUMNS = ("env", "algo", "seed", "param", "level", "episode", "return")
@@ -58,6 +60,37 @@ def evaluate(
     return returns
 
 
+def check_first_act(act: Callable[[np.ndarray], np.ndarray], env_key: str, what: str) -> None:
+    """The policy's first call as a sweep makes it: on the first observations of the sweep's first two
+    episodes (reset seeds EVAL_SEED and EVAL_SEED + 1) on the nominal env, as float32 ``[2, obs_dim]``.
+    PolicyError (one line naming ``what`` and what is valid) where it raises, or where its actions
+    are not numbers of shape ``[2, act_dim]``, finite and within the env's action space."""
+    from robustbench_rl.external_policy import PolicyError, first_line
+
+    made = [envs.make(env_key, None, seed=EVAL_SEED + i) for i in range(2)]
+    obs = np.stack([e.reset(seed=EVAL_SEED + i)[0] for i, e in enumerate(made)]).astype(np.float32)
+    space = made[0].action_space
+    for e in made:
+        e.close()
+    low, high, shape = space.low, space.high, (2, *space.shape)
+    try:
+        actions = np.asarray(act(obs))
+    except Exception as e:  # noqa: BLE001 - the policy's own failure, whatever it is
+        raise PolicyError(f"{what}: fails on {env_key}'s observations (float32 {list(obs.shape)}): "
+                          f"{first_line(e)}") from None
+    if actions.shape != shape:
+        raise PolicyError(f"{what}: returns actions of shape {list(actions.shape)} for observations "
+                          f"{list(obs.shape)}; {env_key} takes [N, {space.shape[0]}]")
+    if not np.issubdtype(actions.dtype, np.number) or np.iscomplexobj(actions):
+        raise PolicyError(f"{what}: returns actions of dtype {actions.dtype}; {env_key} takes real numbers")
+    if not np.all(np.isfinite(actions)):
+        raise PolicyError(f"{what}: returns non-finite actions {actions.tolist()} on {env_key}'s first observations")
+    if np.any(actions < low) or np.any(actions > high):
+        box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(low, high))
+        raise PolicyError(f"{what}: returns actions {actions.tolist()} outside {env_key}'s action space; valid: "
+                          f"{box} per action dimension")
+
+
 def level_label(spec: envs.EnvSpec, param: str) -> tuple[str, bool]:
     """The x-axis text of a parameter and whether its levels are factors (shown as % change)."""
     if param in envs.PERTURBATION_KINDS:
@@ -71,9 +104,10 @@ def level_label(spec: envs.EnvSpec, param: str) -> tuple[str, bool]:
 
 @dataclass(frozen=True)
 class EvalJob:
-    """One evaluation: a trained run at one level of one perturbation. ``key`` is stable across reruns."""
+    """One evaluation: a trained run (or, with ``external``, a policy the suite did not train) at one
+    level of one perturbation. ``key`` is stable across reruns."""
 
-    run_path: str
+    run_path: str  # the run directory (an external policy's: its source)
     label: str
     seed: int
     env: str
@@ -85,10 +119,14 @@ class EvalJob:
     selection: str = "final"
     selection_tag: str = ""  # the selection's part of file names ('' for the final model)
     selection_episodes: int = 0  # online episodes spent choosing the model
+    external: ExternalPolicy | None = None  # robustbench evaluate's policy, in place of the run's
 
     @property
     def name(self) -> str:
-        """The run's name as the sweep's files know it: with its selection's tag."""
+        """The run's name as the sweep's files know it: with its selection's tag (an external
+        policy's: its name)."""
+        if self.external is not None:
+            return self.external.name
         return f"{Path(self.run_path).name}{self.selection_tag}"
 
     @property
@@ -100,9 +138,13 @@ def run_eval_job(job: EvalJob) -> dict:
     """Evaluate one job; the result holds the summary row and the per-episode returns."""
     from robustbench_rl.policy import Policy
 
-    policy = Policy(Path(job.run_path)) if job.step is None else Policy(Path(job.run_path), job.step)
+    if job.external is not None:
+        policy, run = job.external.load(), job.external.name
+    else:
+        policy = Policy(Path(job.run_path)) if job.step is None else Policy(Path(job.run_path), job.step)
+        run = Path(job.run_path).name
     returns = evaluate(policy, job.env, envs.Perturbation.single(job.param, job.level), job.episodes)
-    return {"checkpoint_sha256": job.checkpoint_sha256, "run": Path(job.run_path).name, "level": float(job.level),
+    return {"checkpoint_sha256": job.checkpoint_sha256, "run": run, "level": float(job.level),
             "episodes": job.episodes, "returns": [float(r) for r in returns]}
 
 
@@ -208,7 +250,7 @@ def sweep_runs(
     for job, result in execute(run_eval_job, todo, executor, workers, address):
         if not np.all(np.isfinite(result["returns"])):
             bad = next(r for r in result["returns"] if not np.isfinite(r))
-            broken.append(f"{Path(job.run_path).name} at {param}={store.fmt_number(job.level)} returned {bad}")
+            broken.append(f"{job.name} at {param}={store.fmt_number(job.level)} returned {bad}")
             continue
         store.atomic_write_json(job_path(results_dir, job), result)
         results[job.key] = result

@@ -3,7 +3,8 @@
 A command's checked values and the preset resolve here into what it does: one frozen
 :class:`RunSpec` per run of ``train`` (its env, algorithm, radius, seed, steps, resolved config,
 options, dataset, evaluation and time-out convention, run directory), grouped into the jobs that
-train together (:func:`group_jobs`); the evaluation jobs of ``sweep``; the stages of ``reproduce``.
+train together (:func:`group_jobs`); the evaluation jobs of ``sweep`` (and of ``evaluate``, a sweep
+of one policy the suite did not train); the stages of ``reproduce``.
 The command line parses, calls these, prints and exits; training and evaluation do the work.
 
 Bad input found while planning is a :class:`BadInput` whose message is one line. Messages that
@@ -554,7 +555,7 @@ class SweepRequest:
 @dataclass(frozen=True)
 class SweepGrid:
     """A ``sweep`` command, planned: its evaluation jobs (every run to sweep at every level) and
-    every complete run of the env as the summary labels it."""
+    every complete run of the env as the summary labels it; or ``evaluate``'s, of one external policy."""
 
     request: SweepRequest
     env: str
@@ -562,18 +563,20 @@ class SweepGrid:
     levels: tuple[float, ...]
     episodes: int
     runs: tuple[Path, ...]  # the runs swept
-    known: dict  # run name -> KnownRun, of every complete run of the env
+    known: dict  # run name -> KnownRun, of every complete run of the env and external policy (known_runs)
     jobs: tuple  # EvalJob, run by run and level by level
     todo: int  # the jobs not done before
     workers: int
     selection: object = None  # selection.Selection; None: the final models
     to_choose: tuple = ()  # (run, number of kept models) whose selection is still to be made
+    policy: object = None  # external_policy.ExternalPolicy evaluated in place of runs (robustbench evaluate)
 
     def headline(self) -> str:
         from robustbench_rl import costs
 
         n = len(self.runs)
-        what = (f"{n} run{'s' if n != 1 else ''} x {len(self.levels)} levels of {self.param}, "
+        swept = f"policy {self.policy.name}" if self.policy is not None else f"{n} run{'s' if n != 1 else ''}"
+        what = (f"{swept} x {len(self.levels)} levels of {self.param}, "
                 f"{self.episodes} episodes each, {len(self.jobs) - self.todo} done before, {self.workers} worker"
                 f"{'s' if self.workers != 1 else ''}")
         choosing = sum(n_kept for _, n_kept in self.to_choose) * (self.selection.k if self.selection else 0)
@@ -581,50 +584,29 @@ class SweepGrid:
             what += (f"; models chosen by {self.selection}: {choosing:,} online episodes on the nominal env for "
                      f"the {len(self.to_choose)} run{'s' if len(self.to_choose) != 1 else ''} not chosen before")
         jobs = self.todo + (choosing / self.episodes)  # a selection episode costs what a sweep episode does
-        return costs.plan_line(f"sweep {self.env} {self.param}", self.request.preset, max(self.todo, bool(choosing)),
+        stage = "evaluate" if self.policy is not None else "sweep"
+        return costs.plan_line(f"{stage} {self.env} {self.param}", self.request.preset, max(self.todo, bool(choosing)),
                                what, costs.sweep_estimate(self.env, jobs, self.episodes, self.workers))
 
     def describe(self) -> list[str]:
         levels = ", ".join(store.fmt_number(lv) for lv in self.levels)
+        if self.policy is not None:
+            return [f"  policy {self.policy.name} ({self.policy.form} {self.policy.source}, hash "
+                    f"{self.policy.sha256}): levels {levels}"]
         return [f"  run {run}: levels {levels}" for run in self.runs]
 
 
 def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
     """The evaluation jobs of ``q``. Checks, before any work: the env, the parameter and its levels, the
     algorithms, every run's checkpoint and algorithm; bad input where there is no run to sweep."""
-    from robustbench_rl import envs
-
     from robustbench_rl.algorithms import ALGORITHMS
-    from robustbench_rl.evaluation import EvalJob, KnownRun, job_path, load_job_result
-    from robustbench_rl.executors import default_workers
 
     env = env_key(q.env) if q.env is not None else infer_env(q.param, rerun)
-    spec = envs.get_spec(env)
-    param = check_choice(q.param, [p.name for p in spec.params] + list(envs.PERTURBATION_KINDS), f"parameter of {env}")
+    param = sweep_param(env, q.param)
     p = preset_of(q.preset, env)
-    if q.levels is not None:
-        levels = parse_floats(q.levels, "--levels")
-    elif param in p.sweep_levels:
-        levels = list(p.sweep_levels[param])
-    else:
-        fail(f"no default levels for {env} {param}; give --levels, e.g. {rerun(levels='1.0,1.2,1.4')}")
-    for lv in levels:
-        try:
-            spec.validate(envs.Perturbation.single(param, lv))
-        except ValueError as e:
-            fail(f"bad level {lv:g} for {param}: {e}")
+    levels = sweep_levels(env, param, q.levels, p, rerun)
     wanted = algorithm_names(q.algos) if q.algos is not None else None
-    run_paths = [r for r in sorted(store.runs_dir(q.results_dir, env).glob("*")) if store.is_complete(r)]
-    every = [(r, store.read_run_config(r)) for r in run_paths]
-    # labels over every run of the env, so that a sweep of some algorithms keeps the others' rows
-    labels = dict(zip((r for r, _ in every), store.run_labels([c for _, c in every])))
-    known = {r.name: KnownRun(labels[r], int(c["seed"]),
-                              store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
-    for r, c in every:  # the models selections chose before, still valid: their rows are kept too
-        for earlier in saved_selections(q.results_dir, env, r):
-            chosen = cached_choice(q.results_dir, env, r, earlier)
-            if chosen is not None:
-                known[r.name + earlier.tag] = _known_choice(labels[r], int(c["seed"]), earlier, chosen)
+    every, labels, known = known_runs(q.results_dir, env)
     configs = every if wanted is None else [(r, c) for r, c in every if c["algo"] in wanted]
     for r, c in configs:  # before any job starts: a corrupt checkpoint, a missing plugin: one line
         store.verify_checkpoint(r)
@@ -654,11 +636,70 @@ def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
                 known[r.name + selection.tag] = _known_choice(labels[r], int(c["seed"]), selection, chosen)
     episodes = q.episodes or p.episodes
     jobs = _sweep_jobs(configs, known, selection, env, param, levels, episodes)
-    todo = sum(load_job_result(job_path(q.results_dir, j), j) is None for j in jobs)
-    workers = min(q.workers or default_workers(), max(1, todo)) if q.executor == "local" else (
-        q.workers or default_workers())
+    todo = _todo(q.results_dir, jobs)
     return SweepGrid(q, env, param, tuple(levels), episodes, tuple(r for r, _ in configs), known, tuple(jobs), todo,
-                     workers, selection, tuple(to_choose))
+                     _workers(q, todo), selection, tuple(to_choose))
+
+
+def sweep_param(env: str, param: str) -> str:
+    """An env parameter or perturbation kind of ``env``; else bad input naming them."""
+    from robustbench_rl import envs
+
+    names = [p.name for p in envs.get_spec(env).params] + list(envs.PERTURBATION_KINDS)
+    return check_choice(param, names, f"parameter of {env}")
+
+
+def sweep_levels(env: str, param: str, levels: str | None, p: EnvPreset, rerun: Rerun) -> list[float]:
+    """The levels of a sweep: ``levels`` as given ("1.0,1.2") or the preset's grid of ``param``, each
+    within the parameter's range; else bad input saying why."""
+    from robustbench_rl import envs
+
+    if levels is not None:
+        values = parse_floats(levels, "--levels")
+    elif param in p.sweep_levels:
+        values = list(p.sweep_levels[param])
+    else:
+        fail(f"no default levels for {env} {param}; give --levels, e.g. {rerun(levels='1.0,1.2,1.4')}")
+    spec = envs.get_spec(env)
+    for lv in values:
+        try:
+            spec.validate(envs.Perturbation.single(param, lv))
+        except ValueError as e:
+            fail(f"bad level {lv:g} for {param}: {e}")
+    return values
+
+
+EXTERNAL_SEED = 0  # the seed of an external policy's rows: one policy, as one run of one seed
+
+
+def known_runs(results_dir: Path, env: str) -> tuple[list[tuple[Path, dict]], dict[Path, str], dict]:
+    """Every complete run of the env with its config, its label (over every run of the env, so that a
+    sweep of some algorithms keeps the others' rows), and what a sweep summary keeps the rows of:
+    name -> KnownRun of every complete run, of every model a selection chose before and is still
+    valid, and of every external policy evaluated (``robustbench evaluate``)."""
+    from robustbench_rl import external_policy
+    from robustbench_rl.evaluation import KnownRun
+
+    run_paths = [r for r in sorted(store.runs_dir(results_dir, env).glob("*")) if store.is_complete(r)]
+    every = [(r, store.read_run_config(r)) for r in run_paths]
+    labels = dict(zip((r for r, _ in every), store.run_labels([c for _, c in every])))
+    known = {r.name: KnownRun(labels[r], int(c["seed"]),
+                              store.read_json(r / store.COMPLETE).get("checkpoint_sha256", "")) for r, c in every}
+    for r, c in every:
+        for earlier in saved_selections(results_dir, env, r):
+            chosen = cached_choice(results_dir, env, r, earlier)
+            if chosen is not None:
+                known[r.name + earlier.tag] = _known_choice(labels[r], int(c["seed"]), earlier, chosen)
+    for policy in external_policy.saved(results_dir, env):
+        known.setdefault(policy.name, KnownRun(policy.name, EXTERNAL_SEED, policy.sha256))
+    return every, labels, known
+
+
+def _todo(results_dir: Path, jobs: Sequence) -> int:
+    """How many of the jobs have no finished result on disk."""
+    from robustbench_rl.evaluation import job_path, load_job_result
+
+    return sum(load_job_result(job_path(results_dir, j), j) is None for j in jobs)
 
 
 def _known_choice(label: str, seed: int, selection, chosen):
@@ -684,6 +725,56 @@ def _sweep_jobs(configs, known: dict, selection, env: str, param: str, levels, e
     return jobs
 
 
+def plan_evaluate(q: SweepRequest, policy: str, name: str | None, d3rlpy_config: Path | None, rerun: Rerun,
+                  say: Say) -> SweepGrid:
+    """A sweep of one policy the suite did not train (robustbench_rl.external_policy) at every level of
+    ``q``: the jobs, start states and level defaults of ``sweep``, its rows labelled by the policy's
+    name and carrying its content hash. Checks, before any work: the env, the parameter and its levels,
+    the policy (loaded, and its first act on the env's first observations), and its name against the
+    suite's algorithms and the env's run labels. ``say`` gets a note where the name held another policy."""
+    from robustbench_rl import external_policy
+    from robustbench_rl.algorithms import ALGORITHMS
+    from robustbench_rl.evaluation import EvalJob, KnownRun, check_first_act
+    from robustbench_rl.publish import display_name
+
+    env = env_key(q.env)
+    param = sweep_param(env, q.param)
+    p = preset_of(q.preset, env)
+    levels = sweep_levels(env, param, q.levels, p, rerun)
+    ext = external_policy.resolve(policy, d3rlpy_config)
+    if name is not None:
+        ext = dataclasses.replace(ext, name=name)
+    why = external_policy.name_problem(ext.name)
+    if why is not None:
+        given = f"--name {name!r}" if name is not None else f"the name taken from POLICY, {ext.name!r}"
+        fail(f"{given}: {why}; give another --name, e.g. {rerun(name='my-policy')}")
+    _, labels, known = known_runs(q.results_dir, env)
+    taken = set(ALGORITHMS) | set(labels.values())
+    if ext.name in taken | {display_name(label) for label in taken}:
+        fail(f"--name {ext.name}: a name of the suite's algorithms or of {env}'s runs; give another --name, "
+             f"e.g. {rerun(name=ext.name + '-ext')}")
+    check_first_act(ext.load(), env, f"policy {policy}")
+    earlier = known.get(ext.name)
+    if earlier is not None and earlier.checkpoint_sha256 != ext.sha256:
+        say(f"note: {ext.name} named another policy before (hash {earlier.checkpoint_sha256[:12]}, now "
+            f"{ext.sha256[:12]}): it is evaluated again, and its rows replace the earlier ones", err=True)
+    known[ext.name] = KnownRun(ext.name, EXTERNAL_SEED, ext.sha256)
+    episodes = q.episodes or p.episodes
+    jobs = [EvalJob(ext.source, ext.name, EXTERNAL_SEED, env, param, float(lv), episodes, ext.sha256, external=ext)
+            for lv in levels]
+    todo = _todo(q.results_dir, jobs)
+    return SweepGrid(q, env, param, tuple(levels), episodes, (), known, tuple(jobs), todo,
+                     _workers(q, todo), policy=ext)
+
+
+def _workers(q: SweepRequest, todo: int) -> int:
+    """A sweep's workers: locally no more than its jobs left."""
+    from robustbench_rl.executors import default_workers
+
+    return min(q.workers or default_workers(), max(1, todo)) if q.executor == "local" else (
+        q.workers or default_workers())
+
+
 def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
     """Evaluate the grid's jobs not done before, the sweep's output locked (``hold``), and write its
     summary and episode files; records the evaluation rate where jobs ran. Their paths."""
@@ -697,6 +788,10 @@ def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
     store.check_output_dir(summary_path.parent, 2 * len(grid.jobs) * (grid.episodes * 64 + 512) + 2**20,
                            "--results-dir")
     hold(store.locked(summary_path, q.results_dir, "sweep"))
+    if grid.policy is not None:  # its record: the env's later sweeps keep its rows
+        from robustbench_rl import external_policy
+
+        external_policy.save(q.results_dir, grid.env, grid.policy)
     jobs, known = list(grid.jobs), dict(grid.known)
     if grid.to_choose:  # the selections not made before, then the jobs of the models they chose
         configs = [(Path(r), None) for r in grid.runs]
@@ -711,7 +806,7 @@ def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
         jobs = _sweep_jobs(configs, known, grid.selection, grid.env, grid.param, grid.levels, grid.episodes)
     t0 = time.perf_counter()
     summary, ep_path = sweep_runs(jobs, q.results_dir, q.executor, q.workers, q.address, q.progress, known)
-    if grid.todo:
+    if grid.todo and grid.policy is None:  # an external policy's pace is its own, not the suite's
         seconds = time.perf_counter() - t0
         steps = grid.todo * grid.episodes * envs.get_spec(grid.env).max_episode_steps
         costs.record(costs.eval_key(grid.env), steps / (seconds * grid.workers), unit="env steps/s per worker")

@@ -11,6 +11,8 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
                                                           once its run directories are complete
     results/sweeps/<env>/<param>.csv, <param>_episodes.csv
     results/references/<env>/<dataset>.json            the normalized score's references (robustbench_rl.references)
+    results/policies/<env>/<name>.json                 an external policy that robustbench evaluate swept: its form,
+                                                          source and content hash (robustbench_rl.external_policy)
     results/figures/<name>.png, <name>.pdf             written by robustbench_rl.report
     results/tables/<name>.csv, <name>.md, <name>.tex   written by robustbench_rl.report
     results/index.html                                 every figure and table on one page
@@ -315,6 +317,15 @@ def run_dir(results_dir: Path, env: str, algo: str, delta: float | None, seed: i
 def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:
     base = Path(results_dir) / "sweeps" / env
     return base / f"{param}.csv", base / f"{param}_episodes.csv"
+
+
+def policies_dir(results_dir: Path, env: str) -> Path:
+    return Path(results_dir) / "policies" / env
+
+
+def policy_record(results_dir: Path, env: str, name: str) -> Path:
+    """The record of the external policy ``name`` evaluated on ``env`` (robustbench_rl.external_policy)."""
+    return policies_dir(results_dir, env) / f"{name}.json"
 
 
 def is_complete(run: Path) -> bool:
