@@ -903,9 +903,12 @@ def sweep_is_complete(results_dir: Path, env: str, param: str, levels: Sequence[
     """Whether the summary of (env, param) has a row of every complete run of the env at every level."""
     import pandas as pd
 
+    from robustbench_rl import external_policy
+
     runs = [r for r in store.runs_dir(results_dir, env).glob("*") if store.is_complete(r)]
     summary, _ = store.sweep_paths(results_dir, env, param)
     if not summary.is_file():
         return False
     done = pd.read_csv(summary)
+    done = done[~done["algo"].isin([p.name for p in external_policy.saved(results_dir, env)])]  # not runs
     return len(done.groupby(["algo", "seed"])) >= len(runs) and set(done["level"]) >= set(levels)

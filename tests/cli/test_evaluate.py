@@ -280,3 +280,20 @@ def test_a_good_policy_passes_the_same_checks(bad):
     assert "policy good (torchscript" in out.stdout and "levels 1, 1.1, 1.2" in out.stdout
     assert not (bad / "r").exists()
 
+
+def test_an_external_policys_rows_do_not_count_as_a_runs(tmp_path):
+    """reproduce skips a sweep whose summary has a row of every complete run at every level: the rows
+    of an external policy are not a run's."""
+    from robustbench_rl import external_policy, pipeline, store
+
+    results = tmp_path / "r"
+    (store.runs_dir(results, "pendulum") / "sac_seed0").mkdir(parents=True)
+    (store.runs_dir(results, "pendulum") / "sac_seed0" / store.COMPLETE).write_text("{}")
+    external_policy.save(results, "pendulum", external_policy.ExternalPolicy("mine", "torchscript", "/x.pt", "0" * 64))
+    summary, _ = store.sweep_paths(results, "pendulum", "length")
+    summary.parent.mkdir(parents=True)
+    summary.write_text("env,algo,seed,param,level,return_mean,return_std,episodes\n"
+                       "pendulum,mine,0,length,1.0,-100.0,0.0,1\n")
+    assert not pipeline.sweep_is_complete(results, "pendulum", "length", [1.0])
+    summary.write_text(summary.read_text() + "pendulum,sac,0,length,1.0,-90.0,0.0,1\n")
+    assert pipeline.sweep_is_complete(results, "pendulum", "length", [1.0])
