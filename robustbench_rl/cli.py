@@ -409,7 +409,12 @@ def sweep(
     _need_ray(executor)
     request = pipeline.SweepRequest(param, env, levels, episodes, algos, executor, workers, address, preset, data_dir,
                                     results_dir, progress, select)
-    grid = pipeline.plan_sweep(request, _this_command)
+    _sweep_grid(pipeline.plan_sweep(request, _this_command), dry_run)
+
+
+def _sweep_grid(grid: pipeline.SweepGrid, dry_run: bool) -> None:
+    """A planned sweep (``sweep``'s or ``evaluate``'s): its plan line, then its jobs listed (a dry run)
+    or run and the files written."""
     _announce(grid.headline())
     if dry_run:
         for line in grid.describe():
@@ -451,15 +456,7 @@ def evaluate(
     _positive(workers, "--workers")
     request = pipeline.SweepRequest(param, env, levels, episodes, None, "local", workers, None, preset,
                                     Path("datasets"), results_dir, progress)
-    grid = pipeline.plan_evaluate(request, policy, name, d3rlpy_config, _this_command, typer.echo)
-    _announce(grid.headline())
-    if dry_run:
-        for line in grid.describe():
-            typer.echo(line)
-        return
-    summary, ep_path = pipeline.run_sweep(grid, _hold)
-    typer.echo(f"sweep: {summary}")
-    typer.echo(f"episodes: {ep_path}")
+    _sweep_grid(pipeline.plan_evaluate(request, policy, name, d3rlpy_config, _this_command, typer.echo), dry_run)
 
 
 @command()
