@@ -88,6 +88,9 @@ def resolve(policy: str, d3rlpy_config: Path | None = None) -> ExternalPolicy:
     if path.exists():
         if not path.is_file():
             raise PolicyError(f"POLICY {policy}: not a file; give {KINDS_TEXT}")
+        if d3rlpy_config is not None and path.suffix == ".d3":
+            raise PolicyError(f"--d3rlpy-config goes with d3rlpy's save_model file; {policy}, a save_learnable "
+                              f".d3 file, holds its own config: leave --d3rlpy-config out")
         if d3rlpy_config is not None:
             form = "d3rlpy-model"
             config = str(Path(d3rlpy_config).resolve())
