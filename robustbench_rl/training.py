@@ -17,6 +17,7 @@ import glob
 import io
 import json
 import math
+import numbers
 import shutil
 import sys
 import time
@@ -204,6 +205,15 @@ def train_seeds(
             points.append({"eval/return_mean": float(returns.mean()), "eval/return_std": float(returns.std())})
         return points
 
+    plugin = ALGORITHMS.package(spec.name)  # (distribution, version) of a plugin's algorithm
+    update = algo.update if plugin is None else _checked_update(algo, spec.name, plugin, len(seeds))
+    if plugin is not None:  # its actions, before any step: the shape and finiteness the suite relies on
+        from robustbench_rl.evaluation import check_first_act
+
+        pick = (lambda a: a[0]) if vectorized else (lambda a: a)
+        check_first_act(lambda obs: to_env_action(pick(algo.act(obs)), low, high), runs[0][1]["env"],
+                        f"plugin algorithm {spec.name} ({plugin[0]} {plugin[1]})")
+
     draw = None
     if algo.uses_mdp_dataset:  # d3rlpy's algorithms: its MDPDataset and transition picker
         from robustbench_rl.datasets import to_mdp_dataset
@@ -247,11 +257,11 @@ def train_seeds(
     for i in range(start + 1, total + 1):
         if vectorized:
             idx = torch.stack([s.indices() for s in samplers]).to(data.rewards.device)  # [S, B]: a minibatch per seed
-            per_seed = algo.update(Batch(*(x[idx] for x in data)))
+            per_seed = update(Batch(*(x[idx] for x in data)))
         elif draw is not None:
-            per_seed = [algo.update(draw())]
+            per_seed = [update(draw())]
         else:
-            per_seed = [algo.update(samplers[0].sample())]
+            per_seed = [update(samplers[0].sample())]
         share_cores(min_interval=1.0)  # another robustbench process may have started or ended
         bad = [{k: v for k, v in m.items() if k.startswith("train/") and not math.isfinite(v)} for m in per_seed]
         at_eval = bool(eval_every) and (i % eval_every == 0 or i == total)
@@ -317,6 +327,35 @@ def kept_dir(resume: Path) -> Path:
 
 def kept_name(step: int) -> str:
     return f"step_{step}.pt"
+
+
+class PluginError(store.StoreError):
+    """A plugin's algorithm that raised, or returned what the contract does not allow: one line naming
+    it and its package; the run stays resumable from its last checkpoint, never complete."""
+
+
+def _checked_update(algo, name: str, package: tuple[str, str], n_seeds: int):
+    """``algo.update`` of a plugin, its exceptions and its results turned into a PluginError."""
+    what = f"plugin algorithm {name} ({package[0]} {package[1]})"
+
+    def update(batch):
+        from robustbench_rl.external_policy import first_line
+
+        try:
+            out = algo.update(batch)
+        except Exception as e:  # noqa: BLE001 - the plugin's own failure, whatever it is
+            raise PluginError(f"{what}: update raised at step {algo.step + 1}: {first_line(e)}; its run is not "
+                              f"complete, and resumes from its last checkpoint once the plugin is fixed") from None
+        metrics = out if n_seeds > 1 else [out]
+        if not (isinstance(metrics, list) and len(metrics) == n_seeds and all(
+                isinstance(m, dict) and all(isinstance(k, str) and isinstance(v, numbers.Real) and not
+                                            isinstance(v, bool) for k, v in m.items()) for m in metrics)):
+            shape = "a list of one dict a seed" if n_seeds > 1 else "a dict"
+            raise PluginError(f"{what}: update returned {type(out).__name__}, where the contract takes {shape} of "
+                              f"metric names to floats (algorithms.protocol)")
+        return out
+
+    return update
 
 
 def _state_bytes(model, policy_only: bool = False) -> bytes:

@@ -255,3 +255,47 @@ def test_reproduce_takes_the_plugin_in_place_of_the_presets_algorithms(example, 
     assert "train drsac on pendulum" not in r.stdout and not (tmp_path / "runs").exists()
     bad = invoke("reproduce", "pendulum", "--algos", "bc-exampel", "--dry-run", *QUICK)
     assert bad.exit_code == 2 and "did you mean 'bc-example'" in bad.output
+
+
+@pytest.mark.parametrize("act, message", [
+    (lambda self, obs, deterministic=True: np.full((len(obs), 1), np.nan, np.float32), "returns non-finite actions"),
+    (lambda self, obs, deterministic=True: np.zeros((len(obs), 3), np.float32), "returns actions of shape [2, 3]"),
+    (lambda self, obs, deterministic=True: 1 / 0, "fails on pendulum's observations"),
+], ids=["nan", "shape", "raises"])
+def test_a_plugins_wrong_actions_are_one_line_before_any_step(example, data, tmp_path, monkeypatch, act, message):
+    import robustbench_bc
+
+    monkeypatch.setattr(robustbench_bc.BC, "act", act)
+    r = train(data, tmp_path / "results", "--steps", 5)
+    assert r.exit_code == 2
+    (line,) = r.output.strip().splitlines()[-1:]
+    assert "plugin algorithm bc-example (robustbench-bc 0.1.0)" in line and message in line, r.output
+    assert "Traceback" not in r.output
+    assert not list(store.runs_dir(tmp_path / "results", "pendulum").glob("*/COMPLETE"))
+
+
+@pytest.mark.parametrize("update, message", [
+    (lambda self, batch: 1 / 0, "update raised at step"),
+    (lambda self, batch: [1.0], "update returned list, where the contract takes a dict"),
+], ids=["raises", "not-a-dict"])
+def test_a_plugins_failing_update_is_one_line_and_the_run_resumes_once_fixed(example, data, tmp_path, monkeypatch,
+                                                                              update, message):
+    import robustbench_bc
+
+    original = robustbench_bc.BC.update
+
+    def fails_at_step_6(self, batch):
+        return update(self, batch) if self.step >= 5 else original(self, batch)
+
+    results = tmp_path / "results"
+    with monkeypatch.context() as m:
+        m.setattr(robustbench_bc.BC, "update", fails_at_step_6)
+        r = train(data, results, "--steps", 9, "--checkpoint-every", 2)
+    assert r.exit_code == 2
+    line = r.output.strip().splitlines()[-1]
+    assert line.startswith("Error: plugin algorithm bc-example (robustbench-bc 0.1.0)") and message in line, r.output
+    runs = store.runs_dir(results, "pendulum")
+    assert not (runs / "bc-example_seed0" / store.COMPLETE).exists() and list(runs.glob(".resume-*.pt"))
+    r = train(data, results, "--steps", 9, "--checkpoint-every", 2)
+    assert r.exit_code == 0, r.output
+    assert "from step 4 of 9" in r.output and (runs / "bc-example_seed0" / store.COMPLETE).is_file()
