@@ -229,6 +229,58 @@ def _check_engine(engine: str) -> None:
         raise ValueError(f"unknown behavior engine '{engine}'; valid: {', '.join(ENGINES)}")
 
 
+class ActionHistory:
+    """Every action behavior training gave the env, in order, as given (its dtype kept: an env computes
+    with a float32 action otherwise than with the same number in float64). A checkpoint holds it in
+    place of the replay buffer, which the env replayed from its first reset writes again: a few bytes
+    an env step, where the buffer takes two observations."""
+
+    def __init__(self, steps: int, act_dim: int) -> None:
+        self.actions = np.zeros((steps, act_dim), np.float64)
+        self.float32 = np.zeros(steps, bool)
+        self.count = 0
+
+    def add(self, action) -> None:
+        action = np.asarray(action)
+        self.actions[self.count], self.float32[self.count] = action, action.dtype == np.float32
+        self.count += 1
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return self.actions[k].astype(np.float32) if self.float32[k] else self.actions[k].copy()
+
+    def state(self) -> dict:
+        return {"actions": self.actions[: self.count].copy(), "float32": self.float32[: self.count].copy()}
+
+    def load(self, state: dict) -> None:
+        n = len(state["float32"])
+        self.actions[:n], self.float32[:n], self.count = state["actions"], state["float32"], n
+
+
+def _buffer_digest(transitions: dict) -> str:
+    """The SHA-256 of a replay buffer's state (TransitionBuffer.state): its arrays, episode and pending step."""
+    h = hashlib.sha256()
+    for k in sorted(transitions["arrays"]):
+        v = np.ascontiguousarray(transitions["arrays"][k])
+        h.update(f"{k}{v.dtype}{v.shape}".encode())
+        h.update(v.tobytes())
+    h.update(repr(transitions["episode"]).encode())
+    pending = transitions["pending"]
+    # the step still to be stored, as the buffer will store it (float32): either engine's form of it
+    h.update(b"none" if pending is None else b"".join(np.asarray(x, np.float32).tobytes() for x in pending))
+    return h.hexdigest()
+
+
+def _replay_history(env: gym.Env, run, history: ActionHistory, observation: np.ndarray) -> np.ndarray:
+    """Give the env (reset as training starts) the history's actions, storing each step in ``run``'s
+    buffer as training did; returns the observation training goes on from."""
+    for k in range(history.count):
+        action = history[k]
+        next_observation, reward, terminated, truncated, _ = env.step(action)
+        run.store(observation, action, reward, next_observation, terminated, truncated)
+        observation = env.reset()[0] if terminated or truncated else next_observation
+    return observation
+
+
 def _resumed_buffer(saved: dict, engine: str, env: gym.Env, limit: int):
     """The replay buffer of a checkpoint (both engines save the suite's arrays), in the engine's form:
     either engine resumes the other's."""
@@ -278,20 +330,31 @@ def train_behavior_policy(
     algo.build_with_env(env)
     observation, _ = env.reset()
     first = 1
-    if saved is not None:
+    history = ActionHistory(steps, env.action_space.shape[0])
+    if saved is not None and "transitions" in saved:  # a checkpoint that holds the buffer itself
         observation = checkpoint.replay(env, saved["env"])
-        policy_file.load_model_state(algo, saved["model"], str(checkpoint.saved_in))
-        algo._grad_step = saved["grad_step"]  # TD3 updates its actor every other update: counted from here
         buffer = _resumed_buffer(saved, engine, env, limit)
-        set_space_state(env.action_space, saved["action_space"])
-        set_global_rng_state(saved["rng"])
-        first = saved["step"] + 1
-        print(f"resume: behavior training from step {saved['step']}", flush=True)
     elif engine == "suite":
         from robustbench_rl.behavior_engine import TransitionBuffer
 
         buffer = TransitionBuffer(limit, env.observation_space.shape[0], env.action_space.shape[0])
     run = (_SuiteStep if engine == "suite" else _D3rlpyStep)(algo, explorer, buffer)
+    if saved is not None:
+        if "history" in saved:  # the buffer written again by the env, replayed
+            history.load(saved["history"])
+            observation = _replay_history(env, run, history, observation)
+            if _buffer_digest(run.state()["transitions"]) != saved["buffer_sha256"]:
+                raise store.StoreError(f"{checkpoint.path}: the env, replayed, wrote another replay buffer than "
+                                       f"the one recorded; an env that does not replay cannot resume, delete the "
+                                       f"directory to start over")
+        policy_file.load_model_state(algo, saved["model"], str(checkpoint.saved_in))
+        algo._grad_step = saved["grad_step"]  # TD3 updates its actor every other update: counted from here
+        if engine == "suite":  # its Learner was made before the count was known
+            run.learner.grad_step = saved["grad_step"]
+        set_space_state(env.action_space, saved["action_space"])
+        set_global_rng_state(saved["rng"])
+        first = saved["step"] + 1
+        print(f"resume: behavior training from step {saved['step']}", flush=True)
     # the rate leaves out the steps before the first update, which cost a fraction of one after it
     bar = Progress(steps, f"behavior {behavior}", enabled=progress, warmup=schedule["update_start_step"])
     for step in range(first, steps + 1):
@@ -299,6 +362,7 @@ def train_behavior_policy(
             action = env.action_space.sample()
         else:
             action = run.act(observation, step)
+        history.add(action)
         next_observation, reward, terminated, truncated, _ = env.step(action)
         run.store(observation, action, reward, next_observation, terminated, truncated)
         if terminated or truncated:
@@ -311,9 +375,10 @@ def train_behavior_policy(
                     run.update()
         bar.update(step)
         if checkpoint is not None and step < steps and checkpoint.due(step):
-            checkpoint.save(step, {"step": step, "model": policy_file.model_state(algo), **run.state(),
-                                   "env": env.snapshot(), "rng": global_rng_state(),
-                                   "action_space": space_state(env.action_space)})
+            state = run.state()
+            checkpoint.save(step, {"step": step, "model": policy_file.model_state(algo), "grad_step": state["grad_step"],
+                                   "history": history.state(), "buffer_sha256": _buffer_digest(state["transitions"]),
+                                   "rng": global_rng_state(), "action_space": space_state(env.action_space)})
     run.finish()
     bar.close()
     if checkpoint is not None:

@@ -8,9 +8,12 @@ the current ones and its file has its recorded hash; otherwise one warning line 
 stage starts over.
 
 The state of a stage is plain data only (containers, numbers, strings, bytes, numpy arrays of numbers,
-tensors): its own data (networks and optimizers as state_dicts, a replay buffer as arrays) plus the
-state of every random generator it draws from and, for an env mid-episode, a :class:`Replayable`
-snapshot: how its episode started and the actions since. It is written by ``torch.save`` and read by
+tensors): its own data (networks and optimizers as state_dicts; collected arrays) plus the state of
+every random generator it draws from and, for an env mid-episode, a :class:`Replayable` snapshot: how
+its episode started and the actions since. Behavior training keeps every action the env was given
+instead of its replay buffer: the env replayed from its first reset writes the buffer again, checked
+against the buffer's recorded SHA-256 (a checkpoint of an earlier version holds the buffer's arrays,
+and resumes as before). It is written by ``torch.save`` and read by
 torch's weights-only unpickler (``store.load_tensors``), so loading a checkpoint never runs code. A
 checkpoint of format 1 (a pickle, of versions before) is never read: one warning line, and its stage
 starts over.

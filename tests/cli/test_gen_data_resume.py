@@ -73,7 +73,13 @@ def test_interrupted_then_rerun_gives_the_uninterrupted_dataset(uninterrupted, b
         interrupt_at(m, stage, at)
         r = gen_data(tmp_path, *args)
     assert r.exit_code == 130 and "rerun the same command" in r.output
-    assert store.dataset_resume_dir(tmp_path, "pendulum", _name(behavior, protocol)).is_dir()
+    resume_dir = store.dataset_resume_dir(tmp_path, "pendulum", _name(behavior, protocol))
+    assert resume_dir.is_dir()
+    if stage == "behavior":  # the actions the env was given, not the replay buffer
+        (ckpt,) = resume_dir.glob("behavior-*.pt")
+        state = store.load_tensors(ckpt.read_bytes(), str(ckpt))
+        assert "transitions" not in state and "env" not in state
+        assert len(state["history"]["actions"]) == state["step"] == 280 and len(state["buffer_sha256"]) == 64
     r = gen_data(tmp_path, *args)
     assert r.exit_code == 0, r.output
     assert [ln for ln in r.output.splitlines() if ln.startswith("resume:")] == [f"resume: {resumed}"]
