@@ -499,6 +499,30 @@ def _check(exp: Experiment) -> Experiment:
     return dataclasses.replace(exp, options=options, algorithms=tuple(entries))
 
 
+MAX_FILE_BYTES = 256 * 1024  # an experiment file's size, checked before it is parsed
+MAX_DEPTH = 12  # its nesting (the schema's deepest is 4: algorithms.0.options.key)
+
+
+def _check_shape(text: str, path: Path) -> None:
+    """Before anything is built from it: no YAML alias (``*name``, with which a few hundred bytes
+    expand to gigabytes once walked) and no nesting deeper than MAX_DEPTH; ExperimentError (one line)."""
+    import yaml
+
+    depth = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, yaml.AliasEvent):
+            line = event.start_mark.line + 1
+            raise ExperimentError(f"{path}: line {line}: a YAML alias (*{event.anchor}); experiment files take none, "
+                                  f"write the value out")
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ExperimentError(f"{path}: line {event.start_mark.line + 1}: nested deeper than {MAX_DEPTH} "
+                                      f"levels; the schema's deepest is 4")
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+
+
 def load(path: Path, overrides: list[str] = ()) -> Experiment:
     """The experiment of the YAML file ``path`` with ``overrides`` (``key.path=value``) applied,
     checked against the schema, the registries and the presets; ExperimentError (one line) otherwise."""
@@ -506,12 +530,16 @@ def load(path: Path, overrides: list[str] = ()) -> Experiment:
 
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size > MAX_FILE_BYTES:
+            raise ExperimentError(f"{path}: {path.stat().st_size:,} bytes; an experiment file takes at most "
+                                  f"{MAX_FILE_BYTES:,}")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ExperimentError(f"no experiment file at {path}; e.g. configs/quick/pendulum.yaml") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ExperimentError(f"{path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
     try:
+        _check_shape(text, path)
         raw = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
@@ -862,7 +890,11 @@ def to_yaml(r: Resolved) -> str:
     doc["resolved"] = resolved
     header = ("# The experiment as `robustbench run` ran it: the file with its overrides, every key explicit.\n"
               "# `resolved` records what each env's preset gave; running this file resolves it anew.\n")
-    return header + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=110)
+    class NoAliases(yaml.SafeDumper):  # a value met twice is written out twice: load takes no alias
+        def ignore_aliases(self, data):
+            return True
+
+    return header + yaml.dump(doc, Dumper=NoAliases, sort_keys=False, default_flow_style=None, width=110)
 
 
 def saved_path(r: Resolved) -> Path:

@@ -201,6 +201,23 @@ def test_bad_keys_and_types_are_one_line_exit_2_and_nothing_written(tmp_path, do
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.yaml"]
 
 
+@pytest.mark.parametrize("text, message", [
+    ("a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\nc: [*b, *b, *b, *b, *b]\n"
+     "envs: [pendulum]\nalgorithms: [sac]\n", "line 2: a YAML alias (*a); experiment files take none"),
+    ("envs: [pendulum]\nalgorithms: [{name: sac, options: " + "{a: " * 20 + "1" + "}" * 20 + "}]\n",
+     "nested deeper than 12 levels"),
+    ("envs: [pendulum]\nalgorithms: [sac]\n# " + "x" * 300_000 + "\n", "bytes; an experiment file takes at most 262,144"),
+], ids=["aliases", "depth", "size"])
+def test_an_oversized_experiment_file_is_refused_before_it_is_expanded(tmp_path, text, message):
+    exp = tmp_path / "bomb.yaml"
+    exp.write_text(text, encoding="utf-8")
+    res = invoke("run", exp, "--data-dir", tmp_path / "d", "--results-dir", tmp_path / "r", "--dry-run")
+    assert res.exit_code == 2
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith(f"Error: {exp}: ") and message in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bomb.yaml"]
+
+
 def test_configs_hold_the_quick_pipeline_and_a_file_per_figure_and_table():
     names = {str(p.relative_to(ROOT / "configs")) for p in CONFIGS}
     assert "quick/pendulum.yaml" in names
