@@ -8,6 +8,7 @@ compared on the same initial states. Returns are the env's raw returns (no rewar
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import sys
 from collections.abc import Callable, Sequence
@@ -258,6 +259,8 @@ def sweep_runs(
     bar.close()
     entries = [(job.level, job.label, job.seed, job.episodes, results[job.key],
                 (job.selection, job.step, job.selection_episodes)) for job in jobs if job.key in results]
+    models = {job.name: _model_record(job.label, job.seed, job.checkpoint_sha256, job.selection, job.step,
+                                      job.external is not None) for job in jobs if job.key in results}
     if known:
         here = {(job.name, float(job.level)) for job in jobs}
         for (run, level), (episodes, result) in earlier_results(results_dir, env_key, param, known).items():
@@ -265,6 +268,9 @@ def sweep_runs(
                 k = known[run]
                 entries.append((level, k.label, k.seed, episodes, result,
                                 (k.selection, k.selected_step, k.selection_episodes)))
+                models.setdefault(run, _model_record(k.label, k.seed, k.checkpoint_sha256, k.selection,
+                                                     k.selected_step,
+                                                     run.split("@", 1)[0] not in _run_names(results_dir, env_key)))
     rows, episode_rows = [], []
     for level, label, seed, episodes, result, chosen in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
         returns = np.asarray(result["returns"])
@@ -274,12 +280,42 @@ def sweep_runs(
         episode_rows += [{**base, "episode": i, "return": float(r)} for i, r in enumerate(returns)]
     summary, episodes_path = store.sweep_paths(results_dir, env_key, param)
     selected = any(row["selection"] != "final" for row in rows)
-    store.atomic_write_text(summary, _csv(rows, SWEEP_COLUMNS + (SELECTION_COLUMNS if selected else ())))
-    store.atomic_write_text(episodes_path, _csv(episode_rows, EPISODE_COLUMNS))
+    texts = {summary: _csv(rows, SWEEP_COLUMNS + (SELECTION_COLUMNS if selected else ())),
+             episodes_path: _csv(episode_rows, EPISODE_COLUMNS)}
+    for path, text in texts.items():
+        store.atomic_write_text(path, text)
+    store.atomic_write_json(store.sweep_record_path(results_dir, env_key, param), {
+        "files": {path.name: hashlib.sha256(text.encode()).hexdigest() for path, text in texts.items()},
+        "models": models})
     if broken:
         raise store.StoreError(f"non-finite returns, left out of {summary}: {'; '.join(broken)}; a diverged "
                                f"policy: retrain it (robustbench status lists it)")
     return summary, episodes_path
+
+
+def _model_record(label: str, seed: int, sha256: str, selection: str, step: int | None, external: bool) -> dict:
+    """A run's (or an external policy's) rows in a summary, and the model they are of."""
+    return {"label": label, "seed": int(seed), "sha256": sha256, "selection": selection, "step": step,
+            "external": external}
+
+
+def _run_names(results_dir: Path, env_key: str) -> set[str]:
+    folder = store.runs_dir(results_dir, env_key)
+    return {p.name for p in folder.iterdir()} if folder.is_dir() else set()
+
+
+def _current_model(results_dir: Path, env_key: str, name: str, model: dict) -> str | None:
+    """The hash of the model a summary's rows of ``name`` would be of now (None: gone), to hold
+    against the one they were made with."""
+    try:
+        if model["external"]:
+            return store.read_json(store.policy_record(results_dir, env_key, name)).get("sha256")
+        run = store.runs_dir(results_dir, env_key) / name.split("@", 1)[0]
+        if model["step"] is not None:  # a selection's choice: that kept model, if the run still has it
+            return store.kept_checkpoints(run).get(int(model["step"]))
+        return store.read_json(run / store.COMPLETE).get("checkpoint_sha256")
+    except (store.StoreError, OSError, ValueError, TypeError):
+        return None
 
 
 def _csv(rows: list[dict], columns: Sequence[str]) -> str:
@@ -307,8 +343,47 @@ def load_sweeps(results_dir: Path) -> list[tuple[str, str, pd.DataFrame, pd.Data
             if df is None:
                 continue
             ep = _read_ours(episodes_path, EPISODE_COLUMNS) if episodes_path.is_file() else None
-            out.append((env_dir.name, param, df, ep))
+            df, ep = _checked(Path(results_dir), env_dir.name, param, summary, df, ep)
+            if len(df):
+                out.append((env_dir.name, param, df, ep))
     return out
+
+
+def _checked(results_dir: Path, env_key: str, param: str, summary: Path, df, ep):
+    """A summary held to its sweep's record: a file changed since the sweep wrote it is an error (one
+    line naming it and the command that writes it again from its job files); rows of a model that is
+    no longer its run's (trained again with --force, removed) are left out, with one warning line."""
+    record_path = store.sweep_record_path(results_dir, env_key, param)
+    command = (f"robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
+    if not record_path.is_file():
+        _warn_once(summary, f"warning: {summary}: no record of the sweep that wrote it (an earlier version's): "
+                            f"its rows are not verified; {command} writes it again with one")
+        return df, ep
+    record = store.read_json(record_path)
+    for path in (summary, summary.with_name(f"{param}_episodes.csv")):
+        if path.is_file() and store.sha256_file(path) != (record.get("files") or {}).get(path.name):
+            raise store.StoreError(f"{path}: changed since robustbench sweep wrote it (its SHA-256 is not the one "
+                                   f"in {record_path.name}); {command} writes it again from its job files")
+    stale = []
+    for name, model in (record.get("models") or {}).items():
+        if _current_model(results_dir, env_key, name, model) != model["sha256"]:
+            stale.append((name, model))
+    for name, model in stale:
+        def keep(frame):
+            return frame[~((frame["algo"] == model["label"]) & (frame["seed"] == model["seed"]))]
+        df = keep(df)
+        ep = keep(ep) if ep is not None else None
+    if stale:
+        names = ", ".join(name for name, _ in stale)
+        _warn_once(summary, f"warning: {summary}: rows of {names} left out: not of the model their run has now "
+                            f"(trained again, or removed); {command} evaluates it")
+    return df, ep
+
+
+def _warn_once(path: Path, line: str) -> None:
+    if (path, line) not in _WARNED:
+        _WARNED.add((path, line))
+        print(line, file=sys.stderr)
 
 
 _WARNED: set[Path] = set()

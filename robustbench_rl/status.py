@@ -33,18 +33,20 @@ class DatasetStatus:
     settings: dict = field(default_factory=dict)  # resumable, recipe: the settings of its gen-data
     progress: dict[str, int] = field(default_factory=dict)  # resumable: stage -> steps or transitions done
     pid: int | None = None  # resumable: the process that generates it now; None: interrupted
+    problem: str | None = None  # corrupt (an array that is not the one its manifest names): why
 
 
 @dataclass
 class RunStatus:
     env: str
     name: str
-    state: str  # complete | diverged | partial
+    state: str  # complete | corrupt (its model is not the one COMPLETE names) | diverged | partial
     config: dict = field(default_factory=dict)
     step: int | None = None  # last logged gradient step
     return_mean: float | None = None
     path: Path | None = None  # where the complete run is (or will be)
     diverged: dict | None = None  # a DIVERGED marker's non-finite values, by name
+    problem: str | None = None  # corrupt: why
 
 
 @dataclass
@@ -287,7 +289,9 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                                                   settings=_recipe_settings(manifest),
                                                   pid=_lock_holder(store.lock_path(d, data_dir))))
                     continue
-                datasets.append(DatasetStatus(env_dir.name, d.name, "complete", n, _dataset_preset(env_dir.name, d.name)))
+                problem = _dataset_problem(d, manifest)
+                datasets.append(DatasetStatus(env_dir.name, d.name, "corrupt" if problem else "complete", n,
+                                              _dataset_preset(env_dir.name, d.name), problem=problem))
     by_hashes = {}  # the complete datasets by their manifest's hashes: what a resume checkpoint names
     for d in datasets:
         if d.state in ("complete", "recipe"):
@@ -319,7 +323,13 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
                 except (store.StoreError, KeyError, TypeError, ValueError):
                     ret = None
                 diverged = not finite or (ret is not None and not math.isfinite(ret))
-                runs.append(RunStatus(env_dir.name, d.name, "diverged" if diverged else "complete", cfg, step, ret, d))
+                try:  # verified: a complete run is one whose model its COMPLETE marker names
+                    store.verify_checkpoint(d)
+                    problem = None
+                except store.StoreError as e:
+                    problem = str(e).split("; retrain it", 1)[0]
+                state = "corrupt" if problem else "diverged" if diverged else "complete"
+                runs.append(RunStatus(env_dir.name, d.name, state, cfg, step, ret, d, problem=problem))
             elif staged is None and (d / store.DIVERGED).is_file():
                 try:
                     marker = store.read_json(d / store.DIVERGED)
@@ -372,6 +382,15 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
     for d in st.datasets:
         if d.state == "resumable" and d.pid is None:
             todo.append((_gen_data_command(d, cmd, data_dir), f"resume the interrupted gen-data of {d.name}"))
+        if d.state == "corrupt":
+            from robustbench_rl.behavior_policy import regenerate_command
+
+            try:
+                manifest = store.read_json(Path(data_dir) / d.env / d.name / "manifest.json")
+                todo.append((regenerate_command(manifest, Path(data_dir) / d.env / d.name),
+                             f"corrupt dataset {d.name}"))
+            except store.StoreError:
+                pass
         if d.state == "recipe" and d.pid is None:
             todo.append((_gen_data_command(d, cmd, data_dir), f"write the arrays of {d.name} again from its recipe"))
     for t in st.trainings:
@@ -393,7 +412,7 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
         preset = st.presets[env]
         runs = [r for r in st.runs if r.env == env]
         for r in runs:
-            if r.state in ("partial", "diverged"):
+            if r.state in ("partial", "diverged", "corrupt"):
                 todo.append((store.retrain_command(r.path, r.config), f"{r.state} run {r.name}"))
         p = get_preset(preset, env)
         # an algorithm with a training under way (or one to resume, above) is not suggested again
@@ -426,6 +445,20 @@ def _gen_data_command(d: DatasetStatus, cmd, data_dir: Path) -> str:
     if s.get("seed"):
         words += ["--seed", s["seed"]]
     return cmd(*words, data_dir=data_dir)
+
+
+def _dataset_problem(path: Path, manifest: dict) -> str | None:
+    """Why a dataset is not the one its manifest names (an array missing or of other bytes), or None."""
+    from robustbench_rl.datasets import ARRAYS
+
+    hashes = manifest.get("sha256") or {}
+    for k in ARRAYS:
+        f = path / f"{k}.npy"
+        if not f.is_file():
+            return f"{f.name} missing"
+        if store.sha256_file(f) != hashes.get(f.name):
+            return f"{f.name}: checksum mismatch with its manifest"
+    return None
 
 
 def _recipe_settings(manifest: dict) -> dict:
@@ -472,6 +505,8 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             extra = f", the {d.preset} preset's" if d.preset else ""
             lines.append(f"  {d.env}  {d.name}  complete: {d.transitions:,} transitions{extra}"
                          if d.transitions is not None else f"  {d.env}  {d.name}  complete{extra}")
+        elif d.state == "corrupt":
+            lines.append(f"  {d.env}  {d.name}  corrupt: {d.problem}")
         elif d.state == "recipe":
             left = _generation_left(d)
             left = f"; estimate {left.text()}" if left else ""
@@ -518,7 +553,7 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
             continue
         parts = [f"{total:,} steps" if total else None, f"preset {cfg['preset']}" if cfg.get("preset") else None,
                  f"return {r.return_mean:.0f} at nominal" if r.return_mean is not None else None]
-        why = ": a non-finite loss or return" if r.state == "diverged" else ""
+        why = ": a non-finite loss or return" if r.state == "diverged" else f": {r.problem}" if r.problem else ""
         lines.append(f"  {r.env}  {r.name}  {r.state}{why}" + (f" ({', '.join(x for x in parts if x)})"
                                                             if any(parts) else ""))
     if not st.runs:

@@ -321,6 +321,12 @@ def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:
     return base / f"{param}.csv", base / f"{param}_episodes.csv"
 
 
+def sweep_record_path(results_dir: Path, env: str, param: str) -> Path:
+    """What the sweep that wrote ``<param>.csv`` recorded of it: the summaries' SHA-256s and the model
+    (checkpoint hash) of every run with rows in them."""
+    return Path(results_dir) / "sweeps" / env / f".{param}.record.json"
+
+
 def policies_dir(results_dir: Path, env: str) -> Path:
     return Path(results_dir) / "policies" / env
 

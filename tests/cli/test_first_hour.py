@@ -12,10 +12,12 @@ from dataclasses import replace
 from pathlib import Path
 from types import MappingProxyType
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from robustbench_rl import presets
+from robustbench_rl import presets, store
+from robustbench_rl.datasets import ARRAYS
 from robustbench_rl.cli import app
 
 runner = CliRunner()
@@ -299,7 +301,8 @@ def _plant_run(runs: Path, name: str, cfg: dict, steps: int, complete: bool = Tr
         f"{s},{s / 100},{loss}\n" for s in range(100, steps + 1, 100)))
     if complete:
         (d / "evaluation.json").write_text(json.dumps({"return_mean": -180.0, "episodes": 10}))
-        (d / "COMPLETE").write_text(json.dumps({"checkpoint_sha256": "x"}))
+        (d / "checkpoint.pt").write_bytes(b"planted")
+        (d / "COMPLETE").write_text(json.dumps({"checkpoint_sha256": store.sha256_file(d / "checkpoint.pt")}))
 
 
 def test_status_lists_datasets_runs_sweep_coverage_and_the_next_commands(tmp_path):
@@ -307,7 +310,12 @@ def test_status_lists_datasets_runs_sweep_coverage_and_the_next_commands(tmp_pat
     q = presets.get_preset("quick", "pendulum")
     name = "td3{}_eps0.5_n{}_seed0".format(q.behavior_steps, q.samples)
     (d / "pendulum" / name).mkdir(parents=True)
-    (d / "pendulum" / name / "manifest.json").write_text(json.dumps({"counts": {"transitions": q.samples}}))
+    hashes = {}
+    for k in ARRAYS:  # status verifies what it calls complete
+        np.save(d / "pendulum" / name / f"{k}.npy", np.zeros(3, np.float32))
+        hashes[f"{k}.npy"] = store.sha256_file(d / "pendulum" / name / f"{k}.npy")
+    (d / "pendulum" / name / "manifest.json").write_text(json.dumps({"counts": {"transitions": q.samples},
+                                                                     "sha256": hashes}))
     runs = r / "runs" / "pendulum"
     base = {"env": "pendulum", "preset": "quick", "options": {}, "eval_every": None, "dataset": {"path": str(d / "pendulum" / name)}}
     _plant_run(runs, "sac_seed0", {**base, "algo": "sac", "seed": 0, "delta": None}, 1300)
@@ -332,7 +340,7 @@ def test_status_lists_datasets_runs_sweep_coverage_and_the_next_commands(tmp_pat
         assert f"pendulum  {param}: not run" in text
     nxt = text.split("next:\n", 1)[1]
     assert f"robustbench train drsac --env pendulum --seed 0 --delta 0.5 --preset quick --dataset {d / 'pendulum' / name} --results-dir {r} --force" in nxt
-    assert "robustbench train fqi --env pendulum --seed 0 --preset quick" in nxt and "# diverged run fqi_seed0" in nxt
+    assert "robustbench train fqi --env pendulum --seed 0 --eval-episodes 10 --preset quick" in nxt and "# diverged run fqi_seed0" in nxt
     assert f"robustbench train ddpg --env pendulum --preset quick --data-dir {d} --results-dir {r}" in nxt
     assert f"robustbench sweep --env pendulum --param length --preset quick --results-dir {r}" in nxt
     assert list((r / "runs" / "pendulum").iterdir())  # read only: nothing removed
