@@ -627,7 +627,7 @@ def rebuild_dataset(path: Path, progress: bool = True, checkpoint_every: int | N
         manifest["rebuilt"] = {"from": policy_file.policy_file(manifest), "recipe_sha256": recipe,
                                "determinism": determinism(), "versions": library_versions(), "differ": differ}
         manifest["sha256"].update(hashes)
-        store.atomic_write_json(path / "manifest.json", manifest)
+        store.atomic_write_json(path / "manifest.json", store.sealed(manifest))
     checkpoints.remove()
     return path, differ
 
@@ -674,7 +674,7 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
         }
         if behavior_policy is not None:
             manifest["behavior_policy"] = policy_file.manifest_entry(behavior_policy)
-        store.atomic_write_json(tmp / "manifest.json", manifest)
+        store.atomic_write_json(tmp / "manifest.json", store.sealed(manifest))
     return final
 
 
@@ -684,6 +684,7 @@ def _check_manifest(manifest_path: Path, manifest: dict) -> dict:
             f"{manifest_path}: not a robustbench dataset of format version {store.DATASET_FORMAT_VERSION} "
             f"(found kind={manifest.get('kind')!r}, format_version={manifest.get('format_version')!r})"
         )
+    store.check_seal(manifest, manifest_path)
     return manifest
 
 

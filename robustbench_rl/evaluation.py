@@ -157,7 +157,8 @@ def load_job_result(path: Path, job: EvalJob) -> dict | None:
     """A finished job's result, or None when absent, unreadable or made by another checkpoint."""
     try:
         result = store.read_json(path)
-    except store.StoreError:
+        store.check_seal(result, path)
+    except store.StoreError:  # unreadable, or changed since it was written: evaluated again
         return None
     if result.get("checkpoint_sha256") != job.checkpoint_sha256 or len(result.get("returns", [])) != job.episodes:
         return None
@@ -201,6 +202,7 @@ def earlier_results(results_dir: Path, env_key: str, param: str, known: dict[str
         run, level, episodes = parsed
         try:
             result = store.read_json(path)
+            store.check_seal(result, path)
         except store.StoreError:
             continue
         returns = result.get("returns", [])
@@ -253,7 +255,7 @@ def sweep_runs(
             bad = next(r for r in result["returns"] if not np.isfinite(r))
             broken.append(f"{job.name} at {param}={store.fmt_number(job.level)} returned {bad}")
             continue
-        store.atomic_write_json(job_path(results_dir, job), result)
+        store.atomic_write_json(job_path(results_dir, job), store.sealed(result))
         results[job.key] = result
         bar.update(len(results), {"return": float(np.mean(result["returns"]))})
     bar.close()
@@ -284,9 +286,9 @@ def sweep_runs(
              episodes_path: _csv(episode_rows, EPISODE_COLUMNS)}
     for path, text in texts.items():
         store.atomic_write_text(path, text)
-    store.atomic_write_json(store.sweep_record_path(results_dir, env_key, param), {
+    store.atomic_write_json(store.sweep_record_path(results_dir, env_key, param), store.sealed({
         "files": {path.name: hashlib.sha256(text.encode()).hexdigest() for path, text in texts.items()},
-        "models": models})
+        "models": models}))
     if broken:
         raise store.StoreError(f"non-finite returns, left out of {summary}: {'; '.join(broken)}; a diverged "
                                f"policy: retrain it (robustbench status lists it)")
@@ -360,6 +362,7 @@ def _checked(results_dir: Path, env_key: str, param: str, summary: Path, df, ep)
                             f"its rows are not verified; {command} writes it again with one")
         return df, ep
     record = store.read_json(record_path)
+    store.check_seal(record, record_path)
     for path in (summary, summary.with_name(f"{param}_episodes.csv")):
         if path.is_file() and store.sha256_file(path) != (record.get("files") or {}).get(path.name):
             raise store.StoreError(f"{path}: changed since robustbench sweep wrote it (its SHA-256 is not the one "

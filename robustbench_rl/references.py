@@ -10,6 +10,7 @@ policy or another number of episodes is measured again. A preset may instead fix
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -74,12 +75,15 @@ def load_or_measure(results_dir: Path, env_key: str, dataset_dir: Path, episodes
     if path.is_file():
         try:
             ref = store.read_json(path)
-        except store.StoreError:
+            store.check_seal(ref, path)
+        except store.StoreError as e:
+            if path.exists() and "changed since" in str(e):
+                print(f"warning: {e}; measured again", file=sys.stderr, flush=True)
             ref = {}
         if (ref.get("behavior_sha256") == behavior_sha256(manifest)
                 and ref.get("behavior", {}).get("episodes") == episodes and ref.get("eval_seed") == EVAL_SEED):
             return ref
-    ref = measure(env_key, dataset_dir, episodes)
+    ref = store.sealed(measure(env_key, dataset_dir, episodes))
     store.atomic_write_json(path, ref)
     return ref
 

@@ -117,6 +117,30 @@ def atomic_write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
+SEAL = "sealed_sha256"  # a JSON file's own checksum, over the rest of it
+
+
+def _seal_of(obj: dict) -> str:
+    body = {k: v for k, v in obj.items() if k != SEAL}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def sealed(obj: dict) -> dict:
+    """``obj`` with its seal: the SHA-256 of the rest of it, which :func:`check_seal` holds it to. It
+    shows a file edited by hand or damaged since it was written (not one rewritten with its seal)."""
+    return {**{k: v for k, v in obj.items() if k != SEAL}, SEAL: _seal_of(obj)}
+
+
+def check_seal(obj: dict, path: Path) -> bool:
+    """Whether ``obj`` (read from ``path``) carries a seal (an earlier version's file does not);
+    StoreError naming the file where it carries one that does not match."""
+    if SEAL not in obj:
+        return False
+    if obj[SEAL] != _seal_of(obj):
+        raise StoreError(f"{path}: changed since it was written (its content is not the one its {SEAL} seals)")
+    return True
+
+
 def atomic_write_checked(path: Path, data: bytes) -> None:
     """``data`` behind a header of its SHA-256, written atomically: :func:`read_checked` refuses a
     truncated or altered copy."""
@@ -481,6 +505,13 @@ def read_run_config(run: Path) -> dict:
     another format version or belongs to another env than the ``runs/<env>/`` directory it is in."""
     path = Path(run) / "config.json"
     cfg = read_json(path)
+    try:
+        expected = read_json(Path(run) / COMPLETE).get("config_sha256")
+    except StoreError:
+        expected = None
+    if expected is not None and sha256_file(path) != expected:
+        raise StoreError(f"{path}: changed since the run was written (its SHA-256 is not the one its {COMPLETE} "
+                         f"marker holds); retrain it: {retrain_command(run, cfg)}")
     if cfg.get("format_version") != RUN_FORMAT_VERSION:
         raise StoreError(f"{path}: run of format version {cfg.get('format_version')}, this suite reads "
                          f"{RUN_FORMAT_VERSION}; retrain it: {retrain_command(run, cfg)}")

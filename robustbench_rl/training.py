@@ -470,7 +470,8 @@ def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_i
     policy = _state_bytes(algo, policy_only=True)
     store.atomic_write(tmp / store.POLICY_FILE, lambda p: p.write_bytes(policy))
     marker = {"checkpoint_sha256": store.sha256_file(tmp / store.CHECKPOINT_FILE),
-              "policy_sha256": store.sha256_file(tmp / store.POLICY_FILE)}
+              "policy_sha256": store.sha256_file(tmp / store.POLICY_FILE),
+              "config_sha256": store.sha256_file(tmp / "config.json")}
     if kept is not None:  # the models at the evaluation points, by gradient step
         steps = [int(r["step"]) for r in rows if r.get("eval/return_mean", "") != ""]
         (tmp / "checkpoints").mkdir()

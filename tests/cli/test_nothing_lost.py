@@ -329,6 +329,9 @@ def test_the_device_names_no_run_and_the_cpu_gives_the_same_files(trained, tmp_p
     config = json.loads(cpu["config.json"])
     config["algo_config"]["device"] = "cuda:0"
     (runs[1] / "config.json").write_text(json.dumps(config))
+    marker = json.loads((runs[1] / "COMPLETE").read_text())  # written with it, as the GPU machine's run is
+    marker["config_sha256"] = store.sha256_file(runs[1] / "config.json")
+    (runs[1] / "COMPLETE").write_text(json.dumps(marker))
     from robustbench_rl.policy import Policy
 
     obs = np.zeros((2, 3), np.float32)

@@ -103,3 +103,42 @@ def test_status_verifies_what_it_calls_complete(swept, tmp_path):
     nxt = lines[lines.index("next:") + 1:]
     assert any("robustbench train sac --env pendulum --seed 0" in ln and "--force" in ln for ln in nxt), nxt
     assert any("robustbench gen-data pendulum" in ln and "--force" in ln and "corrupt dataset" in ln for ln in nxt)
+
+
+@pytest.mark.slow
+def test_an_edited_config_manifest_reference_or_job_file_is_never_used_silently(swept, tmp_path):
+    import json
+
+    root = copy(swept, tmp_path)
+    d, r = root / "d", root / "r"
+    # a job file changed by hand: evaluated again, to the numbers of the model
+    (job,) = (r / "sweeps" / "pendulum" / ".jobs" / "length").glob("sac_seed0__length=1.3__*.json")
+    honest = json.loads(job.read_text())
+    job.write_text(json.dumps({**honest, "returns": [0.0] * len(honest["returns"])}))
+    out = sweep(r)
+    assert out.exit_code == 0, out.output
+    assert json.loads(job.read_text())["returns"] == honest["returns"]
+    # the references: measured again, with one warning
+    out = invoke("report", "--results-dir", r, "--data-dir", d)
+    assert out.exit_code == 0, out.output
+    (ref,) = (r / "references" / "pendulum").glob("*.json")
+    measured = json.loads(ref.read_text())
+    ref.write_text(json.dumps({**measured, "behavior": {**measured["behavior"], "return_mean": 0.0}}))
+    out = invoke("report", "--results-dir", r, "--data-dir", d)
+    assert out.exit_code == 0 and f"warning: {ref}: changed since it was written" in out.output, out.output
+    assert json.loads(ref.read_text()) == measured
+    # a run's config.json: one line, exit 2, naming it and the command that makes the run again
+    cfg = r / "runs" / "pendulum" / "sac_seed1" / "config.json"
+    cfg.write_text(cfg.read_text().replace('"seed": 1', '"seed": 1 '))
+    out = sweep(r)
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    assert f"{cfg}: changed since the run was written" in line and "retrain it: robustbench train sac" in line
+    # a dataset's manifest: one line, exit 2
+    (dataset,) = (d / "pendulum").iterdir()
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    (dataset / "manifest.json").write_text(json.dumps({**manifest, "epsilon": 0.1}))
+    out = invoke("train", "sac", "--steps", 3, "--seed", 7, "--data-dir", d, "--results-dir", r, *COMMON)
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    assert "manifest.json: changed since it was written" in line
