@@ -5,6 +5,8 @@
 
 from robustbench_rl.envs.registry import (
     ENVS,
+    FACTOR_RANGE,
+    NOISE_MAX,
     PERTURBATION_KINDS,
     EnvSpec,
     ParamSpec,
@@ -20,6 +22,8 @@ from robustbench_rl.envs.registry import (
 
 __all__ = [
     "ENVS",
+    "FACTOR_RANGE",
+    "NOISE_MAX",
     "PERTURBATION_KINDS",
     "EnvSpec",
     "ParamSpec",

@@ -19,6 +19,8 @@ from gymnasium.envs.registration import EnvSpec as GymEnvSpec
 from robustbench_rl.envs.wrappers import DefaultSeed, ObservationNoise, RandomAction
 
 PERTURBATION_KINDS: tuple[str, ...] = ("obs_noise", "obs_cauchy", "random_action")
+FACTOR_RANGE = (0.01, 10.0)  # a factor's levels: 1% to ten times the nominal value
+NOISE_MAX = 100.0  # the largest observation-noise std or Cauchy scale
 """Perturbations every env supports; the level is an absolute std, scale or probability."""
 
 
@@ -50,6 +52,15 @@ class ParamSpec:
     nominal: float
     unit: Literal["factor", "absolute"]
     description: str
+    high: float | None = None  # the largest level (None: FACTOR_RANGE's for a factor)
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """The levels this parameter takes: a factor within FACTOR_RANGE, an absolute value from 0 to
+        ``high``; beyond them the physics is no longer the env's (or overflows)."""
+        if self.unit == "factor":
+            return FACTOR_RANGE[0], self.high if self.high is not None else FACTOR_RANGE[1]
+        return 0.0, float(self.high if self.high is not None else math.inf)
 
     @property
     def nominal_level(self) -> float:
@@ -65,13 +76,18 @@ class ParamSpec:
         return value / self.nominal if self.unit == "factor" else value
 
     def validate(self, level: float) -> None:
-        """Factors must be > 0, absolute values >= 0."""
+        """A level within :attr:`bounds`; ValueError naming them otherwise."""
         if not math.isfinite(level):
             raise ValueError(f"{self.name}: level must be finite, got {level}")
+        lo, hi = self.bounds
         if self.unit == "factor" and level <= 0:
-            raise ValueError(f"{self.name}: factor must be > 0 (1.0 = nominal), got {level}")
+            raise ValueError(f"{self.name}: factor must be > 0 (1.0 = nominal), got {level:g}")
         if self.unit == "absolute" and level < 0:
-            raise ValueError(f"{self.name}: value must be >= 0, got {level}")
+            raise ValueError(f"{self.name}: value must be >= 0, got {level:g}")
+        if not lo <= level <= hi:
+            what = "factor" if self.unit == "factor" else "value"
+            raise ValueError(f"{self.name}: {what} must be in [{lo:g}, {hi:g}]"
+                             + (" (1.0 = nominal)" if self.unit == "factor" else "") + f", got {level:g}")
 
 
 @dataclass(frozen=True)
@@ -151,6 +167,8 @@ class Perturbation:
             level = getattr(self, kind)
             if not math.isfinite(level) or level < 0:
                 raise ValueError(f"{kind} must be a finite number >= 0, got {level}")
+            if kind != "random_action" and level > NOISE_MAX:
+                raise ValueError(f"{kind} must be in [0, {NOISE_MAX:g}], got {level:g}")
             object.__setattr__(self, kind, float(level))
         if self.random_action > 1:
             raise ValueError(f"random_action is a probability in [0, 1], got {self.random_action}")
@@ -209,6 +227,7 @@ _LUNARLANDER = EnvSpec(
         ParamSpec(
             "wind_power", 0.0, "absolute",
             "wind power; 0 = wind off (nominal), > 0 enables wind (Gymnasium's default power is 15)",
+            high=20.0,  # Gymnasium's documented bound (it warns above it)
         ),
         ParamSpec("gravity", -10.0, "factor", "gravity (negative: downwards)"),
     ),
@@ -221,7 +240,7 @@ _REACHER = EnvSpec(
     max_episode_steps=50,
     obs_dim=10,
     act_dim=2,
-    params=(ParamSpec("joint_damping", 1.0, "absolute", "dof_damping of joint0 and joint1"),),
+    params=(ParamSpec("joint_damping", 1.0, "absolute", "dof_damping of joint0 and joint1", high=100.0),),
     noise_dims=(4, 5, 6, 7, 8, 9),
 )
 

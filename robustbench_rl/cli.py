@@ -747,9 +747,12 @@ def list_envs():
         dims = "all" if spec.noise_dims is None else ",".join(map(str, spec.noise_dims))
         typer.echo(f"{key}  ({spec.gym_id}, {spec.max_episode_steps} steps, obs {spec.obs_dim}, act {spec.act_dim}, noise dims {dims})")
         for p in spec.params:
-            unit = "level = factor on nominal" if p.unit == "factor" else "level = absolute value"
+            lo, hi = p.bounds
+            unit = (f"level = factor on nominal, {lo:g} to {hi:g}" if p.unit == "factor"
+                    else f"level = absolute value, {lo:g} to {hi:g}")
             typer.echo(f"    {p.name:<18} nominal {p.nominal:g}  ({unit})")
-        typer.echo("    " + ", ".join(envs.PERTURBATION_KINDS) + "  (level = std / scale / probability)")
+        typer.echo("    " + ", ".join(envs.PERTURBATION_KINDS)
+                   + f"  (level = std / scale, 0 to {envs.NOISE_MAX:g} / probability, 0 to 1)")
 
 
 @command("doctor")

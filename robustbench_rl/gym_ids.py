@@ -132,7 +132,11 @@ class PerturbedEnv(gym.Env):
         super().reset(seed=seed)
         options = dict(options or {})
         if "params" in options:
-            self.set_params(**options.pop("params"))
+            params = options.pop("params")
+            if not isinstance(params, Mapping):
+                raise ValueError(f"reset(options={{'params': ...}}) takes a dict of parameters of "
+                                 f"{GYM_IDS[self.env_key]}, got {params!r}")
+            self.set_params(**params)
         obs, info = self.suite_env.reset(seed=seed, options=options or None)
         return obs, self._info(info)
 

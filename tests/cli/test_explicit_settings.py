@@ -64,3 +64,25 @@ def test_the_suggested_retrain_command_makes_the_same_run_again(data, tmp_path):
     assert json.loads(after["config.json"]) == json.loads(before["config.json"])
     assert after["checkpoint.pt"] == before["checkpoint.pt"] and after["policy.pt"] == before["policy.pt"]
     assert after["evaluation.json"] == before["evaluation.json"]
+
+
+@pytest.mark.parametrize("levels, message", [
+    ("1e9", "factor must be in [0.01, 10]"), ("1e300", "factor must be in [0.01, 10]"),
+    ("1.0,nan", "finite"), ("1e400", "finite")])
+def test_a_sweep_level_outside_its_parameters_range_is_one_line(tmp_path, levels, message):
+    out = runner.invoke(app, ["sweep", "--env", "pendulum", "--param", "length", "--levels", levels,
+                              "--results-dir", str(tmp_path / "r"), *COMMON])
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    assert message in line and "Traceback" not in out.output, line
+    assert not (tmp_path / "r").exists()
+
+
+def test_an_experiment_files_level_outside_its_range_is_one_line(tmp_path):
+    exp = tmp_path / "e.yaml"
+    exp.write_text("envs: [pendulum]\nalgorithms: [sac]\nsweeps: [{param: length, levels: [1.0, 50.0]}]\n")
+    out = runner.invoke(app, ["run", str(exp), "--data-dir", str(tmp_path / "d"), "--results-dir", str(tmp_path / "r"),
+                              "--dry-run"])
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    assert "length: factor must be in [0.01, 10]" in line and "got 50" in line, line

@@ -1,6 +1,7 @@
 """Registry API: lookups, error messages, Perturbation validation; every env it makes, nominal and under
 each perturbation kind, passes Gymnasium's env checker."""
 
+import re
 import pickle
 import warnings
 
@@ -82,6 +83,28 @@ def test_make_rejects_non_positive_factor_and_negative_absolute():
         make("pendulum", Perturbation.single("mass", 0.0))
     with pytest.raises(ValueError, match=">= 0"):
         make("reacher", Perturbation.single("joint_damping", -1.0))
+
+
+@pytest.mark.parametrize("env, name, level, message", [
+    ("pendulum", "length", 1e9, "factor must be in [0.01, 10]"),
+    ("pendulum", "length", 1e-300, "factor must be in [0.01, 10]"),
+    ("lunarlander", "wind_power", 25.0, "value must be in [0, 20]"),
+    ("reacher", "joint_damping", 1e200, "value must be in [0, 100]"),
+    ("cartpole", "obs_noise", 1e300, "obs_noise must be in [0, 100]"),
+])
+def test_a_level_outside_its_parameters_range_is_refused(env, name, level, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        make(env, Perturbation.single(name, level))
+
+
+def test_every_preset_level_is_within_its_parameters_range():
+    from robustbench_rl.presets import PRESETS
+
+    for table in PRESETS.values():
+        for key, preset in table.items():
+            for param, levels in preset.sweep_levels.items():
+                for level in levels:
+                    ENVS[key].validate(Perturbation.single(param, level))
 
 
 def test_describe_has_one_row_per_env():

@@ -130,7 +130,11 @@ def test_unknown_or_invalid_params_raise_and_change_nothing():
             env.reset(options={"params": bad})
     with pytest.raises(ValueError, match="are numbers"):
         inner.set_params(gravity="low")
+    with pytest.raises(ValueError, match="takes a dict of parameters"):
+        env.reset(options={"params": None})
     assert inner.get_params() == before and inner.suite_env is suite_env
+    with pytest.raises(ValueError, match=r"length=1e\+200 .*factor must be in \[0.01, 10\]"):
+        gym.make(GYM_IDS["pendulum"], length=1e200)
 
 
 @pytest.mark.parametrize("key", sorted(GYM_IDS))
