@@ -267,6 +267,9 @@ def gen_data(
                             checkpoint_every=checkpoint_every, engine=engine)
     timing = store.read_json(path / "manifest.json")["behavior"]
     behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
+    if costs.oversubscribed():  # beside more robustbench processes than cores: the load's rate, not kept
+        typer.echo(f"dataset: {path}")
+        return
     costs.record(costs.behavior_key(env, behavior, protocol, engine), costs.behavior_updates(protocol, steps)
                  / max(behavior_seconds, 1e-3), unit="updates/s")
     costs.record(costs.collect_key(env, protocol), n / max(collect_seconds, 1e-3), unit="transitions/s")

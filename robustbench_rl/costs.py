@@ -77,6 +77,16 @@ def load_rates() -> dict[str, dict]:
     return rates if isinstance(rates, dict) else {}
 
 
+def oversubscribed(workers: int = 1) -> bool:
+    """Whether ``workers`` of this process and the other robustbench processes alive now need more
+    than the cores at one thread each: a rate measured so is the load's, not this machine's, and is
+    not recorded."""
+    from robustbench_rl.executors import default_workers
+    from robustbench_rl.runtime import live_processes
+
+    return workers + live_processes() - 1 > default_workers()
+
+
 def record(key: str, rate: float, **info) -> None:
     """Keep this machine's latest rate for ``key`` (a cache: a failed write is not an error)."""
     from robustbench_rl import store

@@ -520,6 +520,9 @@ def run_train(grid: TrainGrid) -> Iterator[list[str]]:
     for _, paths in execute(training.run_train_job, jobs, r.executor, workers, r.address):
         # a run with options (another precision, a device, diagnostics) is timed under a key of its own
         timing = store.read_json(Path(paths[0]) / "training_time.json")
+        if costs.oversubscribed(workers or 1):
+            yield paths
+            continue
         costs.record(f"{costs.train_key(grid.env, r.algo, r.preset)}/s{timing['seeds_in_model']}"
                      f"{costs.options_key(r.overrides)}", timing["steps_per_s"], unit="gradient steps/s")
         yield paths
@@ -814,7 +817,8 @@ def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
         jobs = _sweep_jobs(configs, known, grid.selection, grid.env, grid.param, grid.levels, grid.episodes)
     t0 = time.perf_counter()
     summary, ep_path = sweep_runs(jobs, q.results_dir, q.executor, q.workers, q.address, q.progress, known)
-    if grid.todo and grid.policy is None:  # an external policy's pace is its own, not the suite's
+    # an external policy's pace is its own, not the suite's; more workers than cores measure the load
+    if grid.todo and grid.policy is None and not costs.oversubscribed(grid.workers):
         seconds = time.perf_counter() - t0
         steps = grid.todo * grid.episodes * envs.get_spec(grid.env).max_episode_steps
         costs.record(costs.eval_key(grid.env), steps / (seconds * grid.workers), unit="env steps/s per worker")

@@ -16,6 +16,8 @@ def pytest_configure(config):
     torch.set_num_threads(1)
     os.environ.setdefault("ROBUSTBENCH_THREADS", "1")  # robustbench_rl.runtime.share_cores keeps it
     os.environ["ROBUSTBENCH_RATES"] = os.path.join(tempfile.mkdtemp(prefix="robustbench-rates-"), "rates.json")
+    # the tests' own count of robustbench processes: not the jobs that share this machine
+    os.environ["ROBUSTBENCH_REGISTRY"] = tempfile.mkdtemp(prefix="robustbench-procs-")
 
 
 @pytest.fixture(autouse=True)

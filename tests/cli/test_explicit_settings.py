@@ -86,3 +86,30 @@ def test_an_experiment_files_level_outside_its_range_is_one_line(tmp_path):
     assert out.exit_code == 2
     (line,) = out.output.strip().splitlines()
     assert "length: factor must be in [0.01, 10]" in line and "got 50" in line, line
+
+
+@pytest.mark.slow
+def test_a_rate_measured_on_more_workers_than_cores_is_not_kept(data, tmp_path, monkeypatch):
+    import os
+    from pathlib import Path
+
+    from robustbench_rl import costs
+
+    out = train(data, tmp_path)
+    assert out.exit_code == 0, out.output
+    rates = Path(os.environ["ROBUSTBENCH_RATES"])
+
+    def sweep(*extra):
+        return runner.invoke(app, ["sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0,1.1,1.2,1.3",
+                                   "--episodes", "1", "--results-dir", str(tmp_path / "r"), *COMMON, *extra])
+
+    rates.unlink(missing_ok=True)
+    monkeypatch.setattr("robustbench_rl.executors.default_workers", lambda: 2)
+    assert sweep("--workers", "100000").exit_code == 0  # four jobs: four workers on two cores
+    assert costs.eval_key("pendulum") not in costs.load_rates()
+    monkeypatch.setattr("robustbench_rl.runtime.live_processes", lambda: 3)  # two other jobs share the cores
+    assert sweep("--workers", "1", "--episodes", "2").exit_code == 0
+    assert costs.eval_key("pendulum") not in costs.load_rates()
+    monkeypatch.setattr("robustbench_rl.runtime.live_processes", lambda: 1)
+    assert sweep("--workers", "1", "--episodes", "3").exit_code == 0
+    assert costs.load_rates()[costs.eval_key("pendulum")]["rate"] > 0
