@@ -12,11 +12,43 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 EXECUTORS = ("local", "ray")
 
 
-def _init_worker() -> None:
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, killed and not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True  # no /proc: alive as far as kill says
+
+
+def _die_with(owner: int, interval: float = 1.0) -> None:
+    """A daemon thread that ends this worker once process ``owner`` (the command that made the pool)
+    is gone: a killed sweep or training leaves no worker behind. (The pool's forkserver outlives a
+    killed owner while its workers hold its pipe, so the workers watch the owner itself.)"""
+    import threading
+    import time
+
+    def watch() -> None:
+        while _alive(owner):
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-owner", daemon=True).start()
+
+
+def _init_worker(owner: int | None = None) -> None:
     import torch
 
     from robustbench_rl.runtime import register_process, tune_process
 
+    if owner is not None:
+        _die_with(owner)
     torch.set_num_threads(1)  # one job per core: no oversubscription
     tune_process()
     register_process()  # a user of one core, which trainings beside it count
@@ -50,7 +82,7 @@ def execute(
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("forkserver"),
-                             initializer=_init_worker) as pool:
+                             initializer=_init_worker, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(fn, job): job for job in jobs}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()

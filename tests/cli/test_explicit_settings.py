@@ -113,3 +113,55 @@ def test_a_rate_measured_on_more_workers_than_cores_is_not_kept(data, tmp_path, 
     monkeypatch.setattr("robustbench_rl.runtime.live_processes", lambda: 1)
     assert sweep("--workers", "1", "--episodes", "3").exit_code == 0
     assert costs.load_rates()[costs.eval_key("pendulum")]["rate"] > 0
+
+
+def _descendants(pid: int) -> set[int]:
+    from pathlib import Path
+
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.add(child)
+            todo.append(child)
+    return out
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_leaves_no_worker_behind(data, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    if not Path("/proc/self/stat").exists():
+        pytest.skip("needs /proc")
+    out = train(data, tmp_path, "--seeds", "0,1")
+    assert out.exit_code == 0, out.output
+    command = [sys.executable, "-m", "robustbench_rl.cli", "sweep", "--env", "pendulum", "--param", "length",
+               "--levels", "1.0,1.1,1.2,1.3,1.4,1.5", "--episodes", "200", "--workers", "2",
+               "--results-dir", str(tmp_path / "r"), *COMMON]
+    sweep = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 120
+    workers: set[int] = set()
+    while time.monotonic() < deadline and len(workers) < 3:  # the forkserver and two workers
+        time.sleep(0.5)
+        workers = _descendants(sweep.pid)
+    assert len(workers) >= 3, "the sweep's workers did not start"
+    sweep.send_signal(signal.SIGKILL)
+    sweep.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.5)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()
+             and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
+    assert not alive, f"workers left behind: {alive}"
