@@ -472,11 +472,58 @@ def plan_train(r: TrainRequest, rerun: Rerun, say: Say) -> TrainGrid:
                          f"--results-dir: {rerun(force=True)}")
             todo.append(run)
         jobs += [tuple(group) for group in group_jobs(spec.seed_vectorized, todo)]
+    if ds is not None and jobs:
+        check_memory(spec, configs[0], ds, max(len(job) for job in jobs), rerun)
     dataset_text = ds_ref if ds_ref is not None else (
         f"{preset_dataset(r.data_dir, env, p, r.dataset_seed or 0)} (not there yet: "
         f"{gen_data_command(env, r.preset, r.data_dir, r.dataset_seed or 0)} makes it)")
     return TrainGrid(r, env, p, deltas, ds, ds_ref, dataset_text, n_steps, spec.cls.pretrain_steps(configs[0]),
                      timeouts, tuple(jobs))
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available to a new allocation now (Linux's MemAvailable), None where unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def training_memory(spec, config, obs_dim: int, act_dim: int, seeds: int) -> int:
+    """An estimate of a training job's peak memory: per seed, its whole state (parameters, optimizer
+    moments, targets: a one-seed model's ``state_dict``, measured) and its gradients, plus the largest
+    activations of a step (batch x next-state samples x width, a few layers' worth, forward and back)."""
+    import torch
+
+    def tensor_bytes(x) -> int:
+        if isinstance(x, torch.Tensor):
+            return x.numel() * x.element_size()
+        if isinstance(x, dict):
+            return sum(tensor_bytes(v) for v in x.values())
+        if isinstance(x, (list, tuple)):
+            return sum(tensor_bytes(v) for v in x)
+        return len(x) if isinstance(x, bytes) else 0
+
+    one = tensor_bytes(spec.cls(obs_dim, act_dim, config, seed=0).state_dict())
+    values = dataclasses.asdict(config)
+    width = values.get("hidden", 256)
+    width = max(width) if isinstance(width, (list, tuple)) else int(width)
+    rows = int(values.get("batch_size", 256)) * int(values.get("n_next_samples", 1) or 1)
+    return seeds * (2 * one + 12 * rows * width * 4)
+
+
+def check_memory(spec, config, ds, seeds: int, rerun: Rerun) -> None:
+    """Bad input where a job of ``seeds`` seeds in one model would not fit the memory available."""
+    need = training_memory(spec, config, ds.observations.shape[1], ds.actions.shape[1], seeds)
+    need += sum(getattr(ds, k).nbytes for k in ("observations", "actions", "rewards", "next_observations"))
+    have = _available_memory()
+    if have is not None and need > 0.9 * have:
+        fits = max(1, int(seeds * 0.9 * have / need))
+        fail(f"{seeds:,} seeds in one model need about {need / 2**30:.1f} GiB, this machine has "
+             f"{have / 2**30:.1f} GiB available; train at most about {fits:,} seeds at a time (--seeds)")
 
 
 def claim(grid: TrainGrid, hold: Callable, say: Say) -> TrainGrid:

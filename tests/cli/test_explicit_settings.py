@@ -165,3 +165,14 @@ def test_a_killed_sweep_leaves_no_worker_behind(data, tmp_path):
     alive = [w for w in workers if Path(f"/proc/{w}").exists()
              and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
     assert not alive, f"workers left behind: {alive}"
+
+
+def test_a_job_that_would_not_fit_in_memory_is_refused_before_work(data, tmp_path, monkeypatch):
+    monkeypatch.setattr("robustbench_rl.pipeline._available_memory", lambda: 2**30)  # 1 GiB free
+    out = train(data, tmp_path, "--seeds", ",".join(map(str, range(200))))
+    assert out.exit_code == 2
+    (line,) = out.output.strip().splitlines()
+    assert "200 seeds in one model need about" in line and "1.0 GiB available" in line, line
+    assert "train at most about" in line and not list((tmp_path / "r").glob("runs/*/*"))
+    out = train(data, tmp_path, "--seeds", "0,1", "--dry-run")  # two fit
+    assert out.exit_code == 0, out.output
