@@ -505,13 +505,6 @@ def read_run_config(run: Path) -> dict:
     another format version or belongs to another env than the ``runs/<env>/`` directory it is in."""
     path = Path(run) / "config.json"
     cfg = read_json(path)
-    try:
-        expected = read_json(Path(run) / COMPLETE).get("config_sha256")
-    except StoreError:
-        expected = None
-    if expected is not None and sha256_file(path) != expected:
-        raise StoreError(f"{path}: changed since the run was written (its SHA-256 is not the one its {COMPLETE} "
-                         f"marker holds); retrain it: {retrain_command(run, cfg)}")
     if cfg.get("format_version") != RUN_FORMAT_VERSION:
         raise StoreError(f"{path}: run of format version {cfg.get('format_version')}, this suite reads "
                          f"{RUN_FORMAT_VERSION}; retrain it: {retrain_command(run, cfg)}")
@@ -519,6 +512,13 @@ def read_run_config(run: Path) -> dict:
     if cfg.get("env") != env_dir:
         raise StoreError(f"{path}: run of env '{cfg.get('env')}' under runs/{env_dir}/; a results directory "
                          f"from another env? keep each env's runs under runs/<env>/")
+    try:
+        expected = read_json(Path(run) / COMPLETE).get("config_sha256")
+    except StoreError:
+        expected = None
+    if expected is not None and sha256_file(path) != expected:
+        raise StoreError(f"{path}: changed since the run was written (its SHA-256 is not the one its {COMPLETE} "
+                         f"marker holds); retrain it: {retrain_command(run, cfg)}")
     return cfg
 
 

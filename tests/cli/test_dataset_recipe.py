@@ -95,7 +95,7 @@ def test_other_bytes_are_recorded_not_passed_off_as_the_recipe(made, tmp_path):
     manifest = json.loads((recipe / "manifest.json").read_text())
     planted = "0" * 64
     manifest["sha256"]["observations.npy"] = planted
-    (recipe / "manifest.json").write_text(json.dumps(manifest))
+    (recipe / "manifest.json").write_text(json.dumps(store.sealed(manifest)))  # as that machine wrote it
     r = gen_data(tmp_path, *args)
     assert r.exit_code == 0, r.output
     assert "differ from its recipe's (observations.npy)" in r.output

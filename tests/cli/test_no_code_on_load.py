@@ -91,6 +91,23 @@ def test_a_payload_in_a_checkpoint_never_runs(trained, payload, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_payload_in_a_policy_file_never_runs(trained, payload, tmp_path):
+    """A run kept with its policy.pt alone (a repository of results), the policy planted."""
+    r = tmp_path / "r"
+    shutil.copytree(trained / "r", r)
+    run = r / "runs" / "pendulum" / "sac_seed0"
+    (run / "checkpoint.pt").unlink()
+    (run / "policy.pt").write_bytes(poisoned(torch.load(run / "policy.pt", weights_only=True)))
+    marker = json.loads((run / store.COMPLETE).read_text())
+    marker["policy_sha256"] = store.sha256_file(run / "policy.pt")
+    (run / store.COMPLETE).write_text(json.dumps(marker))
+    out = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", 1,
+                 "--results-dir", r, "--workers", 1, *COMMON)
+    assert not payload.exists()
+    assert out.exit_code == 2 and "policy.pt: not loaded" in out.output and "Traceback" not in out.output
+
+
+@pytest.mark.slow
 def test_a_payload_in_a_resume_checkpoint_never_runs(trained, payload, tmp_path):
     r = tmp_path / "r"
     run = r / "runs" / "pendulum" / "sac_seed3"
@@ -222,6 +239,7 @@ def old_dataset(ds, d3: bytes) -> None:
     del manifest["sha256"]["behavior_policy.pt"], manifest["behavior_policy"]
     (ds / "behavior_policy.d3").write_bytes(d3)
     manifest["sha256"]["behavior_policy.d3"] = hashlib.sha256(d3).hexdigest()
+    manifest.pop(store.SEAL, None)  # those versions wrote no seal
     (ds / "manifest.json").write_text(json.dumps(manifest))
 
 
@@ -243,6 +261,9 @@ def copies(swept, tmp_path):
         cfg = json.loads(path.read_text())
         cfg["dataset"]["path"] = str(d / "pendulum" / cfg["dataset"]["name"])
         path.write_text(json.dumps(cfg))
+        marker = json.loads((path.parent / store.COMPLETE).read_text())  # as a run trained there records it
+        marker["config_sha256"] = store.sha256_file(path)
+        (path.parent / store.COMPLETE).write_text(json.dumps(marker))
     return d, r, d / "pendulum" / NAME
 
 
@@ -257,7 +278,7 @@ def test_a_payload_in_the_behavior_policy_never_runs(swept, payload, planted, tm
         (ds / "behavior_policy.pt").write_bytes(raw)
         manifest = json.loads((ds / "manifest.json").read_text())
         manifest["sha256"]["behavior_policy.pt"] = hashlib.sha256(raw).hexdigest()
-        (ds / "manifest.json").write_text(json.dumps(manifest))
+        (ds / "manifest.json").write_text(json.dumps(store.sealed(manifest)))  # as the file's author would
         why = "behavior_policy.pt: not loaded: it holds more than tensors and plain data"
     else:
         config = json.dumps(json.loads((ds / "manifest.json").read_text())["behavior_policy"]["d3rlpy_config"])
