@@ -68,19 +68,22 @@ def policy_file(manifest: dict) -> str | None:
     return next((name for name in (FILE, LEGACY_FILE) if name in hashes), None)
 
 
-def regenerate_command(manifest: dict, dataset_dir: Path) -> str:
+def regenerate_command(manifest: dict, dataset_dir: Path | None) -> str:
     """The gen-data command that writes this dataset again (``--force``)."""
     return rebuild_command(manifest, dataset_dir) + " --force"
 
 
-def rebuild_command(manifest: dict, dataset_dir: Path) -> str:
-    """The gen-data command of this dataset: where only its recipe is kept, it writes the arrays again."""
+def rebuild_command(manifest: dict, dataset_dir: Path | None) -> str:
+    """The gen-data command of this dataset: where only its recipe is kept, it writes the arrays again.
+    ``dataset_dir`` None: without ``--data-dir`` (the command of the dataset wherever it lies)."""
     behavior = manifest.get("behavior") or {}
     words = ["robustbench", "gen-data", str(manifest.get("env")), "--behavior", str(behavior.get("algorithm")),
              "--behavior-steps", str(behavior.get("steps")),
              "--samples", str((manifest.get("counts") or {}).get("transitions")),
              "--epsilon", store.fmt_number(float(manifest.get("epsilon", 0.0))), "--seed", str(manifest.get("seed")),
-             "--protocol", str(behavior.get("protocol", "project")), "--data-dir", str(Path(dataset_dir).parent.parent)]
+             "--protocol", str(behavior.get("protocol", "project"))]
+    if dataset_dir is not None:
+        words += ["--data-dir", str(Path(dataset_dir).parent.parent)]
     return " ".join(shlex.quote(w) for w in words)
 
 

@@ -434,12 +434,9 @@ def _metrics_csv(rows: list[dict], keys: list[str]) -> str:
     return buf.getvalue()
 
 
-def provenance() -> dict:
-    """Where a run came from, beyond its settings (config.json): the suite's commit (and whether its
-    files differed from it), the command as typed, and when. Kept apart from config.json, which a
-    resumed run writes as the uninterrupted one did."""
-    import datetime
-    import os
+def suite_revision() -> dict:
+    """The suite's version and, where it runs from a git checkout, its commit and whether the
+    checkout's tracked files differ from it (None where it is not one: an installed wheel, no git)."""
     import subprocess
 
     root = Path(__file__).resolve().parents[1]
@@ -455,8 +452,17 @@ def provenance() -> dict:
         pass  # not a git checkout (an installed wheel), or no git
     from robustbench_rl import __version__
 
-    return {"version": __version__, "commit": commit, "uncommitted_changes": dirty,
-            "command": os.environ.get("ROBUSTBENCH_COMMAND"),
+    return {"version": __version__, "commit": commit, "uncommitted_changes": dirty}
+
+
+def provenance() -> dict:
+    """Where a run came from, beyond its settings (config.json): the suite's commit (and whether its
+    files differed from it), the command as typed, and when. Kept apart from config.json, which a
+    resumed run writes as the uninterrupted one did."""
+    import datetime
+    import os
+
+    return {**suite_revision(), "command": os.environ.get("ROBUSTBENCH_COMMAND"),
             "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
 
