@@ -197,8 +197,9 @@ def gen_data(
     data_dir: Path = DATA_DIR,
     progress: bool = PROGRESS,
 ):
-    """Train a behavior policy (d3rlpy's TD3 or SAC) online and collect an epsilon-greedy offline dataset."""
-    from robustbench_rl import costs
+    """Train a behavior policy (d3rlpy's TD3 or SAC) online and collect an epsilon-greedy offline dataset,
+    with its card (DATASET.md, its references measured on the preset's evaluation episodes)."""
+    from robustbench_rl import costs, dataset_card
     from robustbench_rl.datasets import (BEHAVIORS, ENGINES, PROTOCOLS, generate_dataset, is_recipe, load_dataset,
                                          rebuild_dataset, saved_progress)
 
@@ -235,6 +236,11 @@ def gen_data(
             return
         load_dataset(existing)  # verified, or a one-line error naming the bad file
         typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
+        if not (existing / dataset_card.FILE).is_file():  # a dataset made before cards, or its card deleted
+            try:
+                typer.echo(f"card: {dataset_card.write(existing, p.episodes)}")
+            except OSError as e:  # a dataset in a folder this user cannot write: used as it is
+                typer.echo(f"warning: no card written in {existing} ({e.strerror or e})", err=True)
         return
     done = saved_progress(data_dir, env, behavior, steps, n, eps, seed, protocol)
     if recipe:  # no behavior training: the manifest's policy collects
@@ -262,6 +268,7 @@ def gen_data(
         else:
             typer.echo("rebuilt: every array's SHA-256 is the recipe's")
         typer.echo(f"dataset: {path}")
+        typer.echo(f"card: {dataset_card.write(path, p.episodes)}")
         return
     path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol,
                             checkpoint_every=checkpoint_every, engine=engine)
@@ -271,6 +278,7 @@ def gen_data(
                  / max(behavior_seconds, 1e-3), unit="updates/s")
     costs.record(costs.collect_key(env, protocol), n / max(collect_seconds, 1e-3), unit="transitions/s")
     typer.echo(f"dataset: {path}")
+    typer.echo(f"card: {dataset_card.write(path, p.episodes)}")
 
 
 def _parse_options(options: list[str], spec) -> dict:
@@ -670,9 +678,9 @@ def bench(
 EXPORT_FORMATS = ("minari",)
 
 
-def _export_source(data_dir: Path, env: Optional[str], dataset: str) -> Path:
-    """The dataset directory that ``export DATASET`` names: a path, or a dataset's name under
-    ``data_dir`` (of ``env``, else of the one env that has it)."""
+def _dataset_source(data_dir: Path, env: Optional[str], dataset: str) -> Path:
+    """The dataset directory that ``export DATASET`` or ``card DATASET`` names: a path, or a dataset's
+    name under ``data_dir`` (of ``env``, else of the one env that has it)."""
     from robustbench_rl.datasets import find_datasets
 
     if (Path(dataset) / "manifest.json").is_file():
@@ -685,7 +693,8 @@ def _export_source(data_dir: Path, env: Optional[str], dataset: str) -> Path:
              f"choose one with --env: {_this_command(env=found[0].parent.name)}")
     if not found:
         available = ", ".join(f"{p.parent.name}/{p.name}" for key in keys for p in find_datasets(data_dir, key))
-        fail(f"no dataset at '{dataset}' (datasets under {data_dir}: {available or 'none'})")
+        fail(f"no dataset at '{dataset}': expected a dataset directory (its manifest.json and arrays, as gen-data "
+             f"writes them) or a dataset's name under --data-dir (datasets under {data_dir}: {available or 'none'})")
     return found[0]
 
 
@@ -713,7 +722,7 @@ def export(
     _need_minari(f"export --format {fmt}")
     from robustbench_rl import minari_datasets
 
-    source = _export_source(data_dir, env, dataset)
+    source = _dataset_source(data_dir, env, dataset)
     ds = load_dataset(source)
     env = ds.manifest["env"]
     p = _preset(preset, env)
@@ -737,6 +746,32 @@ def export(
     typer.echo(f"reference scores: min {refs['random']['return_mean']:g} (random policy), max "
                f"{refs['behavior']['return_mean']:g} (behavior policy)")
     typer.echo(f"train from it: {_cmd('train', 'sac', '--dataset', minari_datasets.PREFIX + dataset_id, preset=preset)}")
+
+
+@command("card")
+def card(
+    dataset: str = typer.Argument(..., help="Dataset directory, or the name of a dataset under --data-dir."),
+    env: Optional[str] = typer.Option(None, help="Env of a dataset given by name (default: the one env that has it)."),
+    episodes: Optional[int] = typer.Option(None, help="Episodes of each reference return (default: the preset's)."),
+    preset: str = PRESET,
+    data_dir: Path = DATA_DIR,
+):
+    """Write a dataset's card, DATASET.md beside its manifest: the env, the behavior policy and its
+    return, the collection, the dataset's episode returns, the reference scores, what the data does
+    not cover, the files' SHA-256s and the commands that make it again. gen-data writes it too."""
+    from robustbench_rl import dataset_card
+    from robustbench_rl.behavior_policy import rebuild_command
+    from robustbench_rl.datasets import is_recipe
+
+    source = _dataset_source(data_dir, env, dataset)
+    _positive(episodes, "--episodes", MAX_EPISODES)
+    manifest = store.read_json(source / "manifest.json")
+    if is_recipe(source):
+        fail(f"{source} holds only its recipe (manifest.json and the behavior policy, no arrays): "
+             f"{rebuild_command(manifest, source)} writes its arrays and its card")
+    p = _preset(preset, _env(str(manifest.get("env"))))
+    _hold(store.locked(source, source.parent.parent, "dataset"))
+    typer.echo(f"card: {dataset_card.write(source, episodes or p.episodes)}")
 
 
 @command("envs")
