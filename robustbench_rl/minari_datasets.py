@@ -105,24 +105,21 @@ def _episode_buffers(ds: Dataset, observation_dtype, action_dtype) -> list:
     ) for k, (first, last) in enumerate(episode_bounds(ds))]
 
 
-def _description(ds: Dataset) -> str:
-    m = ds.manifest
-    behavior = m["behavior"]
-    return (f"robustbench-rl dataset {ds.path.name} of {m['env']} (nominal parameters "
-            f"{', '.join(f'{k}={v:g}' for k, v in m['parameters'].items())}): {behavior['algorithm']} trained "
-            f"online for {behavior['steps']:,} steps ({behavior['protocol']} protocol), then epsilon-greedy "
-            f"collection at epsilon {m['epsilon']:g}, seed {m['seed']}. Reference scores: a uniform-random "
-            f"policy (min) and the behavior policy without the random actions (max), on the nominal env.")
-
-
 def export(ds: Dataset, dataset_id: str, references: dict, force: bool = False) -> Path:
     """Write suite dataset ``ds`` as Minari dataset ``dataset_id`` in Minari's local datasets path:
-    its episodes, the env's spec (``envs.make``'s, which rebuilds the nominal env), the reference
-    scores (``references``: ``ref_min_score`` the random policy's mean return, ``ref_max_score``
-    the behavior policy's) and the suite's manifest under ``robustbench``. With ``force`` an export
-    already there is replaced once the new one is written (and kept where writing fails);
-    otherwise MinariError. Returns the dataset's directory."""
+    its episodes, the env's spec (``envs.make``'s, which rebuilds the nominal env) as the spec of its
+    collection and of its evaluation, and the facts of its card (robustbench_rl.dataset_card) in
+    Minari's own fields: the reference scores (``references``: ``ref_min_score`` the random policy's
+    mean return, ``ref_max_score`` the behavior policy's), ``algorithm_name``, ``code_permalink``
+    (the suite's commit, else its version) and the card's text as ``description``; the card's facts,
+    the suite's manifest and the references under ``robustbench``. Minari's author fields are left
+    out (the suite does not know who made the data). With ``force`` an export already there is
+    replaced once the new one is written (and kept where writing fails); otherwise MinariError.
+    Returns the dataset's directory."""
     import minari
+
+    from robustbench_rl import dataset_card
+    from robustbench_rl.training import suite_revision
 
     check_id(dataset_id)
     final = dataset_path(dataset_id)
@@ -130,23 +127,30 @@ def export(ds: Dataset, dataset_id: str, references: dict, force: bool = False) 
         raise MinariError(f"Minari dataset {dataset_id} exists at {final}")
     env = envs.make(ds.manifest["env"])
     buffers = _episode_buffers(ds, env.observation_space.dtype, env.action_space.dtype)
+    revision = suite_revision()
+    card = dataset_card.facts(ds, references, revision)
+    behavior = ds.manifest["behavior"]
     old = final.with_name(f".{final.name}.old")  # hidden: Minari lists no hidden directory
     if final.exists():
         shutil.rmtree(old, ignore_errors=True)
         os.replace(final, old)
     try:
-        with warnings.catch_warnings():  # the metadata the suite has no value for (author, code link)
+        with warnings.catch_warnings():  # the metadata the suite has no value for (author, author_email)
             warnings.simplefilter("ignore", UserWarning)
             created = minari.create_dataset_from_buffers(
-                dataset_id, buffers, env=env.spec, algorithm_name=ds.manifest["behavior"]["algorithm"],
-                description=_description(ds), requirements=["robustbench-rl"],
+                dataset_id, buffers, env=env.spec, eval_env=env.spec,
+                algorithm_name=f"{str(behavior['algorithm']).upper()} (d3rlpy, {behavior['steps']:,} online steps), "
+                               f"epsilon-greedy at epsilon {ds.manifest['epsilon']:g}",
+                code_permalink=dataset_card.permalink(revision),
+                description=dataset_card.render(card), requirements=["robustbench-rl"],
                 ref_min_score=float(references["random"]["return_mean"]),
                 ref_max_score=float(references["behavior"]["return_mean"]),
                 num_episodes_average_score=int(references["behavior"].get("episodes", 0)),  # 0: fixed numbers
                 jpeg_encoding=False)
             # keys sorted, so that the same dataset and references give the same file
             created.storage.update_metadata({"robustbench": json.loads(json.dumps(
-                {"dataset": ds.path.name, "manifest": ds.manifest, "references": references}, sort_keys=True))})
+                {"dataset": ds.path.name, "manifest": ds.manifest, "references": references, "card": card},
+                sort_keys=True))})
     except BaseException:
         shutil.rmtree(final, ignore_errors=True)
         if old.exists():

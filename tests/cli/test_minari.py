@@ -89,6 +89,32 @@ def test_export_prints_the_id_and_path_and_writes_episodes_spec_and_references(e
     assert metadata["robustbench"]["manifest"]["sha256"] == ds.manifest["sha256"]
 
 
+def test_the_export_carries_the_cards_facts_in_minaris_own_fields(exported, minari_path):
+    import minari
+
+    from robustbench_rl.training import suite_revision
+
+    root, _ = exported
+    path = root / "d" / "pendulum" / NAME
+    r = invoke("card", path, "--episodes", 2)  # the export's episodes
+    assert r.exit_code == 0, r.output
+    card = (path / "DATASET.md").read_text(encoding="utf-8")
+    metadata = minari.load_dataset(EXPORT_ID).storage.metadata
+    (random_row,) = [ln for ln in card.splitlines() if ln.startswith("| 0 | uniformly random")]
+    (behavior_row,) = [ln for ln in card.splitlines() if ln.startswith("| 100 | the behavior policy")]
+    assert random_row.split(" | ")[2] == f"{metadata['ref_min_score']:.2f}"
+    assert behavior_row.split(" | ")[2] == f"{metadata['ref_max_score']:.2f}"
+    assert metadata["description"] == card  # the card's text, its numbers the same references'
+    card_facts = metadata["robustbench"]["card"]
+    assert card_facts["references"]["random"]["return_mean"] == metadata["ref_min_score"]
+    assert card_facts["episode_returns"]["episodes"] == metadata["total_episodes"] == 16
+    commit = suite_revision()["commit"]
+    assert metadata["code_permalink"].startswith(f"robustbench-rl commit {commit}" if commit else "robustbench-rl 0")
+    assert metadata["algorithm_name"] == "TD3 (d3rlpy, 300 online steps), epsilon-greedy at epsilon 0.5"
+    assert json.loads(metadata["eval_env_spec"]) == json.loads(metadata["env_spec"])  # the nominal env
+    assert "author" not in metadata and "author_email" not in metadata
+
+
 @pytest.mark.slow
 def test_round_trip_trains_to_exactly_the_metrics_of_the_original(exported, minari_path, tmp_path):
     from robustbench_rl import store
