@@ -104,7 +104,7 @@ def _d3rlpy_settings(manifest: dict) -> dict:
 def facts(ds: Dataset, references: dict | None, revision: dict, references_note: str | None = None) -> dict:
     """Every fact of the card, as plain data (what an export's metadata carries too). ``references``:
     robustbench_rl.references' record (measured or the preset's), or None with ``references_note``
-    saying why there is none; ``revision``: robustbench_rl.training.suite_revision()."""
+    saying why there is none; ``revision``: robustbench_rl.doctor.suite_revision()."""
     m = ds.manifest
     spec = envs.get_spec(m["env"])
     return {
@@ -280,7 +280,7 @@ def measured_references(path: Path, episodes: int) -> tuple[dict | None, str | N
 def write(path: Path, episodes: int) -> Path:
     """Write the card of the dataset at ``path`` (verified: store.StoreError where it is not a
     complete dataset), its references measured on ``episodes`` episodes; returns the card's path."""
-    from robustbench_rl.training import suite_revision
+    from robustbench_rl.doctor import suite_revision
 
     ds = load_dataset(path)
     refs, note = measured_references(ds.path, episodes)

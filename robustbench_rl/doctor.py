@@ -170,6 +170,28 @@ def environment() -> dict:
             "suite_installed": bool(requirements), "problems": problems + torch_problems}
 
 
+def suite_revision() -> dict:
+    """The suite's version and, where it runs from a git checkout, its commit and whether the
+    checkout's tracked files differ from it (None where it is not one: an installed wheel, no git)."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    commit, dirty = None, None
+    try:
+        if not (root / "pyproject.toml").is_file():  # an installed copy: no checkout of its own
+            raise OSError
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                    capture_output=True, text=True, timeout=10, check=True).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass  # not a git checkout (an installed wheel), or no git
+    from robustbench_rl import __version__
+
+    return {"version": __version__, "commit": commit, "uncommitted_changes": dirty}
+
+
 def _first_line(e: BaseException) -> str:
     text = str(e).strip()
     return f"{type(e).__name__}: {text.splitlines()[0]}" if text else type(e).__name__

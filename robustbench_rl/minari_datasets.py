@@ -119,7 +119,7 @@ def export(ds: Dataset, dataset_id: str, references: dict, force: bool = False) 
     import minari
 
     from robustbench_rl import dataset_card
-    from robustbench_rl.training import suite_revision
+    from robustbench_rl.doctor import suite_revision
 
     check_id(dataset_id)
     final = dataset_path(dataset_id)

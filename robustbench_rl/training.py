@@ -32,7 +32,7 @@ from robustbench_rl.algorithms import ALGORITHMS, AlgoSpec
 from robustbench_rl.algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
-from robustbench_rl.doctor import environment
+from robustbench_rl.doctor import environment, suite_revision
 from robustbench_rl.policy import to_env_action
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
@@ -432,27 +432,6 @@ def _metrics_csv(rows: list[dict], keys: list[str]) -> str:
     writer.writeheader()
     writer.writerows(rows)
     return buf.getvalue()
-
-
-def suite_revision() -> dict:
-    """The suite's version and, where it runs from a git checkout, its commit and whether the
-    checkout's tracked files differ from it (None where it is not one: an installed wheel, no git)."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[1]
-    commit, dirty = None, None
-    try:
-        if not (root / "pyproject.toml").is_file():  # an installed copy: no checkout of its own
-            raise OSError
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                timeout=10, check=True).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                                    capture_output=True, text=True, timeout=10, check=True).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        pass  # not a git checkout (an installed wheel), or no git
-    from robustbench_rl import __version__
-
-    return {"version": __version__, "commit": commit, "uncommitted_changes": dirty}
 
 
 def provenance() -> dict:

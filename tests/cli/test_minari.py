@@ -92,7 +92,7 @@ def test_export_prints_the_id_and_path_and_writes_episodes_spec_and_references(e
 def test_the_export_carries_the_cards_facts_in_minaris_own_fields(exported, minari_path):
     import minari
 
-    from robustbench_rl.training import suite_revision
+    from robustbench_rl.doctor import suite_revision
 
     root, _ = exported
     path = root / "d" / "pendulum" / NAME
