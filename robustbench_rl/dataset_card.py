@@ -235,11 +235,12 @@ def render(f: dict) -> str:
         f"| truncated | {c['truncated']:,} |",
         "", "## Episode returns in the dataset", "",
         "Undiscounted sums of the env's raw reward, an episode ending at a terminated or truncated "
-        "transition (a stream's last one cut short counts as one).", "",
+        "transition (one the collection cut short counts as one).", "",
         "| episodes | mean | std | min | 25% | median | 75% | max |", "|---|---|---|---|---|---|---|---|",
         f"| {e['episodes']:,} | " + " | ".join(_r(e[k]) for k in ("mean", "std", "min", "q25", "median", "q75", "max"))
         + " |",
-        "", f"Episodes of {e['shortest']:,} to {e['longest']:,} steps (the env's limit: {env['max_episode_steps']:,}); "
+        "", f"Episodes of {e['shortest']:,}" + (f" to {e['longest']:,}" if e["longest"] != e["shortest"] else "")
+            + f" steps (the env's limit: {env['max_episode_steps']:,}); "
             f"{e['cut_short']:,} of them end before it without terminating, cut short by the collection.",
         "", "## Reference scores", "", *_references_table(f),
         "", "## What the dataset does not cover", "", *_coverage_lines(f),
