@@ -32,7 +32,7 @@ from robustbench_rl.algorithms import ALGORITHMS, AlgoSpec
 from robustbench_rl.algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
-from robustbench_rl.doctor import environment
+from robustbench_rl.doctor import environment, suite_revision
 from robustbench_rl.policy import to_env_action
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
@@ -440,23 +440,8 @@ def provenance() -> dict:
     resumed run writes as the uninterrupted one did."""
     import datetime
     import os
-    import subprocess
 
-    root = Path(__file__).resolve().parents[1]
-    commit, dirty = None, None
-    try:
-        if not (root / "pyproject.toml").is_file():  # an installed copy: no checkout of its own
-            raise OSError
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                timeout=10, check=True).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                                    capture_output=True, text=True, timeout=10, check=True).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        pass  # not a git checkout (an installed wheel), or no git
-    from robustbench_rl import __version__
-
-    return {"version": __version__, "commit": commit, "uncommitted_changes": dirty,
-            "command": os.environ.get("ROBUSTBENCH_COMMAND"),
+    return {**suite_revision(), "command": os.environ.get("ROBUSTBENCH_COMMAND"),
             "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
 
