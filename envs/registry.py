@@ -53,14 +53,17 @@ class ParamSpec:
     unit: Literal["factor", "absolute"]
     description: str
     high: float | None = None  # the largest level (None: FACTOR_RANGE's for a factor)
+    low: float | None = None  # the smallest (None: FACTOR_RANGE's for a factor, 0 for an absolute value)
 
     @property
     def bounds(self) -> tuple[float, float]:
         """The levels this parameter takes: a factor within FACTOR_RANGE, an absolute value from 0 to
-        ``high``; beyond them the physics is no longer the env's (or overflows)."""
+        ``high``, unless the parameter says otherwise; beyond them the physics is no longer the env's
+        (or overflows)."""
         if self.unit == "factor":
-            return FACTOR_RANGE[0], self.high if self.high is not None else FACTOR_RANGE[1]
-        return 0.0, float(self.high if self.high is not None else math.inf)
+            return (FACTOR_RANGE[0] if self.low is None else self.low,
+                    FACTOR_RANGE[1] if self.high is None else self.high)
+        return 0.0 if self.low is None else self.low, float(math.inf if self.high is None else self.high)
 
     @property
     def nominal_level(self) -> float:
@@ -80,7 +83,7 @@ class ParamSpec:
         if not math.isfinite(level):
             raise ValueError(f"{self.name}: level must be finite, got {level}")
         lo, hi = self.bounds
-        if self.unit == "factor" and level <= 0:
+        if self.unit == "factor" and level <= 0 < lo:
             raise ValueError(f"{self.name}: factor must be > 0 (1.0 = nominal), got {level:g}")
         if self.unit == "absolute" and level < 0:
             raise ValueError(f"{self.name}: value must be >= 0, got {level:g}")
@@ -221,9 +224,9 @@ _LUNARLANDER = EnvSpec(
     obs_dim=8,
     act_dim=2,
     params=(
-        ParamSpec("engine_power", 1.0, "factor", "main and side engine power together"),
-        ParamSpec("main_engine_power", 13.0, "factor", "main engine power"),
-        ParamSpec("side_engine_power", 0.6, "factor", "side engine power"),
+        ParamSpec("engine_power", 1.0, "factor", "main and side engine power together", low=0.0),  # 0: off
+        ParamSpec("main_engine_power", 13.0, "factor", "main engine power", low=0.0),
+        ParamSpec("side_engine_power", 0.6, "factor", "side engine power", low=0.0),
         ParamSpec(
             "wind_power", 0.0, "absolute",
             "wind power; 0 = wind off (nominal), > 0 enables wind (Gymnasium's default power is 15)",

@@ -588,19 +588,8 @@ def run_experiment(
     resolved = ex.resolve(exp, data_dir or Path(exp.data_dir or "datasets"),
                           results_dir or Path(exp.results_dir or "results"))
     stages = ex.plan(resolved)
-    total = costs.Estimate()
-    for stage in stages:
-        total += stage.estimate
-    counts = {kind: sum(st.todo for st in stages if st.kind == kind) for kind in ("gen-data", "train", "sweep")}
-    what = ", ".join(f"{kind}: {n}" for kind, n in counts.items()) + f"; {sum(st.done for st in stages)} done before"
-    _announce(costs.plan_line(f"run {exp.name}", exp.preset, sum(counts.values()), what, total, quick="preset=quick"))
-    for stage in stages:
-        typer.echo(f"  {stage.title}: {stage.detail}" + (f"; {stage.estimate.text()}" if stage.todo else ""))
-        typer.echo(f"    {_cmd(*stage.words)}")
-        if stage.runs:
-            typer.echo(f"    runs {stage.runs}")
-        for run in stage.refused:
-            typer.echo(f"    refused: {run}, a complete run with other settings")
+    for line in _plan_lines(f"run {exp.name}", exp.preset, stages):
+        typer.echo(line)
     if dry_run:
         return
     refused = next((st for st in stages if st.refused), None)
@@ -626,6 +615,26 @@ def run_experiment(
             typer.echo(f"note: the report wrote no {name} (its notes above say why)", err=True)
         for path in ex.copy_outputs(files, Path(exp.report.output)) if exp.report.output else []:
             typer.echo(str(path))
+
+
+def _plan_lines(what: str, preset: str, stages) -> list[str]:
+    """An experiment's plan as ``run`` prints it: the plan line, then each command with what it has left."""
+    from robustbench_rl import costs
+
+    total = costs.Estimate()
+    for stage in stages:
+        total += stage.estimate
+    counts = {kind: sum(st.todo for st in stages if st.kind == kind) for kind in ("gen-data", "train", "sweep")}
+    done = ", ".join(f"{kind}: {n}" for kind, n in counts.items()) + f"; {sum(st.done for st in stages)} done before"
+    lines = [costs.plan_line(what, preset, sum(counts.values()), done, total, quick="preset=quick")]
+    for stage in stages:
+        lines.append(f"  {stage.title}: {stage.detail}" + (f"; {stage.estimate.text()}" if stage.todo else ""))
+        lines.append(f"    {_cmd(*stage.words)}")
+        if stage.runs:
+            lines.append(f"    runs {stage.runs}")
+        for run in stage.refused:
+            lines.append(f"    refused: {run}, a complete run with other settings")
+    return lines
 
 
 @command()
@@ -849,16 +858,35 @@ def list_algos(
 
 @command("status")
 def status(
-    data_dir: Path = DATA_DIR,
-    results_dir: Path = RESULTS_DIR,
+    experiment: Optional[list[Path]] = typer.Option(
+        None, "--experiment", "-e", help="An experiment file (repeatable): its plan as run would carry it out "
+        "now, what each command has done and has left, with the estimate; its data_dir and results_dir are "
+        "the defaults of the two below."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Where datasets live. [default: datasets]"),
+    results_dir: Optional[Path] = typer.Option(
+        None, "--results-dir", help="Where runs, sweeps, figures and tables live. [default: results]"),
 ):
     """What is on disk: datasets, runs (complete, partial, diverged), sweeps and their coverage, and
-    the commands that make what is missing."""
+    the commands that make what is missing; with --experiment, that study's plan and what it has left."""
+    from robustbench_rl import experiment as ex
     from robustbench_rl.status import collect_status, format_status
 
+    plans = []
+    for path in experiment or []:
+        exp = ex.load(path)
+        resolved = ex.resolve(exp, data_dir or Path(exp.data_dir or "datasets"),
+                              results_dir or Path(exp.results_dir or "results"))
+        plans.append((exp, resolved))
+    first = plans[0][1] if plans else None
+    data_dir = data_dir or (first.data_dir if first else Path("datasets"))
+    results_dir = results_dir or (first.results_dir if first else Path("results"))
     st = collect_status(data_dir, results_dir)
     for line in format_status(st, lambda *w, **kw: _cmd(*w, **kw), data_dir, results_dir):
         typer.echo(line)
+    for exp, resolved in plans:
+        typer.echo(f"experiment {exp.name}:")
+        for line in _plan_lines(f"run {exp.name}", exp.preset, ex.plan(resolved)):
+            typer.echo("  " + line)
 
 
 @command()

@@ -748,7 +748,7 @@ class Stage:
 
 
 def _gen_data_stage(r: Resolved, ds: DatasetPlan) -> Stage:
-    from robustbench_rl.datasets import is_recipe
+    from robustbench_rl.datasets import is_recipe, saved_progress
 
     recipe = is_recipe(ds.path)  # as gen-data decides (and then verifies)
     exists = ds.path.is_dir() and not recipe
@@ -756,9 +756,12 @@ def _gen_data_stage(r: Resolved, ds: DatasetPlan) -> Stage:
               f"{ds.protocol} protocol, {ds.samples:,} transitions at epsilon {ds.epsilon:g}"
               + ("; its recipe only, the arrays rebuilt from its behavior policy" if recipe else ""))
     engine = r.experiment.dataset.behavior_engine or "suite"
+    done = (ds.behavior_steps, 0) if recipe else saved_progress(
+        r.data_dir, ds.env, ds.behavior, ds.behavior_steps, ds.samples, ds.epsilon, ds.seed, ds.protocol)
+    if not exists and not recipe and any(done):  # as gen-data plans it: from its checkpoint
+        detail += (f"; resumes at {done[1]:,} transitions" if done[1] else f"; resumes at {done[0]:,} behavior steps")
     est = costs.Estimate() if exists else costs.gen_data_estimate(
-        ds.env, ds.behavior, ds.behavior_steps, ds.samples, ds.protocol,
-        (ds.behavior_steps, 0) if recipe else (0, 0), engine)
+        ds.env, ds.behavior, ds.behavior_steps, ds.samples, ds.protocol, done, engine)
     return Stage("gen-data", f"gen-data {ds.env}", tuple(gen_data_words(r, ds)), 0 if exists else 1,
                  1 if exists else 0, detail, est)
 

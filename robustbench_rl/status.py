@@ -129,6 +129,8 @@ def _resumable(path: Path, recovery: Path | None = None) -> tuple[dict, dict[str
             if data.get("format") != CHECKPOINT_FORMAT:
                 continue
             progress[str(data["stage"])] = int(data["progress"])
+            if data.get("seconds"):  # the stage's time up to its checkpoint: its pace on this work
+                progress[f"{data['stage']}_seconds"] = float(data["seconds"])
             settings = settings or dict(data["settings"])
         except (store.StoreError, KeyError, TypeError, ValueError):
             continue
@@ -482,8 +484,15 @@ def _generation_left(d: DatasetStatus):
         p = {"behavior": s.get("behavior_steps", 0), **p}
     try:
         steps, samples = int(s["behavior_steps"]), int(s["samples"])
+        trained = min(int(p.get("behavior", 0)), steps)
+        pace = float(p.get("behavior_seconds", 0.0))
+        if "collect" not in p and 0 < trained < steps and pace > 60:  # the training's own pace so far
+            est = costs.gen_data_estimate(d.env, s["behavior"], steps, samples, s["protocol"], (steps, 0))
+            est.seconds += pace / trained * (steps - trained)
+            est.caveat = "the behavior training at the pace its checkpoints measured"
+            return est
         return costs.gen_data_estimate(d.env, s["behavior"], steps, samples, s["protocol"],
-                                       (min(int(p.get("behavior", 0)), steps), int(p.get("collect", 0))))
+                                       (trained, int(p.get("collect", 0))))
     except (KeyError, TypeError, ValueError):
         return None
 

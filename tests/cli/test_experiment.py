@@ -161,6 +161,22 @@ def test_overrides_change_the_plan_and_a_dry_run_writes_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.yaml"]
 
 
+def test_status_shows_an_experiments_plan_with_what_it_has_left(tmp_path):
+    doc = {**TINY, "data_dir": str(tmp_path / "d"), "results_dir": str(tmp_path / "r")}
+    exp = write_experiment(tmp_path, doc)
+    out = invoke("status", "--experiment", exp)
+    assert out.exit_code == 0, out.output
+    lines = out.stdout.splitlines()
+    assert lines[0] == f"datasets under {tmp_path / 'd'}:"  # the experiment's own directories
+    head = lines.index("experiment tiny:")
+    assert lines[head + 1].startswith("  plan: run tiny, preset quick: 7 jobs (gen-data: 1, train: 2, sweep: 4; "
+                                      "0 done before)")
+    assert any("robustbench train sac --env pendulum" in ln for ln in lines[head:])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.yaml"]  # read only
+    bad = invoke("status", "--experiment", tmp_path / "none.yaml")
+    assert bad.exit_code == 2 and "no experiment file at" in bad.stderr
+
+
 def test_an_entry_trains_its_own_seeds(tmp_path):
     doc = {**TINY, "seeds": [0, 1], "algorithms": [{"name": "sac", "seeds": [0, 1, 2, 3, 4]},
                                                      {"name": "drsac", "options": DRSAC_OPTIONS, "steps": 20}]}
