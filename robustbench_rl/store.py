@@ -11,6 +11,9 @@ Layout under ``--data-dir`` (default ``./datasets``) and ``--results-dir`` (defa
                                                           (a diverged run: config.json, metrics.csv, DIVERGED)
     results/runs/<env>/.resume-<hash of the job's run names>.pt   a training job's resume checkpoint, deleted
                                                           once its run directories are complete
+    results/logs/<backend>/<env>/<run>/                train --logger tensorboard|wandb: the run's metrics.csv points
+                                                          in that backend's own files (robustbench_rl.loggers)
+    results/logs/mlflow/                               train --logger mlflow: MLflow's file store, a run per run directory
     results/sweeps/<env>/<param>.csv, <param>_episodes.csv
     results/references/<env>/<dataset>.json            the normalized score's references (robustbench_rl.references)
     results/policies/<env>/<name>.json                 an external policy that robustbench evaluate swept: its form,
@@ -338,6 +341,17 @@ def runs_dir(results_dir: Path, env: str) -> Path:
 
 def run_dir(results_dir: Path, env: str, algo: str, delta: float | None, seed: int, options: dict | None = None) -> Path:
     return runs_dir(results_dir, env) / run_name(algo, delta, seed, options)
+
+
+def logs_root(results_dir: Path, backend: str) -> Path:
+    """Where ``train --logger BACKEND`` writes (MLflow: its file store)."""
+    return Path(results_dir) / "logs" / backend
+
+
+def logs_dir(run: Path, backend: str) -> Path:
+    """A run directory's points in a backend's files: ``<results>/logs/<backend>/<env>/<run>/``."""
+    run = Path(run)
+    return logs_root(run.parents[2], backend) / run.parent.name / run.name
 
 
 def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:

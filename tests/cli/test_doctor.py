@@ -31,7 +31,7 @@ def test_every_env_is_made_here_and_the_json_holds_the_installed_versions(tmp_pa
     assert all(c["made"] and c["error"] is None for c in facts["envs"])
     assert env["precision_auto"] in ("float32", "bfloat16")
     assert env["threads"]["suite"] >= 1 and env["threads"]["torch"] >= 1
-    assert set(env["extras"]) == {"test", "ray", "minari"}
+    assert set(env["extras"]) == {"test", "ray", "minari", "tensorboard", "wandb", "mlflow"}
     assert env["extras"]["test"]["installed"]  # pytest runs this
 
 
