@@ -17,6 +17,7 @@ from typing import Optional
 import typer
 
 from robustbench_rl import pipeline, store
+from robustbench_rl.loggers import need_loggers, parse_loggers
 from robustbench_rl.options import (MAX_EPISODES, MAX_STEPS, OptionError, check_choice, check_count, parse_deltas,
                                     parse_ints, parse_options)
 from robustbench_rl.pipeline import BadInput, fail
@@ -310,6 +311,10 @@ def train(
     device: Optional[str] = typer.Option(
         None, help="Where the algorithms with a device setting (FQI, RFQI) train: cpu (default), cuda or cuda:N. "
         "It does not name the run: a run trained on a GPU is evaluated and reported as the same run on the CPU."),
+    logger: str = typer.Option(
+        "csv", help="Where the metrics go, a comma list of csv (metrics.csv, always written), tensorboard, wandb "
+        "(offline unless WANDB_MODE says otherwise), mlflow (a file store unless MLFLOW_TRACKING_URI is set): "
+        "every row of metrics.csv, under <results-dir>/logs/<backend>/. They name no run."),
     preset: str = PRESET,
     data_dir: Path = DATA_DIR,
     results_dir: Path = RESULTS_DIR,
@@ -331,6 +336,8 @@ def train(
     _positive(checkpoint_every, "--checkpoint-every")
     executor = _choice(executor, EXECUTORS, "executor")
     _need_ray(executor)
+    loggers = parse_loggers(logger)
+    need_loggers(loggers)
     if eval_episodes is not None and not 0 <= eval_episodes <= MAX_EPISODES:
         fail(f"--eval-episodes must be in [0, {MAX_EPISODES:,}], got {eval_episodes}")
     if seeds is not None and seed is not None:
@@ -349,7 +356,7 @@ def train(
     request = pipeline.TrainRequest(
         algo, env, deltas, steps, tuple(seed_list), dataset, dataset_seed, overrides, force,
         eval_episodes, eval_every, timeouts_as_terminals, executor, workers, address, dry_run, checkpoint_every,
-        preset, data_dir, results_dir, progress, keep_checkpoints)
+        preset, data_dir, results_dir, progress, keep_checkpoints, loggers)
     grid = pipeline.plan_train(request, _this_command, typer.echo)
     if not dry_run:
         grid = pipeline.claim(grid, _hold, typer.echo)
@@ -538,7 +545,7 @@ def reproduce(
               eval_episodes=None, eval_every=None, keep_checkpoints=False, timeouts_as_terminals=None,
               executor="local", workers=None,
               address=None, dry_run=dry_run, preset=preset, data_dir=data_dir, results_dir=results_dir,
-              progress=progress, checkpoint_every=1000, device=None)
+              progress=progress, checkpoint_every=1000, device=None, logger="csv")
     if dry_run:
         for param in p.figure_params:
             typer.echo(f"sweep {env} {param}: levels {', '.join(store.fmt_number(v) for v in p.sweep_levels[param])}, "
@@ -597,6 +604,7 @@ def run_experiment(
         fail(f"{refused.refused[0]} is a complete run with other settings; change the experiment, choose another "
              f"--results-dir, or replace it: {_cmd(*refused.words, '--force')}")
     _need_ray(exp.executor.name)
+    need_loggers(exp.train.logger)
     saved = ex.saved_path(resolved)
     store.check_output_dir(saved.parent, 2**20, "--results-dir")
     if exp.report.enabled and exp.report.output:

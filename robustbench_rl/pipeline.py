@@ -293,6 +293,7 @@ class TrainRequest:
     results_dir: Path
     progress: bool
     keep_checkpoints: bool = False
+    loggers: tuple[str, ...] = ("csv",)  # where metrics.csv's rows also go; they name no run
 
 
 @dataclass(frozen=True)
@@ -501,7 +502,8 @@ def train_jobs(grid: TrainGrid) -> list:
     parallel = r.executor == "ray" or (r.workers or 1) > 1
     return [training.TrainJob(tuple((str(run.path), run.run_config()) for run in job), str(grid.dataset_ref),
                               r.preset, grid.steps, dict(r.overrides), r.eval_episodes, r.eval_every,
-                              r.progress and not parallel, grid.timeouts_as_terminals, r.checkpoint_every)
+                              r.progress and not parallel, grid.timeouts_as_terminals, r.checkpoint_every,
+                              loggers=r.loggers)
             for job in grid.jobs]
 
 

@@ -64,6 +64,7 @@ class TrainingStatus:
     dataset: Path | None  # the dataset under the data directory that it trains on (None: not there)
     pid: int | None  # the process that trains it now; None: interrupted
     last_eval: tuple[int, list[float]] | None = None  # the learning curve's last point: its step, each seed's return
+    loggers: tuple[str, ...] = ()  # the backends it logs to besides metrics.csv (train --logger)
 
 
 @dataclass
@@ -190,7 +191,7 @@ def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> l
         out.append(TrainingStatus(env_dir.name, names, cfg, step, total, steps, fp.get("eval_episodes"),
                                   [int(c["seed"]) for c in cfgs], dataset,
                                   _lock_holder(store.lock_path(env_dir / names[0], results_dir)),
-                                  _last_eval(state.get("rows") or [])))
+                                  _last_eval(state.get("rows") or []), tuple(state.get("loggers") or ())))
     return out
 
 
@@ -246,6 +247,8 @@ def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir
         words += ["--eval-every", cfg["eval_every"]]
     if cfg.get("keep_checkpoints"):
         words += ["--keep-checkpoints"]
+    if t.loggers:
+        words += ["--logger", ",".join(t.loggers)]
     if t.eval_episodes is not None:
         words += ["--eval-episodes", t.eval_episodes]
     if t.dataset is not None and (p is None or t.dataset.name != store.dataset_name(

@@ -33,6 +33,7 @@ from robustbench_rl.algorithms.common import Batch, save_state
 from robustbench_rl import store
 from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
 from robustbench_rl.doctor import environment
+from robustbench_rl.loggers import Loggers
 from robustbench_rl.policy import to_env_action
 from robustbench_rl.presets import EnvPreset
 from robustbench_rl.progress import Progress
@@ -128,6 +129,7 @@ def train_seeds(
     timeouts_as_terminals: bool | None = None,
     checkpoint_every: int = 1000,
     checkpoint_seconds: float = 300.0,
+    loggers: Loggers | None = None,
 ) -> list[Path]:
     """Train runs that differ only in their seed for ``steps`` gradient steps, one run directory each.
 
@@ -160,6 +162,10 @@ def train_seeds(
     of threads. A checkpoint of other settings (see :func:`_fingerprint`) or an unreadable one is not
     used: training starts from step 0 and replaces it. It is deleted once the run directories are complete.
 
+    ``loggers``: the backends that get every row of metrics.csv besides it, as it is logged (after
+    the resume checkpoint's rows, each backend's run started afresh: robustbench_rl.loggers); they
+    are closed before the run directories are written, and change none of their bytes.
+
     Divergence: a step with a non-finite ``train/*`` metric, or a non-finite tensor in the model's
     state (checked at the logging steps only; a d3rlpy model's state is its own checkpoint bytes,
     seen through its losses), stops the whole job. Each diverged seed's run directory gets
@@ -170,7 +176,7 @@ def train_seeds(
     spec = ALGORITHMS[runs[0][1]["algo"]]
     if len(runs) > 1 and not spec.seed_vectorized:
         return [train_seeds([run], dataset, preset, steps, overrides, log_every, progress, eval_episodes,
-                            eval_every, timeouts_as_terminals, checkpoint_every, checkpoint_seconds)[0]
+                            eval_every, timeouts_as_terminals, checkpoint_every, checkpoint_seconds, loggers)[0]
                 for run in runs]
     if checkpoint_every < 1 or not checkpoint_seconds > 0:
         raise ValueError("checkpoint_every must be >= 1 and checkpoint_seconds > 0")
@@ -246,6 +252,8 @@ def train_seeds(
         sys.stderr.flush()
     else:  # kept models of another job's settings, or of a run given up: not this run's
         shutil.rmtree(kept, ignore_errors=True)
+    loggers = loggers if loggers is not None else Loggers()
+    loggers.start(runs, rows, json.dumps(fingerprint, sort_keys=True))
     # the rate leaves out the VAE pre-training, the first step (a compiled step compiles there) and
     # the steps of an earlier process
     bar = Progress(total, f"train {spec.name} seed{'s' if vectorized else ''} {','.join(map(str, seeds))}",
@@ -277,6 +285,7 @@ def train_seeds(
                 row = {"step": i, "wall_time": wall, **metrics}
                 keys.extend(key for key in row if key not in keys)
                 rows[k].append(row)
+                loggers.log(k, row)
             bar.update(i, {k: v for k, v in per_seed[0].items()
                            if k in ("train/q_loss", "train/vae_loss", "eval/return_mean")})
             if not any(bad):
@@ -292,13 +301,14 @@ def train_seeds(
             saved = _save_resume(resume, recovery, {
                 "fingerprint": fingerprint, "step": i, "seconds": ts - t0 - paused, "algo": algo.state_dict(),
                 "samplers": [s.generator.get_state() for s in samplers], "rngs": global_rng_state(),
-                "rows": rows, "keys": keys})
+                "rows": rows, "keys": keys, "loggers": loggers.backends})
             last_save = time.perf_counter()
             paused += last_save - ts
     seconds = time.perf_counter() - t0 - paused
     bar.close()
     models = [algo.member(k) for k in range(len(seeds))] if vectorized else [algo]
     evaluations = [_evaluate(model, runs[0][1]["env"], preset, eval_episodes, low, high) for model in models]
+    loggers.close()  # every point in its backends before the runs are complete
     # every run directory staged first, then all renamed into place at once: a kill while they are
     # written leaves none of them
     try:
@@ -657,6 +667,7 @@ class TrainJob:
     timeouts_as_terminals: bool | None = None
     checkpoint_every: int = 1000  # resume checkpoints: every N gradient steps or T seconds, whichever first
     checkpoint_seconds: float = 300.0
+    loggers: tuple[str, ...] = ("csv",)  # where metrics.csv's rows also go (robustbench_rl.loggers)
 
     @property
     def key(self) -> str:
@@ -675,8 +686,9 @@ def run_train_job(job: TrainJob) -> list[str]:
     dataset = _LOADED[job.dataset]
     preset = get_preset(job.preset, job.runs[0][1]["env"])
     runs = [(Path(path), cfg) for path, cfg in job.runs]
-    paths = train_seeds(runs, dataset, preset, job.steps, job.overrides, progress=job.progress,
-                        eval_episodes=job.eval_episodes, eval_every=job.eval_every,
-                        timeouts_as_terminals=job.timeouts_as_terminals, checkpoint_every=job.checkpoint_every,
-                        checkpoint_seconds=job.checkpoint_seconds)
+    with Loggers(job.loggers) as loggers:
+        paths = train_seeds(runs, dataset, preset, job.steps, job.overrides, progress=job.progress,
+                            eval_episodes=job.eval_episodes, eval_every=job.eval_every,
+                            timeouts_as_terminals=job.timeouts_as_terminals, checkpoint_every=job.checkpoint_every,
+                            checkpoint_seconds=job.checkpoint_seconds, loggers=loggers)
     return [str(p) for p in paths]
