@@ -17,7 +17,8 @@ The schema (every key but ``envs`` and ``algorithms`` may be left out)::
     seeds: [0, 1, 2]
     options: {sac: {use_v_network: false}}   # per algorithm, as train --option key=value
     dataset: {preset, protocol, behavior, behavior_steps, samples, epsilon, seed, checkpoint_every, behavior_engine}
-    train: {steps, eval_every, eval_episodes, timeouts_as_terminals, checkpoint_every, keep_checkpoints}
+    train: {steps, eval_every, eval_episodes, timeouts_as_terminals, checkpoint_every, keep_checkpoints,
+            logger: [csv, tensorboard]}   # logger: a list or a comma string, as train --logger
     sweeps: [length, {param: mass, levels: [1.0, 1.4], envs: [pendulum], episodes: 20, select: best-nominal:10}]
     episodes: 50            # episodes per sweep level (default: the preset's)
     executor: {name: local, workers: null, address: null}
@@ -48,6 +49,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from robustbench_rl import costs, store
+from robustbench_rl.loggers import CSV, LOGGERS
 from robustbench_rl.options import (MAX_DELTA, MAX_EPISODES, MAX_SEED, MAX_STEPS, OptionError, check_choice, describe,
                                     field_types, in_range, parse_value, range_text)
 from robustbench_rl.presets import PRESET_NAMES, EnvPreset, get_preset
@@ -72,6 +74,7 @@ DELTAS = _bounds(0.0, MAX_DELTA, lo_in=False, nonempty=True)
 EPISODES = _bounds(1, MAX_EPISODES)
 NONEMPTY = {"nonempty": True}
 ENV_NAMES = {"nonempty": True, "what": "an env name (robustbench envs)"}
+LOGGER_NAMES = {"nonempty": True, "comma_text": True, "what": "a logger (csv, tensorboard, wandb, mlflow)"}
 
 
 # -- the schema ------------------------------------------------------------------------------------
@@ -100,6 +103,7 @@ class TrainSettings:
     timeouts_as_terminals: bool | None = None
     checkpoint_every: int = field(default=1000, metadata=COUNT)
     keep_checkpoints: bool = False  # the model at each eval_every point, for a sweep's select
+    logger: tuple[str, ...] = field(default=("csv",), metadata=LOGGER_NAMES)  # train --logger
 
 
 @dataclass(frozen=True)
@@ -284,11 +288,11 @@ def _value(tp, raw, path: str, meta):
     origin = typing.get_origin(base)
     if origin is tuple:
         item = typing.get_args(base)[0]
-        if isinstance(raw, Text):
-            items = [Text(p.strip()) for p in raw.split(",")] if raw.strip() else []
+        if isinstance(raw, Text) or (meta.get("comma_text") and isinstance(raw, str)):  # a comma list
+            kind = type(raw)
+            items = [kind(p.strip()) for p in raw.split(",")] if raw.strip() else []
             if any(p == "" for p in items):
-                raise ExperimentError(f"{path}: an empty element in '{raw}' (command line); expected "
-                                      f"comma-separated values")
+                raise ExperimentError(f"{path}: an empty element in {_shown(raw)}; expected comma-separated values")
         else:
             items = raw if isinstance(raw, list) else [raw]
         if meta.get("nonempty") and not items:
@@ -475,6 +479,8 @@ def _check(exp: Experiment) -> Experiment:
     if exp.train.keep_checkpoints and exp.train.eval_every is None:
         raise ExperimentError("train.keep_checkpoints: keeps the model at each evaluation point; give "
                               "train.eval_every with it")
+    for i, name in enumerate(exp.train.logger):
+        _at(f"train.logger.{i}", check_choice, name, LOGGERS, "logger")
     tasks = []
     for i, sweep in enumerate(exp.sweeps):
         path = f"sweeps.{i}"
@@ -712,6 +718,8 @@ def train_words(r: Resolved, t: TrainPlan, ds: DatasetPlan) -> list[str]:
         words += ["--checkpoint-every", str(tr.checkpoint_every)]
     if tr.keep_checkpoints:
         words.append("--keep-checkpoints")
+    if tuple(tr.logger) != (CSV,):
+        words += ["--logger", ",".join(tr.logger)]
     return words + _executor(exp) + _common(r, exp.preset)
 
 

@@ -91,7 +91,7 @@ def test_run_trains_sweeps_reports_and_saves_the_resolved_experiment(study):
         *(f"tables/{t}.{ext}" for t in ("leaderboard", "training_time") for ext in ("csv", "md", "tex"))}
     saved = yaml.safe_load((results / "experiments" / "tiny.yaml").read_text())
     assert saved["train"] == {"steps": 40, "eval_every": None, "eval_episodes": 1, "timeouts_as_terminals": None,
-                              "checkpoint_every": 1000, "keep_checkpoints": False}
+                              "checkpoint_every": 1000, "keep_checkpoints": False, "logger": ["csv"]}
     resolved = saved["resolved"]["pendulum"]
     assert resolved["dataset"]["path"] == str(study["data"] / "pendulum" / "td3300_eps0.5_n1200_seed0")
     assert [(r["algo"], r["delta"], r["steps"], r["gradient_steps"], r["path"]) for r in resolved["runs"]] == [
