@@ -47,15 +47,6 @@ CASES = {
 UPDATE = {"sac": SAC, "sac-kept": SAC, "drsac": DRSAC, "ddpg": D3RLPyAlgorithm, "d3rlpy-bear": D3RLPyAlgorithm, "fqi": FQI}  # whose update a kill interrupts
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data")
-    r = runner.invoke(app, ["gen-data", "pendulum", "--behavior-steps", "200", "--samples", "800", "--data-dir",
-                            str(root), "--preset", "quick", "--no-progress"])
-    assert r.exit_code == 0, r.output
-    return root
-
-
 def train_args(data, results, args, checkpoint_every=10):
     return ["train", *args, "--eval-episodes", "1", "--eval-every", "25", "--checkpoint-every", str(checkpoint_every),
             "--data-dir", str(data), "--results-dir", str(results), "--preset", "quick", "--no-progress"]
