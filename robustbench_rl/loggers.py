@@ -187,7 +187,7 @@ OPENERS = {"tensorboard": TensorBoardLogger, "wandb": WandbLogger, "mlflow": Mlf
 
 
 class Loggers:
-    """The chosen backends' loggers of the runs a training job trains now (:func:`start`); a
+    """The chosen backends' loggers of the runs a training job trains now (:meth:`start`); a
     backend that fails while logging is dropped with one warning line (metrics.csv stays complete).
     Closes what is open on exit from its ``with`` block."""
 
@@ -201,7 +201,7 @@ class Loggers:
         from robustbench_rl.external_policy import first_line
 
         self.close()
-        for (run, config), run_rows in zip(runs, rows):
+        for run, config in runs:
             opened = {}
             for name in self.backends:
                 try:
@@ -229,8 +229,10 @@ class Loggers:
                 self._drop(k, name, e)
 
     def _drop(self, k: int, name: str, error: Exception) -> None:
-        sys.stderr.write(f"warning: --logger {name} stopped logging ({type(error).__name__}: {error}); "
-                         f"metrics.csv has every point\n")
+        from robustbench_rl.external_policy import first_line
+
+        sys.stderr.write(f"warning: --logger {name} stopped logging ({first_line(error)}); metrics.csv has every "
+                         f"point\n")
         logger = self.open[k].pop(name)
         with contextlib.suppress(Exception), _rngs_untouched():
             logger.close()

@@ -210,6 +210,40 @@ def test_a_backend_draws_nothing_the_training_sees(tmp_path, monkeypatch):
     assert all(np.array_equal(a, b) for a, b in zip(after["numpy"], before["numpy"]))
 
 
+def test_a_backend_that_fails_is_one_line(tmp_path, monkeypatch, capsys):
+    """One that cannot start its run: LoggerError (one line, exit 2 from train) before any step; one that
+    fails while logging: a warning, and the others and metrics.csv go on."""
+    from robustbench_rl import loggers
+
+    logged = []
+
+    class Failing:
+        def __init__(self, run, config, identity):
+            if config.get("fail") == "start":
+                raise RuntimeError("no room\nsecond line")
+
+        def log(self, step, metrics):
+            if step == 2:
+                raise OSError("disk full")
+            logged.append(step)
+
+        def close(self):
+            logged.append("closed")
+
+    monkeypatch.setitem(loggers.OPENERS, "tensorboard", Failing)
+    run = tmp_path / "runs" / "pendulum" / "sac_seed0"
+    with pytest.raises(loggers.LoggerError, match=r"^--logger tensorboard: could not start the run of .*sac_seed0: "
+                                                  r"RuntimeError: no room$"):
+        loggers.Loggers(["tensorboard"]).start([(run, {"fail": "start"})], [[]], "")
+    with loggers.Loggers(["csv", "tensorboard"]) as sinks:
+        sinks.start([(run, {})], [[{"step": 1, "x": 1.0}]], "")
+        for step in (2, 3):
+            sinks.log(0, {"step": step, "x": 1.0})
+    assert logged == [1, "closed"]
+    assert capsys.readouterr().err == ("warning: --logger tensorboard stopped logging (OSError: disk full); "
+                                       "metrics.csv has every point\n")
+
+
 # -- refused before any work -----------------------------------------------------------------------
 @pytest.mark.parametrize("value, message", [
     ("csv,tensorbord", "unknown logger 'tensorbord' (did you mean 'tensorboard'?); valid: csv, mlflow, "
