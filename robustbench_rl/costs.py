@@ -91,7 +91,7 @@ def record(key: str, rate: float, **info) -> None:
     """Keep this machine's latest rate for ``key`` (a cache: a failed write is not an error)."""
     from robustbench_rl import store
 
-    if not (rate > 0 and rate != float("inf")):
+    if not isinstance(rate, (int, float)) or not (rate > 0 and rate != float("inf")):
         return
     rates = load_rates()
     rates[key] = {"rate": round(float(rate), 4), **info}

@@ -117,7 +117,9 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def atomic_write_json(path: Path, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+    """``obj`` as JSON, valid JSON only: a NaN or an infinity is an error here, never a file that
+    JSON readers refuse."""
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str, allow_nan=False) + "\n")
 
 
 SEAL = "sealed_sha256"  # a JSON file's own checksum, over the rest of it

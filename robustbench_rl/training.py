@@ -308,6 +308,13 @@ def train_seeds(
     bar.close()
     models = [algo.member(k) for k in range(len(seeds))] if vectorized else [algo]
     evaluations = [_evaluate(model, runs[0][1]["env"], preset, eval_episodes, low, high) for model in models]
+    bad = [{} if e is None or math.isfinite(e["return_mean"]) else {"eval/return_mean": f"{e['return_mean']:g}"}
+           for e in evaluations]
+    if any(bad):  # a policy whose return is not a number is never a complete run
+        _write_diverged(runs, bad, total, rows, keys, config, total, dataset, preset, steps, timeouts_as_terminals,
+                        obs_dim, act_dim)
+        resume.unlink(missing_ok=True)
+        raise store.Diverged(_diverged_message(runs, bad, total))
     loggers.close()  # every point in its backends before the runs are complete
     # every run directory staged first, then all renamed into place at once: a kill while they are
     # written leaves none of them
@@ -480,7 +487,7 @@ def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_i
     store.atomic_write_json(
         tmp / "training_time.json",
         {"seconds": round(seconds, 6), "minutes": round(seconds / 60, 8), "gradient_steps": total,
-         "steps_per_s": round(total / seconds, 3) if seconds > 0 else math.inf,
+         "steps_per_s": round(total / seconds, 3) if seconds > 0 else None,
          "seeds_in_model": seeds_in_model},
     )
     if evaluation is not None:

@@ -299,3 +299,24 @@ def test_a_plugins_failing_update_is_one_line_and_the_run_resumes_once_fixed(exa
     r = train(data, results, "--steps", 9, "--checkpoint-every", 2)
     assert r.exit_code == 0, r.output
     assert "from step 4 of 9" in r.output and (runs / "bc-example_seed0" / store.COMPLETE).is_file()
+
+
+def test_a_plugin_whose_trained_policy_returns_nan_is_never_complete(example, data, tmp_path, monkeypatch):
+    import robustbench_bc
+
+    act = robustbench_bc.BC.act
+
+    def nan_once_trained(self, obs, deterministic=True):
+        out = act(self, obs, deterministic)
+        return np.full_like(out, np.nan) if self.step > 0 else out
+
+    monkeypatch.setattr(robustbench_bc.BC, "act", nan_once_trained)
+    results = tmp_path / "results"
+    r = train(data, results, "--steps", 5)
+    assert r.exit_code == 2
+    (line,) = r.output.strip().splitlines()[-1:]
+    assert "bc-example_seed0 diverged at step 5 (eval/return_mean nan)" in line, r.output
+    run = store.runs_dir(results, "pendulum") / "bc-example_seed0"
+    assert not (run / store.COMPLETE).exists() and (run / store.DIVERGED).is_file()
+    for path in results.rglob("*.json"):  # every JSON the suite wrote is valid JSON
+        json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{path}: {c}"))
