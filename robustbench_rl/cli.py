@@ -202,7 +202,7 @@ def gen_data(
     with its card (DATASET.md, its references measured on the preset's evaluation episodes)."""
     from robustbench_rl import costs, dataset_card
     from robustbench_rl.datasets import (BEHAVIORS, ENGINES, PROTOCOLS, generate_dataset, is_recipe, load_dataset,
-                                         rebuild_dataset, saved_progress)
+                                         rebuild_dataset, saved_progress, seal_manifest)
 
     env = _env(env)
     p = _preset(preset, env)
@@ -237,6 +237,11 @@ def gen_data(
             return
         load_dataset(existing)  # verified, or a one-line error naming the bad file
         typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
+        try:
+            if seal_manifest(existing):
+                typer.echo(f"sealed: {existing / 'manifest.json'} (written before manifests were sealed)")
+        except OSError as e:  # a dataset in a folder this user cannot write: used as it is
+            typer.echo(f"warning: {existing / 'manifest.json'} left unsealed ({e.strerror or e})", err=True)
         if not (existing / dataset_card.FILE).is_file():  # a dataset made before cards, or its card deleted
             try:
                 typer.echo(f"card: {dataset_card.write(existing, p.episodes)}")

@@ -688,6 +688,18 @@ def _check_manifest(manifest_path: Path, manifest: dict) -> dict:
     return manifest
 
 
+def seal_manifest(path: Path) -> bool:
+    """Seal the manifest of a dataset written before manifests were sealed (its arrays verified by the
+    caller), so that an edit of it is seen from now on; whether it wrote one. Its arrays, hashes and
+    so its runs' identity are unchanged."""
+    manifest_path = Path(path) / "manifest.json"
+    manifest = store.read_json(manifest_path)
+    if store.check_seal(manifest, manifest_path):
+        return False
+    store.atomic_write_json(manifest_path, store.sealed(manifest))
+    return True
+
+
 def load_dataset(path: Path) -> Dataset:
     """Read a dataset directory, verifying its format version and the SHA-256 of every array."""
     path = Path(path)

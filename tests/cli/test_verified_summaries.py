@@ -142,3 +142,25 @@ def test_an_edited_config_manifest_reference_or_job_file_is_never_used_silently(
     assert out.exit_code == 2
     (line,) = out.output.strip().splitlines()
     assert "manifest.json: changed since it was written" in line
+
+
+@pytest.mark.slow
+def test_gen_data_seals_a_manifest_written_before_seals(swept, tmp_path):
+    import json
+
+    root = copy(swept, tmp_path)
+    d = root / "d"
+    (dataset,) = (d / "pendulum").iterdir()
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    manifest.pop(store.SEAL)  # as an earlier version wrote it
+    (dataset / "manifest.json").write_text(json.dumps(manifest))
+    arrays = {p.name: p.read_bytes() for p in dataset.glob("*.npy")}
+    out = invoke("gen-data", "pendulum", "--behavior-steps", 200, "--samples", 800, "--data-dir", d, *COMMON)
+    assert out.exit_code == 0, out.output
+    assert "sealed:" in out.output
+    sealed = json.loads((dataset / "manifest.json").read_text())
+    assert store.check_seal(sealed, dataset / "manifest.json") and {k: v for k, v in sealed.items()
+                                                                    if k != store.SEAL} == manifest
+    assert {p.name: p.read_bytes() for p in dataset.glob("*.npy")} == arrays
+    out = invoke("gen-data", "pendulum", "--behavior-steps", 200, "--samples", 800, "--data-dir", d, *COMMON)
+    assert out.exit_code == 0 and "sealed:" not in out.output
