@@ -674,6 +674,12 @@ def plan_sweep(q: SweepRequest, rerun: Rerun) -> SweepGrid:
             ALGORITHMS[c["algo"]]
         except KeyError as e:  # a plugin's run, the plugin no longer installed (or broken)
             fail(f"{r}: its algorithm is not available: {e}; --algos sweeps the others")
+        package = ALGORITHMS.package(c["algo"])
+        if package is not None:  # a plugin's policy, its first act checked before any job
+            from robustbench_rl.evaluation import check_first_act
+            from robustbench_rl.policy import Policy
+
+            check_first_act(Policy(r), env, f"{r.name}, plugin algorithm {c['algo']} ({package[0]} {package[1]})")
     if not configs:
         fail(f"no trained runs for {env} under {store.runs_dir(q.results_dir, env)}"
              f"{' for ' + q.algos if q.algos else ''}; run: "

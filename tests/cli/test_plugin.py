@@ -320,3 +320,17 @@ def test_a_plugin_whose_trained_policy_returns_nan_is_never_complete(example, da
     assert not (run / store.COMPLETE).exists() and (run / store.DIVERGED).is_file()
     for path in results.rglob("*.json"):  # every JSON the suite wrote is valid JSON
         json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{path}: {c}"))
+
+
+def test_a_plugin_runs_wrong_actions_are_one_line_before_any_sweep_job(example, data, tmp_path, monkeypatch):
+    import robustbench_bc
+
+    results = tmp_path / "results"
+    assert train(data, results, "--steps", 5).exit_code == 0
+    monkeypatch.setattr(robustbench_bc.BC, "act", lambda self, obs, deterministic=True: np.zeros((len(obs), 3)))
+    r = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", 1,
+               "--results-dir", results, *QUICK)
+    assert r.exit_code == 2
+    (line,) = r.output.strip().splitlines()[-1:]
+    assert "bc-example_seed0, plugin algorithm bc-example (robustbench-bc 0.1.0)" in line
+    assert "returns actions of shape [2, 3]" in line and not (results / "sweeps").exists()
