@@ -182,25 +182,18 @@ class SeedStack(AlgorithmDefaults):
         return state
 
     def load_policy_state_dict(self, state: dict) -> None:
-        if len(state["seeds"]) != self.n_seeds:
-            raise ValueError(f"policy holds {len(state['seeds'])} seeds, this model {self.n_seeds}")
-        state = copy.deepcopy(state)
-        for k, m in self._modules().items():
-            if m is not None and k not in self.optimizers and k not in self._targets:
-                m.load_state_dict(state[k])
-        with torch.no_grad():
-            for name in self._stacked_tensors:
-                getattr(self, name).copy_(state[name])
-        self.step = int(state["step"])
-        for g, s in zip(self.generators, state["generators"]):
-            g.set_state(s)
+        self._load(state, skip=(*self.optimizers, *self._targets))
 
     def load_state_dict(self, state: dict) -> None:
+        self._load(state)
+
+    def _load(self, state: dict, skip: tuple[str, ...] = ()) -> None:
+        """Restore ``state`` (``state_dict``'s, less the modules in ``skip``)."""
         if len(state["seeds"]) != self.n_seeds:
             raise ValueError(f"checkpoint holds {len(state['seeds'])} seeds, this model {self.n_seeds}")
         state = copy.deepcopy(state)  # optimizers keep the loaded tensors: never alias the caller's
         for k, m in self._modules().items():
-            if m is not None:
+            if m is not None and k not in skip:
                 m.load_state_dict(state[k])
         with torch.no_grad():
             for name in self._stacked_tensors:
