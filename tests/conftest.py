@@ -15,6 +15,9 @@ import torch
 def pytest_configure(config):
     torch.set_num_threads(1)
     os.environ.setdefault("ROBUSTBENCH_THREADS", "1")  # robustbench_rl.runtime.share_cores keeps it
+    # as in the subprocesses the tests start: a run records the thread settings of its environment
+    # (config.json's machine block), so a run resumed in one is the run the tests made in-process
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ["ROBUSTBENCH_RATES"] = os.path.join(tempfile.mkdtemp(prefix="robustbench-rates-"), "rates.json")
     # the tests' own count of robustbench processes: not the jobs that share this machine
     os.environ["ROBUSTBENCH_REGISTRY"] = tempfile.mkdtemp(prefix="robustbench-procs-")
