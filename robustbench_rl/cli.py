@@ -430,7 +430,8 @@ def sweep(
     select: str = typer.Option(
         "final", help="Which model of each run: final (default) | best-nominal:K, the model kept (train "
         "--keep-checkpoints) with the best mean over K online episodes on the nominal env; its rows are "
-        "labelled ALGO@best-nominal:K and carry the episodes spent."),
+        "labelled ALGO@best-nominal:K and carry the episodes spent | fqe[:N], the kept model with the highest "
+        "initial-state value by d3rlpy's FQE, N steps (default 10,000) on the run's own dataset: offline."),
     executor: str = typer.Option("local", help="local (a process pool) | ray (--address, or a local Ray instance)."),
     workers: Optional[int] = typer.Option(None, help="Local worker processes (default: the machine's cores)."),
     address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster."),

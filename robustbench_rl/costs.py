@@ -55,6 +55,9 @@ REFERENCE_RATES_FP32 = {
     # the suite's behavior engine, the authors' protocol (one update an env step after step 10,000), one
     # thread beside another gen-data (2026-12-22): Cartpole SAC 500,000 steps, Pendulum TD3 50,000
     "behavior/sac/suite": 76.0, "behavior/td3/suite": 110.0,
+    # d3rlpy's FQE of a paper-preset SAC policy on the Pendulum paper dataset (sweep --select fqe), one
+    # thread beside two other jobs (2026-12-22): 2,000 steps in 8.3-9.2 s with the dataset's preparation
+    "fqe": 230.0,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a behavior
 # update of another algorithm, the authors' protocol's one-env collection
@@ -124,6 +127,11 @@ def collect_key(env: str, protocol: str) -> str:
     return f"collect/{env}/{protocol}"
 
 
+def fqe_key(env: str) -> str:
+    """FQE gradient steps/s (sweep --select fqe), with the preparation of each fit."""
+    return f"fqe/{env}"
+
+
 def eval_key(env: str) -> str:
     return f"eval/{env}"
 
@@ -151,6 +159,8 @@ def _reference(key: str) -> float:
         return REFERENCE_RATES_FP32.get(short, REFERENCE_RATES.get(short, FALLBACK_RATES["behavior"]))
     elif parts[0] == "collect":  # collect/<env>/<protocol>
         short, options = f"collect/{parts[2]}", ""
+    elif parts[0] == "fqe":  # d3rlpy's networks, fp32 on every CPU
+        return REFERENCE_RATES_FP32["fqe"]
     else:
         return REFERENCE_RATES["eval"]
     if short in REFERENCE_RATES_FP32 and runs_fp32(options):
@@ -271,6 +281,7 @@ def train_estimate(env: str, algo: str, preset: str, gradient_steps: int, seeds:
     return est
 
 
-def sweep_estimate(env: str, jobs: int, episodes: int, workers: int) -> Estimate:
-    """A sweep's time: its jobs' episodes, shared among the workers."""
-    return Estimate().add(eval_key(env), jobs * episodes * _episode_steps(env), 1.0 / max(1, workers))
+def sweep_estimate(env: str, jobs: int, episodes: int, workers: int, fqe_steps: int = 0) -> Estimate:
+    """A sweep's time: its jobs' episodes, shared among the workers, and its FQE fits' steps (one process)."""
+    return (Estimate().add(eval_key(env), jobs * episodes * _episode_steps(env), 1.0 / max(1, workers))
+            .add(fqe_key(env), fqe_steps))

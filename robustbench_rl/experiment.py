@@ -127,7 +127,7 @@ class SweepSettings:
     levels: tuple[float, ...] | None = field(default=None, metadata=NONEMPTY)
     envs: tuple[str, ...] | None = field(default=None, metadata=ENV_NAMES)
     episodes: int | None = field(default=None, metadata=EPISODES)
-    select: str = "final"  # final | best-nominal:K (sweep --select)
+    select: str = "final"  # final | best-nominal:K | fqe[:N] (sweep --select)
 
 
 @dataclass(frozen=True)

@@ -609,7 +609,7 @@ class SweepRequest:
     data_dir: Path
     results_dir: Path
     progress: bool
-    select: str = "final"  # which model of each run: final | best-nominal:K (selection.parse_selection)
+    select: str = "final"  # which model of each run: final | best-nominal:K | fqe[:N] (selection.parse_selection)
 
 
 @dataclass(frozen=True)
@@ -639,14 +639,20 @@ class SweepGrid:
         what = (f"{swept} x {len(self.levels)} levels of {self.param}, "
                 f"{self.episodes} episodes each, {len(self.jobs) - self.todo} done before, {self.workers} worker"
                 f"{'s' if self.workers != 1 else ''}")
-        choosing = sum(n_kept for _, n_kept in self.to_choose) * (self.selection.k if self.selection else 0)
-        if self.selection is not None and not self.selection.is_final:
-            what += (f"; models chosen by {self.selection}: {choosing:,} online episodes on the nominal env for "
-                     f"the {len(self.to_choose)} run{'s' if len(self.to_choose) != 1 else ''} not chosen before")
+        n_kept = sum(n for _, n in self.to_choose)
+        choosing = self.selection.episodes(n_kept) if self.selection else 0
+        fitting = n_kept * self.selection.k if self.selection is not None and self.selection.kind == "fqe" else 0
+        runs = f"the {len(self.to_choose)} run{'s' if len(self.to_choose) != 1 else ''} not chosen before"
+        if choosing:
+            what += f"; models chosen by {self.selection}: {choosing:,} online episodes on the nominal env for {runs}"
+        elif fitting:
+            what += (f"; models chosen by {self.selection}, offline: at most {n_kept:,} FQE fits of "
+                     f"{self.selection.k:,} steps for {runs}")
         jobs = self.todo + (choosing / self.episodes)  # a selection episode costs what a sweep episode does
         stage = "evaluate" if self.policy is not None else "sweep"
-        return costs.plan_line(f"{stage} {self.env} {self.param}", self.request.preset, max(self.todo, bool(choosing)),
-                               what, costs.sweep_estimate(self.env, jobs, self.episodes, self.workers))
+        return costs.plan_line(f"{stage} {self.env} {self.param}", self.request.preset,
+                               max(self.todo, bool(choosing or fitting)), what,
+                               costs.sweep_estimate(self.env, jobs, self.episodes, self.workers, fitting))
 
     def describe(self) -> list[str]:
         levels = ", ".join(store.fmt_number(lv) for lv in self.levels)
@@ -864,7 +870,7 @@ def run_sweep(grid: SweepGrid, hold: Callable) -> tuple[Path, Path]:
         labels = {name: k.label for name, k in grid.known.items()}
         for run, _ in grid.to_choose:
             try:
-                chosen = choose(q.results_dir, grid.env, run, grid.selection, log=print)
+                chosen = choose(q.results_dir, grid.env, run, grid.selection, log=print, data_dir=q.data_dir)
             except store.StoreError as e:
                 fail(str(e))
             known[run.name + grid.selection.tag] = _known_choice(labels[run.name], known[run.name].seed,

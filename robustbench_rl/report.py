@@ -396,24 +396,61 @@ TABLES = ("leaderboard", "selection", "aggregates", "probability_of_improvement"
 
 SELECTION_NOTE = ("ALGO@best-nominal:K: each run's model chosen among the models it kept at its evaluation points, "
                   "the best mean return over K online episodes on the nominal env (start states apart from the "
-                  "sweeps'). Those episodes are online interaction: such a row is not an offline result.")
+                  "sweeps'). Those episodes are online interaction: such a row is not an offline result. "
+                  "ALGO@fqe:N: the kept model with the highest initial-state value by d3rlpy's fitted Q "
+                  "evaluation, N gradient steps on the run's own dataset: offline, no online episode; its cost "
+                  "is the FQE fits (models that act alike share one) and their seconds.")
 
 
-def selection_table(sweeps: list) -> pd.DataFrame:
+def _span(values: list, fmt: str) -> str:
+    """'' for none; one value; or min-max."""
+    if not values:
+        return ""
+    lo, hi = min(values), max(values)
+    return fmt.format(lo) if lo == hi else f"{fmt.format(lo)}-{fmt.format(hi)}"
+
+
+def selection_table(sweeps: list, results_dir: Path | None = None) -> pd.DataFrame:
     """Per env and selected algorithm: its runs, the online episodes each spent choosing its model,
-    and the gradient steps chosen. Empty where every sweep row is of a final model."""
+    the FQE fits and seconds of an offline choice (read from the choices kept under
+    ``results_dir``), and the gradient steps chosen. Empty where every sweep row is of a final model."""
+    from robustbench_rl.selection import choice_path, parse_selection
+
     rows = []
-    for env_key, _, summary, _ in sweeps:
+    for env_key, param, summary, _ in sweeps:
         if "selection" not in summary.columns:
             continue
+        models = {}  # (label, seed) -> the model's name in the sweep's files (its run's, with the selection's tag)
+        if results_dir is not None:
+            try:
+                record = store.read_json(store.sweep_record_path(results_dir, env_key, param))
+                models = {(m["label"], int(m["seed"])): name for name, m in record.get("models", {}).items()}
+            except (store.StoreError, KeyError, TypeError, ValueError, AttributeError):
+                models = {}
         chosen = summary[summary["selection"].fillna("final") != "final"]
         for (algo, selection), g in chosen.groupby(["algo", "selection"]):
             per_run = g.drop_duplicates("seed").sort_values("seed")
             episodes = per_run["selection_episodes"].astype(int)
+            fits, seconds = [], []
+            if results_dir is not None and str(selection).startswith("fqe"):
+                chosen_by = parse_selection(selection)
+                for seed in per_run["seed"]:
+                    name = models.get((algo, int(seed)), "")
+                    try:
+                        if not name.endswith(chosen_by.tag):
+                            raise KeyError(name)
+                        saved = store.read_json(choice_path(results_dir, env_key, Path(name[:-len(chosen_by.tag)]),
+                                                            chosen_by))
+                        fits.append(int(saved["fits"]))
+                        seconds.append(float(saved["fqe_seconds"]))
+                    except (store.StoreError, KeyError, TypeError, ValueError):
+                        continue
             rows.append({"env": env_key, "algorithm": display_name(algo), "selection": selection,
                          "runs": len(per_run),
                          "online episodes per run": (f"{episodes.iloc[0]:,}" if episodes.nunique() == 1
                                                      else f"{episodes.min():,}-{episodes.max():,}"),
+                         "FQE fits per run": _span(fits, "{:,}"),
+                         "FQE seconds per run": _span(seconds, "{:,.0f}"),
                          "chosen steps (by seed)": ", ".join(f"{int(s):,}" for s in per_run["selected_step"])})
     return pd.DataFrame(rows).drop_duplicates() if rows else pd.DataFrame()
 
@@ -455,10 +492,10 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
                      f"run: robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
     if not sc.runs.empty:
         artifacts += _score_artifacts(sc, tables, figures, train_commands(results_dir) + sweep_cmds + [report_cmd])
-    chosen = selection_table(sweeps)
+    chosen = selection_table(sweeps, results_dir)
     if len(chosen):
         artifacts.append(write_table(tables, "selection", chosen.set_index(["env", "algorithm"]),
-                                     "Checkpoint selection: online episodes spent", sweep_cmds + [report_cmd],
+                                     "Checkpoint selection: what choosing spent", sweep_cmds + [report_cmd],
                                      SELECTION_NOTE))
     else:  # a table of an earlier report that no longer has its rows
         for ext in ("csv", "md", "tex"):
@@ -530,8 +567,8 @@ def _score_artifacts(sc: leaderboard.Scores, tables: Path, figures: Path, made_b
     cells, numbers = leaderboard.leaderboard(sc, summary, agg)
     norm_note = "Normalized return: 0 = a uniform-random policy, 100 = the dataset's behavior policy (epsilon 0), nominal env."
     selected = any("@" in str(a) for a in sc.runs["algo"])
-    title = ("Robustness leaderboard (normalized return; ALGO@best-nominal:K rows chose their model online: see "
-             "Checkpoint selection)" if selected else "Robustness leaderboard (final policies, normalized return)")
+    title = ("Robustness leaderboard (normalized return; ALGO@best-nominal:K rows chose their model online, "
+             "ALGO@fqe:N rows offline: see Checkpoint selection)" if selected else "Robustness leaderboard (final policies, normalized return)")
     out = [write_table(tables, "leaderboard", cells, title,
                        made_by, f"{norm_note} Area: mean normalized return over the grid (trapezoid); worst: the "
                        f"minimum over levels; drop: nominal minus worst. IQM and mean of the area over every run of "

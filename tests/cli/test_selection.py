@@ -13,7 +13,7 @@ from robustbench_rl import store
 from robustbench_rl.cli import app
 from robustbench_rl.evaluation import evaluate
 from robustbench_rl.policy import Policy
-from robustbench_rl.selection import SELECT_SEED, parse_selection
+from robustbench_rl.selection import SELECT_SEED, Selection, parse_selection
 
 runner = CliRunner()
 COMMON = ["--preset", "quick", "--no-progress"]
@@ -134,7 +134,13 @@ def test_selection_names_parse_and_round_trip():
     s = parse_selection("best-nominal:50")
     assert (s.kind, s.k, str(s), s.tag, s.label_suffix) == ("best-nominal", 50, "best-nominal:50",
                                                           "@best-nominal-50", "@best-nominal:50")
-    for bad in ("", "best-nominal:", "best-nominal:0", "best-nominal:10001", "best-nominal:1.5"):
+    assert s.online and s.episodes(3) == 150
+    s = parse_selection("fqe")
+    assert (s.kind, s.k, str(s), s.tag, s.label_suffix, s.online, s.episodes(3)) == (
+        "fqe", 10_000, "fqe:10000", "@fqe-10000", "@fqe:10000", False, 0)
+    assert parse_selection("fqe:500") == Selection("fqe", 500)
+    for bad in ("", "best-nominal:", "best-nominal:0", "best-nominal:10001", "best-nominal:1.5", "fqe:", "fqe:99",
+                "fqe:1000001", "fqe:1e4"):
         with pytest.raises(ValueError, match="valid: final, best-nominal:K"):
             parse_selection(bad)
 
@@ -159,3 +165,65 @@ def test_an_experiment_file_keeps_models_and_sweeps_a_selection(kept, tmp_path):
                       ("train.eval_every=null", "train.keep_checkpoints: keeps the model")):
         out = invoke("run", exp, bad, *dirs, "--dry-run")
         assert out.exit_code == 2 and says in out.output, (bad, out.output)
+
+
+@pytest.mark.slow
+def test_fqe_picks_the_kept_model_of_highest_estimate_offline(kept, tmp_path):
+    from robustbench_rl import fqe
+    from robustbench_rl.datasets import load_dataset
+
+    out = sweep(kept, "--select", "fqe:150", "--algos", "sac", "--data-dir", kept / "d", "--dry-run")
+    assert out.exit_code == 0 and "offline: at most 6 FQE fits of 150 steps" in out.output, out.output
+    out = sweep(kept, "--select", "fqe:150", "--algos", "sac", "--data-dir", kept / "d")
+    assert out.exit_code == 0, out.output
+    rows = pd.read_csv(kept / "r" / "sweeps" / "pendulum" / "length.csv")
+    mine = rows[rows["selection"] == "fqe:150"]
+    assert set(mine["algo"]) == {"sac@fqe:150"} and set(mine["selection_episodes"]) == {0}  # no online episode
+    data = load_dataset(next((kept / "d" / "pendulum").iterdir()))
+    for seed in (0, 1):
+        run = kept / "r" / "runs" / "pendulum" / f"sac_seed{seed}"
+        values = {step: fqe.initial_state_value(Policy(run, step).algo.act, data, steps=150, seed=SELECT_SEED).value
+                  for step in (10, 20, 30)}
+        best = max(values, key=lambda s: (values[s], s))
+        assert set(mine[mine["seed"] == seed]["selected_step"]) == {best}
+        choice = json.loads((kept / "r" / "selection" / "pendulum" / f"sac_seed{seed}@fqe-150.json").read_text())
+        assert {int(s): v for s, v in choice["scores"].items()} == values  # the same fit, to the bit
+        assert choice["fits"] == 3 and choice["episodes"] == 0 and choice["fqe_seconds"] > 0
+        nominal = mine[(mine["seed"] == seed) & (mine["level"] == 1.0)].iloc[0]
+        assert nominal["return_mean"] == pytest.approx(evaluate(Policy(run, best), "pendulum", None, 2).mean())
+    # chosen once: a rerun fits nothing again; the report states the offline cost
+    out = sweep(kept, "--select", "fqe:150", "--algos", "sac", "--data-dir", kept / "d", "--dry-run")
+    assert out.exit_code == 0 and "4 done before" in out.output and "FQE fits" not in out.output, out.output
+    out = invoke("report", "--results-dir", kept / "r")
+    assert out.exit_code == 0, out.output
+    table = pd.read_csv(kept / "r" / "tables" / "selection.csv")
+    row = table[table["selection"] == "fqe:150"].iloc[0]
+    assert row["online episodes per run"] == 0 and row["FQE fits per run"] == 3
+    # models that act alike share one fit: DR-SAC's inside its VAE pre-training
+    out = invoke("train", "drsac", "--steps", 8, "--seed", 4, "--eval-every", 4, "--eval-episodes", 1,
+                 "--option", "n_next_samples=8", "--option", "vae_pretrain_steps=8", "--keep-checkpoints",
+                 "--data-dir", kept / "d", "--results-dir", tmp_path / "dr", *COMMON)
+    assert out.exit_code == 0, out.output
+    out = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", 1,
+                 "--select", "fqe:100", "--data-dir", kept / "d", "--results-dir", tmp_path / "dr", "--workers", 1,
+                 *COMMON)
+    assert out.exit_code == 0, out.output
+    choice = json.loads(next((tmp_path / "dr" / "selection" / "pendulum").glob("*.json")).read_text())
+    assert len(choice["kept"]) == 4 and choice["fits"] == 3, choice  # 4 and 8 inside, 12 and 16 after
+    assert choice["scores"]["4"] == choice["scores"]["8"] != choice["scores"]["12"]
+
+
+@pytest.mark.slow
+def test_fqe_without_the_runs_dataset_or_with_bad_steps_is_one_line(kept, tmp_path):
+    out = sweep(kept, "--select", "fqe:20", "--algos", "sac", "--data-dir", kept / "d", "--dry-run")
+    assert out.exit_code == 2 and "fqe or fqe:N (N FQE gradient steps per model, 100 to" in out.output, out.output
+    import shutil
+
+    copy = tmp_path / "r"
+    shutil.copytree(kept / "r", copy)
+    (copy / "selection").exists() and shutil.rmtree(copy / "selection")
+    out = invoke("sweep", "--env", "pendulum", "--param", "length", "--levels", "1.0", "--episodes", 1,
+                 "--select", "fqe:100", "--algos", "sac", "--data-dir", tmp_path / "nowhere", "--results-dir", copy,
+                 "--workers", 1, *COMMON)
+    assert out.exit_code == 2 and "fqe fits on the run's own dataset" in out.output, out.output
+    assert "robustbench gen-data pendulum" in out.output and "Traceback" not in out.output
