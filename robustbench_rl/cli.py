@@ -217,7 +217,9 @@ def gen_data(
     if not (0.0 <= eps <= 1.0):
         fail(f"--epsilon must be in [0, 1], got {eps}")
     steps, n = behavior_steps or p.behavior_steps, samples or p.samples
-    existing = store.dataset_dir(data_dir, env, store.dataset_name(behavior, steps, eps, n, seed, protocol))
+    ds = store.DatasetSpec(env=env, behavior=behavior, behavior_steps=steps, epsilon=eps, samples=n, seed=seed,
+                           protocol=protocol)
+    existing = ds.path(data_dir)
     if not dry_run:  # before any work: the output directory and its space, then the dataset's lock
         spec = _envs().get_spec(env)  # the arrays (float32 states, actions, rewards; bool flags), twice while staged
         need = 2 * n * (4 * (2 * spec.obs_dim + spec.act_dim + 1) + 2) + 64 * 2**20
@@ -248,7 +250,7 @@ def gen_data(
             except OSError as e:  # a dataset in a folder this user cannot write: used as it is
                 typer.echo(f"warning: no card written in {existing} ({e.strerror or e})", err=True)
         return
-    done = saved_progress(data_dir, env, behavior, steps, n, eps, seed, protocol)
+    done = saved_progress(data_dir, ds)
     if recipe:  # no behavior training: the manifest's policy collects
         what += "; rebuilt from its behavior policy"
         done = (steps, done[1])
@@ -276,8 +278,7 @@ def gen_data(
         typer.echo(f"dataset: {path}")
         typer.echo(f"card: {dataset_card.write(path, p.episodes)}")
         return
-    path = generate_dataset(data_dir, env, behavior, steps, n, eps, seed, progress=progress, protocol=protocol,
-                            checkpoint_every=checkpoint_every, engine=engine)
+    path = generate_dataset(data_dir, ds, progress=progress, checkpoint_every=checkpoint_every, engine=engine)
     timing = store.read_json(path / "manifest.json")["behavior"]
     behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
     if costs.oversubscribed():  # beside more robustbench processes than cores: the load's rate, not kept

@@ -498,32 +498,27 @@ def collect(
     return out
 
 
-def generation_settings(env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
-                        protocol: str) -> dict:
+def generation_settings(spec: store.DatasetSpec) -> dict:
     """Every input a generation's bits depend on: its settings and :func:`determinism`."""
-    return {"env": env_key, "behavior": behavior, "behavior_steps": behavior_steps, "samples": samples,
-            "epsilon": epsilon, "seed": seed, "protocol": protocol, "determinism": determinism()}
+    return {"env": spec.env, "behavior": spec.behavior, "behavior_steps": spec.behavior_steps,
+            "samples": spec.samples, "epsilon": spec.epsilon, "seed": spec.seed, "protocol": spec.protocol,
+            "determinism": determinism()}
 
 
-def saved_progress(data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float,
-                   seed: int, protocol: str) -> tuple[int, int]:
+def saved_progress(data_dir: Path, spec: store.DatasetSpec) -> tuple[int, int]:
     """The behavior steps and the transitions a rerun of this generation resumes from, as its
     checkpoints' metadata say (0, 0: none): what the plan's estimate leaves out."""
-    name = store.dataset_name(behavior, behavior_steps, epsilon, samples, seed, protocol)
-    checkpoints = Checkpoints(store.dataset_resume_dir(data_dir, env_key, name),
-                              generation_settings(env_key, behavior, behavior_steps, samples, epsilon, seed, protocol))
+    checkpoints = Checkpoints(spec.resume_dir(data_dir), generation_settings(spec))
     trained = checkpoints.stage("behavior", "behavior training").saved_progress()
-    if trained < behavior_steps:
+    if trained < spec.behavior_steps:
         return trained, 0
     # the collection's checkpoints name the policy they collect with, which the trained one is
     return trained, checkpoints.stage("collect", "collection").saved_progress(ignore=("policy",))
 
 
-def generate_dataset(
-    data_dir: Path, env_key: str, behavior: str, behavior_steps: int, samples: int, epsilon: float, seed: int,
-    progress: bool = True, protocol: str = "project", checkpoint_every: int | None = None, engine: str = "suite",
-) -> Path:
-    """Train the behavior policy, collect, and write the dataset directory atomically.
+def generate_dataset(data_dir: Path, spec: store.DatasetSpec, progress: bool = True, checkpoint_every: int | None = None,
+                     engine: str = "suite") -> Path:
+    """Train the behavior policy, collect, and write the dataset ``spec`` names under ``data_dir`` atomically.
 
     Both stages checkpoint every ``checkpoint_every`` env steps or transitions (default
     CHECKPOINT_STEPS) and every CHECKPOINT_SECONDS, in ``store.dataset_resume_dir``; a rerun with the
@@ -533,12 +528,12 @@ def generate_dataset(
     (ENGINES) runs the behavior training; it changes no bit of the dataset, and a rerun with the
     other engine resumes the same checkpoints.
     """
-    _check_protocol(protocol)
+    _check_protocol(spec.protocol)
     _check_engine(engine)
-    name = store.dataset_name(behavior, behavior_steps, epsilon, samples, seed, protocol)
-    final = store.dataset_dir(data_dir, env_key, name)
-    checkpoints = Checkpoints(store.dataset_resume_dir(data_dir, env_key, name),
-                              generation_settings(env_key, behavior, behavior_steps, samples, epsilon, seed, protocol),
+    env_key, behavior, behavior_steps, samples, epsilon, seed, protocol = (
+        spec.env, spec.behavior, spec.behavior_steps, spec.samples, spec.epsilon, spec.seed, spec.protocol)
+    final = spec.path(data_dir)
+    checkpoints = Checkpoints(spec.resume_dir(data_dir), generation_settings(spec),
                               every=checkpoint_every or CHECKPOINT_STEPS)
     training = checkpoints.stage("behavior", "behavior training")
     algo = train_behavior_policy(env_key, behavior, behavior_steps, seed, progress, protocol, training, engine)
@@ -603,8 +598,9 @@ def rebuild_dataset(path: Path, progress: bool = True, checkpoint_every: int | N
     env_key, epsilon, seed = str(manifest["env"]), float(manifest["epsilon"]), int(manifest["seed"])
     behavior = manifest["behavior"]
     samples, protocol = int(manifest["counts"]["transitions"]), str(behavior.get("protocol", "project"))
-    settings = generation_settings(env_key, str(behavior["algorithm"]), int(behavior["steps"]), samples, epsilon,
-                                   seed, protocol)
+    settings = generation_settings(store.DatasetSpec(
+        env=env_key, behavior=str(behavior["algorithm"]), behavior_steps=int(behavior["steps"]), epsilon=epsilon,
+        samples=samples, seed=seed, protocol=protocol))
     checkpoints = Checkpoints(store.dataset_resume_dir(path.parent.parent, env_key, path.name), settings,
                               every=checkpoint_every or CHECKPOINT_STEPS)
     threads = torch.get_num_threads()

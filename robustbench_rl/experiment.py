@@ -577,6 +577,11 @@ class DatasetPlan:
     seed: int
     path: Path
 
+    @property
+    def spec(self) -> store.DatasetSpec:
+        return store.DatasetSpec(env=self.env, behavior=self.behavior, behavior_steps=self.behavior_steps,
+                                 epsilon=self.epsilon, samples=self.samples, seed=self.seed, protocol=self.protocol)
+
 
 @dataclass(frozen=True)
 class TrainPlan:
@@ -632,9 +637,10 @@ def resolve(exp: Experiment, data_dir: Path, results_dir: Path) -> Resolved:
         behavior, protocol = d.behavior or dp.behavior, d.protocol or dp.data_protocol
         steps, samples = d.behavior_steps or dp.behavior_steps, d.samples or dp.samples
         eps = dp.epsilon if d.epsilon is None else d.epsilon
-        name = store.dataset_name(behavior, steps, eps, samples, d.seed, protocol)
+        spec = store.DatasetSpec(env=env, behavior=behavior, behavior_steps=steps, epsilon=eps, samples=samples,
+                                 seed=d.seed, protocol=protocol)
         datasets.append(DatasetPlan(env, d.preset or exp.preset, behavior, steps, samples, eps, protocol, d.seed,
-                                    store.dataset_dir(data_dir, env, name)))
+                                    spec.path(data_dir)))
         p = get_preset(exp.preset, env)
         for i, entry in enumerate(exp.algorithms):
             spec = ALGORITHMS[entry.name]
@@ -764,8 +770,7 @@ def _gen_data_stage(r: Resolved, ds: DatasetPlan) -> Stage:
               f"{ds.protocol} protocol, {ds.samples:,} transitions at epsilon {ds.epsilon:g}"
               + ("; its recipe only, the arrays rebuilt from its behavior policy" if recipe else ""))
     engine = r.experiment.dataset.behavior_engine or "suite"
-    done = (ds.behavior_steps, 0) if recipe else saved_progress(
-        r.data_dir, ds.env, ds.behavior, ds.behavior_steps, ds.samples, ds.epsilon, ds.seed, ds.protocol)
+    done = (ds.behavior_steps, 0) if recipe else saved_progress(r.data_dir, ds.spec)
     if not exists and not recipe and any(done):  # as gen-data plans it: from its checkpoint
         detail += (f"; resumes at {done[1]:,} transitions" if done[1] else f"; resumes at {done[0]:,} behavior steps")
     est = costs.Estimate() if exists else costs.gen_data_estimate(

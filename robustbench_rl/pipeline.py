@@ -111,9 +111,7 @@ def first_training(env: str, algo: str, preset: str, data_dir: Path, results_dir
 # -- datasets --------------------------------------------------------------------------------------
 def preset_dataset(data_dir: Path, env: str, preset: EnvPreset, seed: int = 0) -> Path:
     """Where the preset's dataset of ``env`` lives (it may not exist yet)."""
-    name = store.dataset_name(preset.behavior, preset.behavior_steps, preset.epsilon, preset.samples, seed,
-                              preset.data_protocol)
-    return store.dataset_dir(data_dir, env, name)
+    return store.DatasetSpec.of_preset(env, preset, seed).path(data_dir)
 
 
 def resolve_dataset(data_dir: Path, env: str, preset: EnvPreset, dataset: str | None, seed: int | None,
@@ -941,7 +939,7 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
     stages = []
     ds = preset_dataset(data_dir, env, p)
     if not (ds / "manifest.json").is_file():  # less what an interrupted generation of it has done
-        done = saved_progress(data_dir, env, p.behavior, p.behavior_steps, p.samples, p.epsilon, 0, p.data_protocol)
+        done = saved_progress(data_dir, store.DatasetSpec.of_preset(env, p))
         stages.append(Stage(f"gen-data {env}", 1, costs.gen_data_estimate(env, p.behavior, p.behavior_steps,
                                                                             p.samples, p.data_protocol, done)))
     runs = set()

@@ -253,8 +253,7 @@ def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir
         words += ["--logger", ",".join(t.loggers)]
     if t.eval_episodes is not None:
         words += ["--eval-episodes", t.eval_episodes]
-    if t.dataset is not None and (p is None or t.dataset.name != store.dataset_name(
-            p.behavior, p.behavior_steps, p.epsilon, p.samples, 0, p.data_protocol)):
+    if t.dataset is not None and (p is None or t.dataset.name != store.DatasetSpec.of_preset(t.env, p).name):
         words += ["--dataset", t.dataset.name]
     return cmd(*words, preset=preset, data_dir=data_dir, results_dir=results_dir)
 
@@ -262,8 +261,7 @@ def _resume_training_command(t: TrainingStatus, cmd, data_dir: Path, results_dir
 def _dataset_preset(env: str, name: str) -> str | None:
     for preset, table in PRESETS.items():
         p = table.get(env)
-        if p is not None and name == store.dataset_name(p.behavior, p.behavior_steps, p.epsilon, p.samples, 0,
-                                                        p.data_protocol):
+        if p is not None and name == store.DatasetSpec.of_preset(env, p).name:
             return preset
     return None
 

@@ -42,6 +42,7 @@ import tempfile
 import threading
 from collections.abc import Callable
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 DATASET_FORMAT_VERSION = 1  # dataset directories (manifest.json)
@@ -287,12 +288,37 @@ def fmt_number(x: float) -> str:
     return f"{x:g}"
 
 
-def dataset_name(
-    behavior: str, behavior_steps: int, epsilon: float, samples: int, seed: int, protocol: str = "project"
-) -> str:
-    """The dataset's directory name; the authors' data protocol adds ``_authors``."""
-    name = f"{behavior}{behavior_steps}_eps{fmt_number(epsilon)}_n{samples}_seed{seed}"
-    return name if protocol == "project" else f"{name}_{protocol}"
+@dataclass(frozen=True, kw_only=True)
+class DatasetSpec:
+    """A generated dataset's identity: the settings its name and its bits come from (the machine's
+    determinism facts aside, see ``datasets.generation_settings``)."""
+
+    env: str
+    behavior: str  # td3 | sac
+    behavior_steps: int
+    epsilon: float
+    samples: int
+    seed: int
+    protocol: str = "project"  # project | authors
+
+    @classmethod
+    def of_preset(cls, env: str, preset, seed: int = 0) -> "DatasetSpec":
+        """The dataset an env preset (``presets.EnvPreset``) makes with ``seed``."""
+        return cls(env=env, behavior=preset.behavior, behavior_steps=preset.behavior_steps, epsilon=preset.epsilon,
+                   samples=preset.samples, seed=seed, protocol=preset.data_protocol)
+
+    @property
+    def name(self) -> str:
+        """Its directory name; the authors' data protocol adds ``_authors``."""
+        name = f"{self.behavior}{self.behavior_steps}_eps{fmt_number(self.epsilon)}_n{self.samples}_seed{self.seed}"
+        return name if self.protocol == "project" else f"{name}_{self.protocol}"
+
+    def path(self, data_dir: Path) -> Path:
+        return dataset_dir(data_dir, self.env, self.name)
+
+    def resume_dir(self, data_dir: Path) -> Path:
+        """Where its unfinished generation keeps its checkpoints."""
+        return dataset_resume_dir(data_dir, self.env, self.name)
 
 
 def dataset_dir(data_dir: Path, env: str, name: str) -> Path:

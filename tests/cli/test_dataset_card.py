@@ -14,8 +14,8 @@ from robustbench_rl.datasets import load_dataset
 
 runner = CliRunner()
 TINY = ["--behavior-steps", "300", "--samples", "800", "--preset", "quick", "--no-progress"]
-NAME = store.dataset_name("td3", 300, 0.5, 800, 0, "project")
-AUTHORS = store.dataset_name("sac", 300, 0.5, 800, 0, "authors")
+NAME = store.DatasetSpec(env="pendulum", behavior="td3", behavior_steps=300, epsilon=0.5, samples=800, seed=0, protocol="project").name
+AUTHORS = store.DatasetSpec(env="pendulum", behavior="sac", behavior_steps=300, epsilon=0.5, samples=800, seed=0, protocol="authors").name
 
 
 def gen_data(data_dir, *extra):
@@ -133,7 +133,7 @@ def test_a_path_that_is_not_a_dataset_is_one_line(tmp_path):
 def test_the_authors_protocol_card_says_which_part_of_the_action_box_the_policy_reaches(tmp_path):
     r = gen_data(tmp_path, "--behavior", "sac", "--protocol", "authors", "--epsilon", "0")
     assert r.exit_code == 0, r.output
-    path = store.dataset_dir(tmp_path, "pendulum", store.dataset_name("sac", 300, 0.0, 800, 0, "authors"))
+    path = store.dataset_dir(tmp_path, "pendulum", store.DatasetSpec(env="pendulum", behavior="sac", behavior_steps=300, epsilon=0.0, samples=800, seed=0, protocol="authors").name)
     card, ds = (path / "DATASET.md").read_text(encoding="utf-8"), load_dataset(path)
     assert np.abs(ds.actions).max() <= 1.0  # epsilon 0: the policy's own actions only
     _, env_range, a_min, a_max, share, sparse = table_row(card, "0", "action dim")

@@ -26,7 +26,7 @@ def made(request, tmp_path_factory):
     root = tmp_path_factory.mktemp(f"{behavior}_{protocol}")
     r = gen_data(root, "--behavior", behavior, "--protocol", protocol)
     assert r.exit_code == 0, r.output
-    path = store.dataset_dir(root, "pendulum", store.dataset_name(behavior, 300, 0.5, 800, 0, protocol))
+    path = store.dataset_dir(root, "pendulum", store.DatasetSpec(env="pendulum", behavior=behavior, behavior_steps=300, epsilon=0.5, samples=800, seed=0, protocol=protocol).name)
     return path, ["--behavior", behavior, "--protocol", protocol]
 
 

@@ -25,7 +25,7 @@ TINY = ["--behavior-steps", "300", "--samples", "800", "--preset", "quick", "--n
 
 
 def _name(behavior: str, protocol: str) -> str:
-    return store.dataset_name(behavior, 300, 0.5, 800, 0, protocol)
+    return store.DatasetSpec(env="pendulum", behavior=behavior, behavior_steps=300, epsilon=0.5, samples=800, seed=0, protocol=protocol).name
 
 
 def gen_data(data_dir, *extra):

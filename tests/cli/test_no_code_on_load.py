@@ -130,7 +130,7 @@ def test_a_payload_in_a_resume_checkpoint_never_runs(trained, payload, tmp_path)
 
 # -- the dataset side: gen-data's checkpoints, the behavior policy file, the recovery location -------------
 GEN = ["gen-data", "pendulum", "--behavior-steps", 200, "--samples", 800, "--checkpoint-every", 40, *COMMON]
-NAME = store.dataset_name("td3", 200, 0.5, 800, 0)
+NAME = store.DatasetSpec(env="pendulum", behavior="td3", behavior_steps=200, epsilon=0.5, samples=800, seed=0).name
 
 
 def interrupted(data_dir, label: str, done: int) -> None:

@@ -163,7 +163,7 @@ def _gen_data(data_dir, behavior, protocol, engine, *extra):
 
 
 def _dataset(data_dir, behavior, protocol):
-    name = store.dataset_name(behavior, 300, 0.5, 400, 0, protocol)
+    name = store.DatasetSpec(env="pendulum", behavior=behavior, behavior_steps=300, epsilon=0.5, samples=400, seed=0, protocol=protocol).name
     ds = load_dataset(store.dataset_dir(data_dir, "pendulum", name))
     return ds.manifest, {k: getattr(ds, k) for k in ARRAYS}
 

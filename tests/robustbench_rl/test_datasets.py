@@ -8,6 +8,7 @@ import pytest
 
 from robustbench_rl import store
 from robustbench_rl.datasets import Dataset, collect, generate_dataset, load_dataset, to_mdp_dataset, write_dataset
+from robustbench_rl.store import DatasetSpec
 
 
 def zero_policy(obs):
@@ -80,7 +81,8 @@ def test_d3rlpy_conversion_keeps_terminals_and_timeouts_apart(dataset):
 @pytest.mark.parametrize("behavior,protocol", [("td3", "project"), ("sac", "authors")])
 def test_generation_is_deterministic_per_seed(behavior, protocol, tmp_path):
     def manifest(root, seed):
-        path = generate_dataset(tmp_path / root, "pendulum", behavior, 300, 400, 0.5, seed, False, protocol)
+        path = generate_dataset(tmp_path / root, DatasetSpec(env="pendulum", behavior=behavior, behavior_steps=300, epsilon=0.5, samples=400,
+                                                        seed=seed, protocol=protocol), False)
         return load_dataset(path).manifest
 
     a, b, c = manifest("a", 0), manifest("b", 0), manifest("c", 1)
@@ -111,18 +113,23 @@ def test_behavior_training_is_d3rlpys_fit_online_step_for_step(behavior):
     assert _model_bytes(ours) == _model_bytes(algo)  # every weight and optimizer state, bit for bit
 
 
+def AUTHORS_TD3(epsilon: float) -> DatasetSpec:
+    return DatasetSpec(env="pendulum", behavior="td3", behavior_steps=300, epsilon=epsilon, samples=400, seed=3,
+                       protocol="authors")
+
+
 def test_authors_data_protocol_keeps_the_behavior_actions_in_minus_one_one(tmp_path):
     """No action scaler: TD3's tanh actions span [-1, 1] of Pendulum's [-2, 2]; the epsilon part
     (action_space.sample) spans the whole range. The same seed gives the same arrays."""
-    greedy = load_dataset(generate_dataset(tmp_path / "a", "pendulum", "td3", 300, 400, 0.0, 3, False, "authors"))
+    greedy = load_dataset(generate_dataset(tmp_path / "a", AUTHORS_TD3(epsilon=0.0), False))
     assert np.abs(greedy.actions).max() <= 1.0
     assert greedy.manifest["behavior"]["protocol"] == "authors"
     assert greedy.manifest["behavior"]["fit_online"]["update_start_step"] == 10_000
     assert greedy.path.name.endswith("_authors")
     assert greedy.truncated.sum() == 2  # 200-step episodes, the last one whole
-    mixed = load_dataset(generate_dataset(tmp_path / "b", "pendulum", "td3", 300, 400, 0.5, 3, False, "authors"))
+    mixed = load_dataset(generate_dataset(tmp_path / "b", AUTHORS_TD3(epsilon=0.5), False))
     assert np.abs(mixed.actions).max() > 1.5
-    again = load_dataset(generate_dataset(tmp_path / "c", "pendulum", "td3", 300, 400, 0.5, 3, False, "authors"))
+    again = load_dataset(generate_dataset(tmp_path / "c", AUTHORS_TD3(epsilon=0.5), False))
     for k in ("observations", "actions", "rewards"):
         np.testing.assert_array_equal(getattr(mixed, k), getattr(again, k))
 

@@ -88,3 +88,29 @@ def test_written_files_and_directories_follow_the_umask(tmp_path, mask, file_mod
     for f in (tmp_path / "a.txt", tmp_path / "sub" / "b.json", tmp_path / "run" / "inside.txt"):
         assert (f.stat().st_mode & 0o777) == file_mode, f
     assert ((tmp_path / "run").stat().st_mode & 0o777) == dir_mode
+
+
+# every preset's dataset name, as the datasets made before DatasetSpec are named on disk
+PRESET_DATASETS = {
+    ("paper", "pendulum"): "td350000_eps0.5_n1000000_seed0_authors",
+    ("paper", "cartpole"): "sac500000_eps0.5_n1000000_seed0_authors",
+    ("paper", "lunarlander"): "td3300000_eps0.5_n1000000_seed0_authors",
+    ("paper", "reacher"): "td31000000_eps0.3_n1000000_seed0_authors",
+    ("paper", "halfcheetah"): "td31000000_eps0.3_n1000000_seed0_authors",
+    ("quick", "pendulum"): "td310000_eps0.5_n50000_seed0",
+    ("quick", "cartpole"): "sac10000_eps0.5_n50000_seed0",
+}
+
+
+def test_a_dataset_spec_names_the_datasets_on_disk(tmp_path):
+    from robustbench_rl.presets import PRESETS
+
+    for (preset, env), name in PRESET_DATASETS.items():
+        spec = store.DatasetSpec.of_preset(env, PRESETS[preset][env])
+        assert spec.name == name
+        assert spec.path(tmp_path) == tmp_path / env / name
+        assert spec.resume_dir(tmp_path) == tmp_path / env / f".{name}.resume"
+    spec = store.DatasetSpec(env="pendulum", behavior="sac", behavior_steps=300, epsilon=0.25, samples=800, seed=7)
+    assert spec.name == "sac300_eps0.25_n800_seed7"  # the suite's own protocol adds nothing
+    with pytest.raises(TypeError):  # keywords only: no two orders of six numbers
+        store.DatasetSpec("pendulum", "sac", 300, 0.25, 800, 7)
