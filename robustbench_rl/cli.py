@@ -200,95 +200,26 @@ def gen_data(
 ):
     """Train a behavior policy (d3rlpy's TD3 or SAC) online and collect an epsilon-greedy offline dataset,
     with its card (DATASET.md, its references measured on the preset's evaluation episodes)."""
-    from robustbench_rl import costs, dataset_card
-    from robustbench_rl.datasets import (BEHAVIORS, ENGINES, PROTOCOLS, generate_dataset, is_recipe, load_dataset,
-                                         rebuild_dataset, saved_progress, seal_manifest)
+    from robustbench_rl.datasets import BEHAVIORS, ENGINES, PROTOCOLS
 
     env = _env(env)
     p = _preset(preset, env)
-    behavior = _choice(behavior or p.behavior, BEHAVIORS, "behavior algorithm")
-    protocol = _choice(protocol or p.data_protocol, PROTOCOLS, "data protocol")
-    engine = _choice(behavior_engine, ENGINES, "behavior engine")
     _positive(behavior_steps, "--behavior-steps")
     _positive(samples, "--samples")
     _ints(str(seed), "--seed")
     _positive(checkpoint_every, "--checkpoint-every")
-    eps = p.epsilon if epsilon is None else epsilon
-    if not (0.0 <= eps <= 1.0):
-        fail(f"--epsilon must be in [0, 1], got {eps}")
-    steps, n = behavior_steps or p.behavior_steps, samples or p.samples
-    ds = store.DatasetSpec(env=env, behavior=behavior, behavior_steps=steps, epsilon=eps, samples=n, seed=seed,
-                           protocol=protocol)
-    existing = ds.path(data_dir)
-    if not dry_run:  # before any work: the output directory and its space, then the dataset's lock
-        spec = _envs().get_spec(env)  # the arrays (float32 states, actions, rewards; bool flags), twice while staged
-        need = 2 * n * (4 * (2 * spec.obs_dim + spec.act_dim + 1) + 2) + 64 * 2**20
-        store.check_output_dir(existing.parent, need, "--data-dir")
-        _hold(store.locked(existing, data_dir, "dataset"))
-    recipe = existing.is_dir() and not force and is_recipe(existing)
-    exists = existing.is_dir() and not force and not recipe
-    what = f"{behavior}, {steps:,} behavior steps, {protocol} protocol, {n:,} transitions at epsilon {eps:g}"
+    request = pipeline.GenDataRequest(
+        env, _choice(behavior or p.behavior, BEHAVIORS, "behavior algorithm"), behavior_steps, samples, epsilon,
+        _choice(protocol or p.data_protocol, PROTOCOLS, "data protocol"), seed, force, dry_run, checkpoint_every,
+        _choice(behavior_engine, ENGINES, "behavior engine"), preset, data_dir, progress)
+    plan = pipeline.plan_gen_data(request, _hold)
     if dry_run:
-        state = "exists, skipped" if exists else "its recipe only, the arrays would be rebuilt" if recipe \
-            else "would be generated"
-        typer.echo(f"dataset {existing}: {state}")
-        typer.echo(f"  env={env} behavior={behavior} behavior_steps={steps} samples={n} epsilon={eps:g} "
-                   f"protocol={protocol} seed={seed}")
-    if exists:
-        if dry_run:
-            return
-        load_dataset(existing)  # verified, or a one-line error naming the bad file
-        typer.echo(f"skip (exists, verified): {existing}  ({_this_command(force=True)} regenerates it)")
-        try:
-            if seal_manifest(existing):
-                typer.echo(f"sealed: {existing / 'manifest.json'} (written before manifests were sealed)")
-        except OSError as e:  # a dataset in a folder this user cannot write: used as it is
-            typer.echo(f"warning: {existing / 'manifest.json'} left unsealed ({e.strerror or e})", err=True)
-        if not (existing / dataset_card.FILE).is_file():  # a dataset made before cards, or its card deleted
-            try:
-                typer.echo(f"card: {dataset_card.write(existing, p.episodes)}")
-            except OSError as e:  # a dataset in a folder this user cannot write: used as it is
-                typer.echo(f"warning: no card written in {existing} ({e.strerror or e})", err=True)
-        return
-    done = saved_progress(data_dir, ds)
-    if recipe:  # no behavior training: the manifest's policy collects
-        what += "; rebuilt from its behavior policy"
-        done = (steps, done[1])
-    if done[1]:
-        what += f"; resumes at {done[1]:,} transitions"
-    elif done[0]:
-        what += f"; resumes at {done[0]:,} behavior steps"
-    _announce(costs.plan_line(f"gen-data {env}", preset, 1, what,
-                              costs.gen_data_estimate(env, behavior, steps, n, protocol, done, engine)))
-    if dry_run:
-        return
-    from robustbench_rl.runtime import register_process
-
-    # counted among the cores' users, so that a training beside it takes fewer threads; its own
-    # thread count stays torch's, which its arrays depend on (the manifest records it)
-    register_process()
-    if recipe:
-        path, differ = rebuild_dataset(existing, progress=progress, checkpoint_every=checkpoint_every)
-        if differ:
-            typer.echo(f"warning: {path}: the arrays rebuilt on this machine differ from its recipe's "
-                       f"({', '.join(differ)}); the manifest now names this machine's, and keeps the recipe's "
-                       f"under 'rebuilt'", err=True)
-        else:
-            typer.echo("rebuilt: every array's SHA-256 is the recipe's")
-        typer.echo(f"dataset: {path}")
-        typer.echo(f"card: {dataset_card.write(path, p.episodes)}")
-        return
-    path = generate_dataset(data_dir, ds, progress=progress, checkpoint_every=checkpoint_every, engine=engine)
-    timing = store.read_json(path / "manifest.json")["behavior"]
-    behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
-    if costs.oversubscribed():  # beside more robustbench processes than cores: the load's rate, not kept
-        typer.echo(f"dataset: {path}")
-        return
-    costs.record(costs.behavior_key(env, behavior, protocol, engine), costs.behavior_updates(protocol, steps)
-                 / max(behavior_seconds, 1e-3), unit="updates/s")
-    costs.record(costs.collect_key(env, protocol), n / max(collect_seconds, 1e-3), unit="transitions/s")
-    typer.echo(f"dataset: {path}")
-    typer.echo(f"card: {dataset_card.write(path, p.episodes)}")
+        for line in plan.describe():
+            typer.echo(line)
+    if plan.state != "exists":
+        _announce(plan.headline())
+    if not dry_run:
+        pipeline.run_gen_data(plan, _this_command, typer.echo)
 
 
 def _parse_options(options: list[str], spec) -> dict:

@@ -575,6 +575,139 @@ def run_train(grid: TrainGrid) -> Iterator[list[str]]:
         yield paths
 
 
+# -- gen-data --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GenDataRequest:
+    """The values of a ``gen-data`` command, each checked on its own; :func:`plan_gen_data` resolves the rest."""
+
+    env: str
+    behavior: str  # td3 | sac
+    behavior_steps: int | None  # None: the preset's
+    samples: int | None
+    epsilon: float | None
+    protocol: str
+    seed: int
+    force: bool
+    dry_run: bool
+    checkpoint_every: int | None
+    engine: str
+    preset: str
+    data_dir: Path
+    progress: bool
+
+
+@dataclass(frozen=True)
+class GenDataPlan:
+    """A ``gen-data`` command, planned: the dataset, what is on disk of it, and what is left to do."""
+
+    request: GenDataRequest
+    spec: store.DatasetSpec
+    path: Path
+    state: str  # "exists" (verified, skipped) | "recipe" (its arrays rebuilt) | "generate"
+    done: tuple[int, int]  # behavior steps and transitions an interrupted generation resumes from
+    episodes: int  # the preset's evaluation episodes: the card's reference scores
+
+    def describe(self) -> list[str]:
+        state = {"exists": "exists, skipped", "recipe": "its recipe only, the arrays would be rebuilt",
+                 "generate": "would be generated"}[self.state]
+        d = self.spec
+        return [f"dataset {self.path}: {state}",
+                f"  env={d.env} behavior={d.behavior} behavior_steps={d.behavior_steps} samples={d.samples} "
+                f"epsilon={d.epsilon:g} protocol={d.protocol} seed={d.seed}"]
+
+    def headline(self) -> str:
+        from robustbench_rl import costs
+
+        d, q = self.spec, self.request
+        what = (f"{d.behavior}, {d.behavior_steps:,} behavior steps, {d.protocol} protocol, {d.samples:,} "
+                f"transitions at epsilon {d.epsilon:g}")
+        if self.state == "recipe":
+            what += "; rebuilt from its behavior policy"
+        if self.done[1]:
+            what += f"; resumes at {self.done[1]:,} transitions"
+        elif self.done[0]:
+            what += f"; resumes at {self.done[0]:,} behavior steps"
+        return costs.plan_line(f"gen-data {d.env}", q.preset, 1, what, costs.gen_data_estimate(
+            d.env, d.behavior, d.behavior_steps, d.samples, d.protocol, self.done, q.engine))
+
+
+def plan_gen_data(q: GenDataRequest, hold: Callable) -> GenDataPlan:
+    """The dataset of ``q`` and its state on disk. Unless a dry run, first the output directory and its
+    space are checked and the dataset's lock is taken (``hold(lock)`` keeps it until the command ends)."""
+    from robustbench_rl import envs
+    from robustbench_rl.datasets import is_recipe, saved_progress
+
+    p = preset_of(q.preset, q.env)
+    eps = p.epsilon if q.epsilon is None else q.epsilon
+    if not (0.0 <= eps <= 1.0):
+        fail(f"--epsilon must be in [0, 1], got {eps}")
+    spec = store.DatasetSpec(env=q.env, behavior=q.behavior, behavior_steps=q.behavior_steps or p.behavior_steps,
+                             epsilon=eps, samples=q.samples or p.samples, seed=q.seed, protocol=q.protocol)
+    path = spec.path(q.data_dir)
+    if not q.dry_run:  # before any work: the output directory and its space, then the dataset's lock
+        e = envs.get_spec(q.env)  # the arrays (float32 states, actions, rewards; bool flags), twice while staged
+        need = 2 * spec.samples * (4 * (2 * e.obs_dim + e.act_dim + 1) + 2) + 64 * 2**20
+        store.check_output_dir(path.parent, need, "--data-dir")
+        hold(store.locked(path, q.data_dir, "dataset"))
+    recipe = path.is_dir() and not q.force and is_recipe(path)
+    state = "recipe" if recipe else "exists" if path.is_dir() and not q.force else "generate"
+    done = (0, 0) if state == "exists" else saved_progress(q.data_dir, spec)
+    if state == "recipe":  # no behavior training: the manifest's policy collects
+        done = (spec.behavior_steps, done[1])
+    return GenDataPlan(q, spec, path, state, done, p.episodes)
+
+
+def run_gen_data(plan: GenDataPlan, rerun: Rerun, say: Say) -> Path:
+    """Make the planned dataset (or verify the one there) and its card; record the rates where the
+    generation ran without oversubscribing the cores. Returns the dataset's directory."""
+    from robustbench_rl import costs, dataset_card
+    from robustbench_rl.datasets import generate_dataset, load_dataset, rebuild_dataset, seal_manifest
+    from robustbench_rl.runtime import register_process
+
+    q, path = plan.request, plan.path
+    if plan.state == "exists":
+        load_dataset(path)  # verified, or a one-line error naming the bad file
+        say(f"skip (exists, verified): {path}  ({rerun(force=True)} regenerates it)")
+        try:
+            if seal_manifest(path):
+                say(f"sealed: {path / 'manifest.json'} (written before manifests were sealed)")
+        except OSError as e:  # a dataset in a folder this user cannot write: used as it is
+            say(f"warning: {path / 'manifest.json'} left unsealed ({e.strerror or e})", err=True)
+        if not (path / dataset_card.FILE).is_file():  # a dataset made before cards, or its card deleted
+            try:
+                say(f"card: {dataset_card.write(path, plan.episodes)}")
+            except OSError as e:  # a dataset in a folder this user cannot write: used as it is
+                say(f"warning: no card written in {path} ({e.strerror or e})", err=True)
+        return path
+    # counted among the cores' users, so that a training beside it takes fewer threads; its own
+    # thread count stays torch's, which its arrays depend on (the manifest records it)
+    register_process()
+    if plan.state == "recipe":
+        path, differ = rebuild_dataset(path, progress=q.progress, checkpoint_every=q.checkpoint_every)
+        if differ:
+            say(f"warning: {path}: the arrays rebuilt on this machine differ from its recipe's "
+                f"({', '.join(differ)}); the manifest now names this machine's, and keeps the recipe's "
+                f"under 'rebuilt'", err=True)
+        else:
+            say("rebuilt: every array's SHA-256 is the recipe's")
+        say(f"dataset: {path}")
+        say(f"card: {dataset_card.write(path, plan.episodes)}")
+        return path
+    d = plan.spec
+    path = generate_dataset(q.data_dir, d, progress=q.progress, checkpoint_every=q.checkpoint_every, engine=q.engine)
+    timing = store.read_json(path / "manifest.json")["behavior"]
+    behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
+    if not costs.oversubscribed():  # beside more robustbench processes than cores: the load's rate, not kept
+        costs.record(costs.behavior_key(d.env, d.behavior, d.protocol, q.engine),
+                     costs.behavior_updates(d.protocol, d.behavior_steps) / max(behavior_seconds, 1e-3),
+                     unit="updates/s")
+        costs.record(costs.collect_key(d.env, d.protocol), d.samples / max(collect_seconds, 1e-3),
+                     unit="transitions/s")
+    say(f"dataset: {path}")
+    say(f"card: {dataset_card.write(path, plan.episodes)}")
+    return path
+
+
 # -- sweeps ----------------------------------------------------------------------------------------
 def infer_env(param: str, rerun: Rerun) -> str:
     """The one env that has parameter ``param``; else bad input naming the parameters or the envs."""
