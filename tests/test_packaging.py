@@ -15,6 +15,8 @@ import robustbench_rl
 ROOT = Path(robustbench_rl.__file__).resolve().parents[1]
 PTH = "robustbench_rl-gymnasium.pth"
 
+pytestmark = pytest.mark.slow  # a wheel built, and a venv made and installed into
+
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:

@@ -1,4 +1,4 @@
-"""SAC's written-out optimizer against torch's."""
+"""The fast SAC step's written-out AdamW (fast_sac.adam_update) against torch's, which the reference SAC steps with."""
 
 import pytest
 import torch
