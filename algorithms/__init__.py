@@ -32,7 +32,7 @@ class AlgoSpec:
     """One registry entry: an algorithm class and its config dataclass, and how the suite builds the
     config (:func:`robustbench_rl.training.build_config`): the config's defaults, the ``preset_fields``
     from the env's preset (names of the preset's fields: ``lr``, ``batch_size``, ``hidden_layers``,
-    ...), the radius into the config's ``delta`` (or ``rho``) field where ``robust``, the user's
+    ...), the radius into the config's ``radius_field`` where ``robust``, the user's
     ``--option`` values, then the ``fixed`` fields."""
 
     name: str  # lowercase letters, digits and hyphens: it names run directories
@@ -43,6 +43,7 @@ class AlgoSpec:
     fixed: tuple[tuple[str, object], ...] = ()  # config fields this entry pins (e.g. accurate=True)
     preset_fields: tuple[str, ...] = ()  # config fields the suite fills from the env's preset
     seed_vectorized: bool = False  # cls(..., seed=[s0, s1, ...]) trains the seeds as one model (member(i))
+    radius_field: str = "delta"  # the config field that takes the radius where robust (RFQI's TV radius: rho)
 
 
 SAC_FIELDS = ("hidden_layers", "lr", "n_critics", "batch_size", "backend", "weight_decay", "init", "log_std_min",
@@ -85,6 +86,9 @@ class Registry(Mapping):
         missing = missing_members(spec.cls)
         if missing:
             raise ValueError(f"algorithm '{spec.name}': {spec.cls.__name__} lacks {', '.join(missing)}")
+        if spec.robust and spec.radius_field not in {f.name for f in dataclasses.fields(spec.config_cls)}:
+            raise ValueError(f"algorithm '{spec.name}' is robust, and {spec.config_cls.__name__} has no field "
+                             f"'{spec.radius_field}' for its radius")
         self._builtin[spec.name] = spec
         self.forget_plugins()  # loaded again on next use, this name among the taken ones
         return spec
@@ -163,6 +167,9 @@ class Registry(Mapping):
                     f"(algorithms.protocol.Algorithm; AlgorithmDefaults gives the optional ones)")
         if not dataclasses.is_dataclass(spec.config_cls):
             return f"has a config class {spec.config_cls.__name__} that is not a dataclass"
+        if spec.robust and spec.radius_field not in {f.name for f in dataclasses.fields(spec.config_cls)}:
+            return (f"is robust, and its config class {spec.config_cls.__name__} has no field "
+                    f"'{spec.radius_field}' for the radius (AlgoSpec.radius_field names it)")
         return None
 
 
@@ -185,7 +192,8 @@ D3RLPY_FIELDS = ("hidden_layers", "batch_size")
 register(AlgoSpec("cql", CQL, CQLConfig, False, "CQL from d3rlpy (Kumar et al. 2020)", preset_fields=D3RLPY_FIELDS))
 register(AlgoSpec("ddpg", DDPG, DDPGConfig, False, "DDPG from d3rlpy, trained offline", preset_fields=D3RLPY_FIELDS))
 register(AlgoSpec("fqi", FQI, FQIConfig, False, "FQI (BCQ-based, Panaganti et al. 2022); the paper preset runs the authors' PQL-BCQ"))
-register(AlgoSpec("rfqi", RFQI, RFQIConfig, True, "RFQI: TV-robust FQI, eta network fitted per (s, a); radius rho = delta"))
+register(AlgoSpec("rfqi", RFQI, RFQIConfig, True, "RFQI: TV-robust FQI, eta network fitted per (s, a); radius rho = delta",
+                  radius_field="rho"))
 # the other d3rlpy baselines (algorithms.d3rlpy_algos.BASELINES): d3rlpy's defaults, the preset's width and batch size
 for baseline in BASELINES:
     if baseline.name not in ("cql", "ddpg"):

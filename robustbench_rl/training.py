@@ -52,7 +52,7 @@ def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrid
                          f"field; the preset's fields: {valid}")
     values = {name: getattr(preset, name) for name in spec.preset_fields}
     if spec.robust and delta is not None:
-        values["delta" if "delta" in fields else "rho"] = delta
+        values[spec.radius_field] = delta
     values.update(preset.algo_options.get(spec.name, {}))
     for k, v in (overrides or {}).items():
         if k not in fields:

@@ -141,3 +141,28 @@ def test_a_class_without_a_contract_method_is_refused():
     assert not isinstance(Incomplete(OBS, ACT, Config()), Algorithm)
     with pytest.raises(ValueError, match="'incomplete': Incomplete lacks act"):
         Registry().register(AlgoSpec("incomplete", Incomplete, Config, False, "no act"))
+
+
+class Complete(Incomplete):
+    def act(self, observations, deterministic=True):
+        return np.zeros((len(observations), ACT), np.float32)
+
+
+def test_the_radius_goes_into_the_field_each_robust_algorithm_names():
+    from robustbench_rl.presets import get_preset
+    from robustbench_rl.training import build_config
+
+    p = get_preset("quick", "pendulum")
+    assert {name: ALGORITHMS[name].radius_field for name in ("drsac", "drsac-accurate", "rfqi")} == {
+        "drsac": "delta", "drsac-accurate": "delta", "rfqi": "rho"}
+    assert build_config(ALGORITHMS["rfqi"], p, 0.3).rho == 0.3  # TV radius: its own field, not a KL flag
+    assert build_config(ALGORITHMS["drsac"], p, 0.3).delta == 0.3
+
+    @dataclasses.dataclass(frozen=True)
+    class Config:
+        radius: float = 0.1
+
+    with pytest.raises(ValueError, match="robust, and Config has no field 'delta'"):
+        Registry().register(AlgoSpec("norad", Complete, Config, True, "robust without a delta"))
+    spec = Registry().register(AlgoSpec("rad", Complete, Config, True, "its radius field", radius_field="radius"))
+    assert build_config(spec, p, 0.7).radius == 0.7
