@@ -25,7 +25,7 @@ from pathlib import Path
 
 from robustbench_rl import store
 
-FILE = "behavior_policy.pt"
+FILE = store.BEHAVIOR_POLICY_FILE
 LEGACY_FILE = "behavior_policy.d3"  # d3rlpy's save_learnable, datasets written before behavior_policy.pt
 
 
@@ -111,7 +111,7 @@ def _load(dataset_dir: Path, manifest: dict):
     if name == FILE:
         spec = (manifest.get("behavior_policy") or {}).get("d3rlpy_config")
         if not isinstance(spec, dict):
-            raise store.StoreError(f"{dataset_dir / 'manifest.json'}: no d3rlpy_config for {FILE}")
+            raise store.StoreError(f"{dataset_dir / store.MANIFEST_FILE}: no d3rlpy_config for {FILE}")
         return build(raw, spec, path)
     return build(*read_learnable(raw, path), path)
 

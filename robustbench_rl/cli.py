@@ -445,7 +445,7 @@ def report(
 
     _choice(preset, PRESET_NAMES, "preset")
     has_runs = any(store.is_complete(r) for r in (Path(results_dir) / "runs").glob("*/*"))
-    has_sweeps = any((Path(results_dir) / "sweeps").glob("*/*.csv"))
+    has_sweeps = any(store.sweeps_root(results_dir).glob("*/*.csv"))
     if not (has_runs or has_sweeps):
         env = "pendulum"
         param = get_preset(preset, env).figure_params[0]
@@ -482,7 +482,7 @@ def reproduce(
     plan = pipeline.plan_reproduce(env, preset, seed_list, data_dir, results_dir, names)
     p = plan.preset
     _announce(plan.headline())
-    if (plan.dataset / "manifest.json").is_file():
+    if (plan.dataset / store.MANIFEST_FILE).is_file():
         typer.echo(f"skip (exists): dataset {plan.dataset.name}")
     else:
         gen_data(env=env, behavior=None, behavior_steps=None, samples=None, epsilon=None, protocol=None, seed=0,
@@ -641,11 +641,11 @@ def _dataset_source(data_dir: Path, env: Optional[str], dataset: str) -> Path:
     name under ``data_dir`` (of ``env``, else of the one env that has it)."""
     from robustbench_rl.datasets import find_datasets
 
-    if (Path(dataset) / "manifest.json").is_file():
+    if (Path(dataset) / store.MANIFEST_FILE).is_file():
         return Path(dataset)
     keys = [_env(env)] if env is not None else sorted(_envs().ENVS)
     found = [store.dataset_dir(data_dir, key, dataset) for key in keys
-             if (store.dataset_dir(data_dir, key, dataset) / "manifest.json").is_file()]
+             if (store.dataset_dir(data_dir, key, dataset) / store.MANIFEST_FILE).is_file()]
     if len(found) > 1:
         fail(f"datasets named {dataset} under {data_dir} in several envs ({', '.join(p.parent.name for p in found)}); "
              f"choose one with --env: {_this_command(env=found[0].parent.name)}")
@@ -723,7 +723,7 @@ def card(
 
     source = _dataset_source(data_dir, env, dataset)
     _positive(episodes, "--episodes", MAX_EPISODES)
-    manifest = store.read_json(source / "manifest.json")
+    manifest = store.read_json(source / store.MANIFEST_FILE)
     if is_recipe(source):
         fail(f"{source} holds only its recipe (manifest.json and the behavior policy, no arrays): "
              f"{rebuild_command(manifest, source)} writes its arrays and its card")

@@ -27,7 +27,7 @@ from robustbench_rl import envs
 from robustbench_rl import store
 from robustbench_rl.datasets import Dataset, load_dataset
 
-FILE = "DATASET.md"
+FILE = store.CARD_FILE
 SPARSE_SHARE = 0.01  # a tenth of an action's range holding less than this share of the actions is named
 
 
@@ -271,7 +271,7 @@ def measured_references(path: Path, episodes: int) -> tuple[dict | None, str | N
     None and the reason (a behavior policy that cannot be loaded)."""
     from robustbench_rl import references
 
-    manifest = store.read_json(Path(path) / "manifest.json")
+    manifest = store.read_json(Path(path) / store.MANIFEST_FILE)
     try:
         return references.measure(manifest["env"], path, episodes), None
     except store.StoreError as e:

@@ -578,7 +578,7 @@ def is_recipe(path: Path) -> bool:
     """Whether ``path`` holds a dataset's recipe only: its manifest and behavior policy, none of its arrays
     (a dataset kept where arrays are not, a repository: :func:`rebuild_dataset` writes them again)."""
     path = Path(path)
-    return ((path / "manifest.json").is_file() and not any((path / f"{k}.npy").exists() for k in ARRAYS)
+    return ((path / store.MANIFEST_FILE).is_file() and not any((path / f"{k}.npy").exists() for k in ARRAYS)
             and any((path / name).is_file() for name in (policy_file.FILE, policy_file.LEGACY_FILE)))
 
 
@@ -593,7 +593,7 @@ def rebuild_dataset(path: Path, progress: bool = True, checkpoint_every: int | N
     import torch
 
     path = Path(path)
-    manifest = _check_manifest(path / "manifest.json", store.read_json(path / "manifest.json"))
+    manifest = _check_manifest(path / store.MANIFEST_FILE, store.read_json(path / store.MANIFEST_FILE))
     algo = policy_file.load(path, manifest)
     env_key, epsilon, seed = str(manifest["env"]), float(manifest["epsilon"]), int(manifest["seed"])
     behavior = manifest["behavior"]
@@ -623,7 +623,7 @@ def rebuild_dataset(path: Path, progress: bool = True, checkpoint_every: int | N
         manifest["rebuilt"] = {"from": policy_file.policy_file(manifest), "recipe_sha256": recipe,
                                "determinism": determinism(), "versions": library_versions(), "differ": differ}
         manifest["sha256"].update(hashes)
-        store.atomic_write_json(path / "manifest.json", store.sealed(manifest))
+        store.atomic_write_json(path / store.MANIFEST_FILE, store.sealed(manifest))
     checkpoints.remove()
     return path, differ
 
@@ -670,7 +670,7 @@ def write_dataset(final: Path, env_key: str, arrays: dict[str, np.ndarray], beha
         }
         if behavior_policy is not None:
             manifest["behavior_policy"] = policy_file.manifest_entry(behavior_policy)
-        store.atomic_write_json(tmp / "manifest.json", store.sealed(manifest))
+        store.atomic_write_json(tmp / store.MANIFEST_FILE, store.sealed(manifest))
     return final
 
 
@@ -688,7 +688,7 @@ def seal_manifest(path: Path) -> bool:
     """Seal the manifest of a dataset written before manifests were sealed (its arrays verified by the
     caller), so that an edit of it is seen from now on; whether it wrote one. Its arrays, hashes and
     so its runs' identity are unchanged."""
-    manifest_path = Path(path) / "manifest.json"
+    manifest_path = Path(path) / store.MANIFEST_FILE
     manifest = store.read_json(manifest_path)
     if store.check_seal(manifest, manifest_path):
         return False
@@ -699,7 +699,7 @@ def seal_manifest(path: Path) -> bool:
 def load_dataset(path: Path) -> Dataset:
     """Read a dataset directory, verifying its format version and the SHA-256 of every array."""
     path = Path(path)
-    manifest_path = path / "manifest.json"
+    manifest_path = path / store.MANIFEST_FILE
     manifest = _check_manifest(manifest_path, store.read_json(manifest_path))
     arrays = {}
     for k in ARRAYS:
@@ -723,7 +723,7 @@ def find_datasets(data_dir: Path, env_key: str) -> list[Path]:
     base = Path(data_dir) / env_key
     if not base.is_dir():
         return []
-    return sorted(p for p in base.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "manifest.json").is_file())
+    return sorted(p for p in base.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / store.MANIFEST_FILE).is_file())
 
 
 def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None, timeouts_as_terminals: bool = False):

@@ -132,7 +132,7 @@ class EvalJob:
 
     @property
     def key(self) -> str:
-        return f"{self.name}__{self.param}={store.fmt_number(self.level)}__ep{self.episodes}"
+        return store.job_key(self.name, self.param, self.level, self.episodes)
 
 
 def run_eval_job(job: EvalJob) -> dict:
@@ -150,7 +150,7 @@ def run_eval_job(job: EvalJob) -> dict:
 
 
 def job_path(results_dir: Path, job: EvalJob) -> Path:
-    return Path(results_dir) / "sweeps" / job.env / ".jobs" / job.param / f"{job.key}.json"
+    return store.jobs_dir(results_dir, job.env, job.param) / f"{job.key}.json"
 
 
 def load_job_result(path: Path, job: EvalJob) -> dict | None:
@@ -179,22 +179,18 @@ class KnownRun:
 
 
 def _parse_job_name(name: str, param: str) -> tuple[str, float, int] | None:
-    """(run name, level, episodes) of a job file name ``<run>__<param>=<level>__ep<N>.json``."""
-    try:
-        run, lv, ep = name[: -len(".json")].rsplit("__", 2)
-        key, level = lv.split("=", 1)
-        if key != param or not ep.startswith("ep"):
-            return None
-        return run, float(level), int(ep[2:])
-    except ValueError:
+    """(run name, level, episodes) of a job file name of ``param`` (``store.job_key`` and .json)."""
+    parsed = store.parse_job_key(name[: -len(".json")]) if name.endswith(".json") else None
+    if parsed is None or parsed[1] != param:
         return None
+    return parsed[0], parsed[2], parsed[3]
 
 
 def earlier_results(results_dir: Path, env_key: str, param: str, known: dict[str, KnownRun]) -> dict:
     """The finished jobs on disk of (env, param) whose run is still complete with the same checkpoint:
     ``{(run name, level): (episodes, result)}``; of two for one (run, level), the newer file."""
     found: dict[tuple[str, float], tuple[float, int, dict]] = {}
-    folder = Path(results_dir) / "sweeps" / env_key / ".jobs" / param
+    folder = store.jobs_dir(results_dir, env_key, param)
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
         parsed = _parse_job_name(path.name, param)
         if parsed is None or parsed[0] not in known:
@@ -332,7 +328,7 @@ def _csv(rows: list[dict], columns: Sequence[str]) -> str:
 def load_sweeps(results_dir: Path) -> list[tuple[str, str, pd.DataFrame, pd.DataFrame | None]]:
     """Every sweep CSV under results/sweeps as (env, param, summary, episodes-or-None)."""
     out = []
-    base = Path(results_dir) / "sweeps"
+    base = store.sweeps_root(results_dir)
     if not base.is_dir():
         return out
     for env_dir in sorted(p for p in base.iterdir() if p.is_dir()):

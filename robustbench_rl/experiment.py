@@ -784,7 +784,7 @@ def _train_stage(r: Resolved, t: TrainPlan, ds: DatasetPlan, p: EnvPreset) -> St
     from robustbench_rl.pipeline import group_jobs, run_differences
 
     exp, spec = r.experiment, ALGORITHMS[t.entry.name]
-    manifest_path = ds.path / "manifest.json"
+    manifest_path = ds.path / store.MANIFEST_FILE
     manifest = store.read_json(manifest_path) if manifest_path.is_file() else None
     todo: dict = {}
     refused = []
@@ -914,7 +914,7 @@ def to_yaml(r: Resolved) -> str:
 
 
 def saved_path(r: Resolved) -> Path:
-    return r.results_dir / "experiments" / f"{r.experiment.name}.yaml"
+    return store.experiment_copy(r.results_dir, r.experiment.name)
 
 
 def report_files(r: Resolved) -> tuple[list[Path], list[str]]:

@@ -60,9 +60,9 @@ def _run_datasets(results_dir: Path, data_dir: Path | None, env_key: str) -> dic
     for cfg, label in zip(configs, store.run_labels(configs)):
         ds = cfg.get("dataset", {})
         path = Path(ds.get("path", ""))
-        if not (path / "manifest.json").is_file() and data_dir is not None:
+        if not (path / store.MANIFEST_FILE).is_file() and data_dir is not None:
             path = store.dataset_dir(data_dir, env_key, ds.get("name", ""))
-        out[(label, int(cfg["seed"]))] = path if (path / "manifest.json").is_file() else None
+        out[(label, int(cfg["seed"]))] = path if (path / store.MANIFEST_FILE).is_file() else None
     return out
 
 
@@ -299,8 +299,8 @@ def preset_references(preset: str, env_key: str):
 def compare_text(results_dir: Path, data_dir: Path | None, preset: str, a: str, b: str,
                  margin: float = DEFAULT_MARGIN) -> str:
     """``robustbench compare A B`` as Markdown; ValueError (one line) on labels it does not know."""
-    if not any((Path(results_dir) / "sweeps").glob("*/*.csv")):
-        raise ValueError(f"no sweeps under {Path(results_dir) / 'sweeps'}; run: robustbench sweep --env <env> --param <param>")
+    if not any(store.sweeps_root(results_dir).glob("*/*.csv")):
+        raise ValueError(f"no sweeps under {store.sweeps_root(results_dir)}; run: robustbench sweep --env <env> --param <param>")
     sc = compute(results_dir, data_dir, lambda env: preset_references(preset, env))
     if sc.runs.empty:
         raise ValueError("no swept run has a normalized score: " + ("; ".join(sc.notes) or "no finite returns"))

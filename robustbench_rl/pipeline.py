@@ -103,7 +103,7 @@ def first_training(env: str, algo: str, preset: str, data_dir: Path, results_dir
     p = get_preset(preset, env)
     train_cmd = command_line("train", algo, "--env", env, *(["--seeds", seeds] if seeds else []), preset=preset,
                              data_dir=data_dir, results_dir=results_dir)
-    if (preset_dataset(data_dir, env, p) / "manifest.json").is_file() or len(find_datasets(data_dir, env)) == 1:
+    if (preset_dataset(data_dir, env, p) / store.MANIFEST_FILE).is_file() or len(find_datasets(data_dir, env)) == 1:
         return train_cmd
     return f"{gen_data_command(env, preset, data_dir)} && {train_cmd}"
 
@@ -125,12 +125,12 @@ def resolve_dataset(data_dir: Path, env: str, preset: EnvPreset, dataset: str | 
         path = Path(dataset)
         if not path.is_dir():
             path = store.dataset_dir(data_dir, env, dataset)
-        if not (path / "manifest.json").is_file():
+        if not (path / store.MANIFEST_FILE).is_file():
             available = ", ".join(p.name for p in find_datasets(data_dir, env)) or "none"
             fail(f"no dataset at '{dataset}' (datasets of {env} under {data_dir}: {available})")
         return path
     path = preset_dataset(data_dir, env, preset, seed or 0)
-    if (path / "manifest.json").is_file():
+    if (path / store.MANIFEST_FILE).is_file():
         return path
     found = find_datasets(data_dir, env)
     if seed is not None and not missing_ok:
@@ -205,7 +205,7 @@ def run_differences(run_path: Path, steps: int, manifest: dict, dataset_name: st
     import json
 
     try:
-        cfg = store.read_json(Path(run_path) / "config.json")
+        cfg = store.read_json(Path(run_path) / store.CONFIG_FILE)
     except store.StoreError:
         return ["config.json unreadable"]
     as_json = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples as JSON lists, like config.json
@@ -566,7 +566,7 @@ def run_train(grid: TrainGrid) -> Iterator[list[str]]:
     workers = (r.workers or 1) if r.executor == "local" else r.workers
     for _, paths in execute(training.run_train_job, jobs, r.executor, workers, r.address):
         # a run with options (another precision, a device, diagnostics) is timed under a key of its own
-        timing = store.read_json(Path(paths[0]) / "training_time.json")
+        timing = store.read_json(Path(paths[0]) / store.TRAINING_TIME_FILE)
         if costs.oversubscribed(workers or 1):
             yield paths
             continue
@@ -670,9 +670,9 @@ def run_gen_data(plan: GenDataPlan, rerun: Rerun, say: Say) -> Path:
         say(f"skip (exists, verified): {path}  ({rerun(force=True)} regenerates it)")
         try:
             if seal_manifest(path):
-                say(f"sealed: {path / 'manifest.json'} (written before manifests were sealed)")
+                say(f"sealed: {path / store.MANIFEST_FILE} (written before manifests were sealed)")
         except OSError as e:  # a dataset in a folder this user cannot write: used as it is
-            say(f"warning: {path / 'manifest.json'} left unsealed ({e.strerror or e})", err=True)
+            say(f"warning: {path / store.MANIFEST_FILE} left unsealed ({e.strerror or e})", err=True)
         if not (path / dataset_card.FILE).is_file():  # a dataset made before cards, or its card deleted
             try:
                 say(f"card: {dataset_card.write(path, plan.episodes)}")
@@ -695,7 +695,7 @@ def run_gen_data(plan: GenDataPlan, rerun: Rerun, say: Say) -> Path:
         return path
     d = plan.spec
     path = generate_dataset(q.data_dir, d, progress=q.progress, checkpoint_every=q.checkpoint_every, engine=q.engine)
-    timing = store.read_json(path / "manifest.json")["behavior"]
+    timing = store.read_json(path / store.MANIFEST_FILE)["behavior"]
     behavior_seconds, collect_seconds = float(timing["train_seconds"]), float(timing["collect_seconds"])
     if not costs.oversubscribed():  # beside more robustbench processes than cores: the load's rate, not kept
         costs.record(costs.behavior_key(d.env, d.behavior, d.protocol, q.engine),
@@ -1071,7 +1071,7 @@ def plan_reproduce(env: str, preset: str, seeds: Sequence[int], data_dir: Path, 
         fail(f"preset lists unknown algorithms {missing}; valid: {', '.join(sorted(ALGORITHMS))}")
     stages = []
     ds = preset_dataset(data_dir, env, p)
-    if not (ds / "manifest.json").is_file():  # less what an interrupted generation of it has done
+    if not (ds / store.MANIFEST_FILE).is_file():  # less what an interrupted generation of it has done
         done = saved_progress(data_dir, store.DatasetSpec.of_preset(env, p))
         stages.append(Stage(f"gen-data {env}", 1, costs.gen_data_estimate(env, p.behavior, p.behavior_steps,
                                                                             p.samples, p.data_protocol, done)))

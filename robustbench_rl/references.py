@@ -22,7 +22,7 @@ from robustbench_rl.evaluation import EVAL_SEED, evaluate
 
 
 def references_path(results_dir: Path, env_key: str, dataset_name: str) -> Path:
-    return Path(results_dir) / "references" / env_key / f"{dataset_name}.json"
+    return store.references_path(results_dir, env_key, dataset_name)
 
 
 def random_policy(env_key: str, seed: int = EVAL_SEED):
@@ -60,7 +60,7 @@ def _summary(returns: np.ndarray) -> dict:
 
 def measure(env_key: str, dataset_dir: Path, episodes: int) -> dict:
     """Both references on the nominal env, episode i reset with seed ``EVAL_SEED + i``."""
-    manifest = store.read_json(Path(dataset_dir) / "manifest.json")
+    manifest = store.read_json(Path(dataset_dir) / store.MANIFEST_FILE)
     behavior = evaluate(behavior_policy(dataset_dir, manifest), env_key, None, episodes)
     random = evaluate(random_policy(env_key), env_key, None, episodes)
     return {"env": env_key, "dataset": Path(dataset_dir).name, "source": "measured", "eval_seed": EVAL_SEED,
@@ -71,7 +71,7 @@ def measure(env_key: str, dataset_dir: Path, episodes: int) -> dict:
 def load_or_measure(results_dir: Path, env_key: str, dataset_dir: Path, episodes: int) -> dict:
     """The stored references of the dataset, measured (and stored) when absent or made otherwise."""
     path = references_path(results_dir, env_key, Path(dataset_dir).name)
-    manifest = store.read_json(Path(dataset_dir) / "manifest.json")
+    manifest = store.read_json(Path(dataset_dir) / store.MANIFEST_FILE)
     if path.is_file():
         try:
             ref = store.read_json(path)

@@ -146,8 +146,8 @@ def training_times(results_dir: Path) -> pd.DataFrame:
             if not store.is_complete(run):
                 continue
             cfg = store.read_run_config(run)
-            t = store.read_json(run / "training_time.json")
-            ev = store.read_json(run / "evaluation.json") if (run / "evaluation.json").is_file() else {}
+            t = store.read_json(run / store.TRAINING_TIME_FILE)
+            ev = store.read_json(run / store.EVALUATION_FILE) if (run / store.EVALUATION_FILE).is_file() else {}
             configs.append(cfg)
             rows.append({"env": cfg["env"], "algo": cfg["algo"], "delta": cfg.get("delta"),
                          "options": store.options_tag(cfg.get("options")), "seed": cfg["seed"],
@@ -208,7 +208,7 @@ def learning_curves(results_dir: Path) -> pd.DataFrame:
         runs = [r for r in sorted(env_dir.iterdir()) if store.is_complete(r)]
         configs = [store.read_run_config(r) for r in runs]
         for run, cfg, label in zip(runs, configs, store.run_labels(configs)):
-            m = pd.read_csv(run / "metrics.csv")
+            m = pd.read_csv(run / store.METRICS_FILE)
             if "eval/return_mean" not in m.columns:
                 continue
             m = m.dropna(subset=["eval/return_mean"])
@@ -488,7 +488,7 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
     if not sweeps:
         env_key = next((p.name for p in sorted((results_dir / "runs").glob("*")) if p.is_dir()), "pendulum")
         param = (_preset_figure_param(preset, env_key) or "<param>")
-        notes.append(f"no sweeps under {results_dir / 'sweeps'}, so no robustness figures or leaderboard; "
+        notes.append(f"no sweeps under {store.sweeps_root(results_dir)}, so no robustness figures or leaderboard; "
                      f"run: robustbench sweep --env {env_key} --param {param} --results-dir {results_dir}")
     if not sc.runs.empty:
         artifacts += _score_artifacts(sc, tables, figures, train_commands(results_dir) + sweep_cmds + [report_cmd])

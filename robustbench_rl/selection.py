@@ -103,7 +103,7 @@ class Choice:
 
 
 def choice_path(results_dir: Path, env: str, run: Path, selection: Selection) -> Path:
-    return Path(results_dir) / "selection" / env / f"{Path(run).name}{selection.tag}.json"
+    return store.selection_path(results_dir, env, f"{Path(run).name}{selection.tag}")
 
 
 def cached_choice(results_dir: Path, env: str, run: Path, selection: Selection) -> Choice | None:
@@ -215,7 +215,7 @@ def _run_dataset(run: Path, data_dir: Path | None) -> Path:
     source = cfg["dataset"]
     path = Path(data_dir) / cfg["env"] / source["name"] if data_dir is not None else Path(source["path"])
     try:
-        sha = store.read_json(path / "manifest.json")["sha256"]
+        sha = store.read_json(path / store.MANIFEST_FILE)["sha256"]
     except (store.StoreError, OSError, KeyError):
         sha = None
     if sha != source["sha256"]:
@@ -243,7 +243,7 @@ def _actions_digest(act, data) -> str:
 
 def saved_selections(results_dir: Path, env: str, run: Path) -> list[Selection]:
     """The selections kept on disk for ``run`` (every K chosen before), whichever are still valid or not."""
-    folder = Path(results_dir) / "selection" / env
+    folder = store.selection_dir(results_dir, env)
     out = []
     for path in sorted(folder.glob(f"{glob.escape(Path(run).name)}@*.json")) if folder.is_dir() else []:
         tail = path.name[len(Path(run).name) + 1 : -len(".json")]

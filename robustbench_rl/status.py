@@ -163,7 +163,7 @@ def _trainings(env_dir: Path, results_dir: Path, datasets: dict[str, Path]) -> l
     ``datasets``: the data directory's datasets by their manifest's hashes."""
     # each checkpoint where the train command looks for it: in the folder, else in its recovery location
     found: dict[str, list[Path]] = {}
-    for path in sorted(env_dir.glob(".resume-*.pt")) + store.recovered(env_dir, ".resume-*.pt"):
+    for path in sorted(env_dir.glob(store.RESUME_GLOB)) + store.recovered(env_dir, store.RESUME_GLOB):
         found.setdefault(path.name, []).append(path)
     if not found:
         return []
@@ -275,15 +275,15 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
             if d.name.startswith(".") and d.name.endswith(".resume"):
                 name = d.name[1:-len(".resume")]
                 found = _resumable(d, recovered.get(d.name))
-                if found is not None and not (env_dir / name / "manifest.json").is_file():
+                if found is not None and not (env_dir / name / store.MANIFEST_FILE).is_file():
                     datasets.append(DatasetStatus(env_dir.name, name, "resumable", settings=found[0],
                                                   progress=found[1],
                                                   pid=_lock_holder(store.lock_path(env_dir / name, data_dir))))
             elif staged is not None:
                 datasets.append(DatasetStatus(env_dir.name, staged, "partial"))
-            elif not d.name.startswith(".") and (d / "manifest.json").is_file():
+            elif not d.name.startswith(".") and (d / store.MANIFEST_FILE).is_file():
                 try:
-                    manifest = store.read_json(d / "manifest.json")
+                    manifest = store.read_json(d / store.MANIFEST_FILE)
                     n = int(manifest["counts"]["transitions"])
                 except (store.StoreError, KeyError, TypeError, ValueError):
                     manifest, n = {}, None
@@ -299,7 +299,7 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
     for d in datasets:
         if d.state in ("complete", "recipe"):
             try:
-                manifest = store.read_json(Path(data_dir) / d.env / d.name / "manifest.json")
+                manifest = store.read_json(Path(data_dir) / d.env / d.name / store.MANIFEST_FILE)
                 by_hashes[json.dumps(manifest["sha256"], sort_keys=True)] = Path(data_dir) / d.env / d.name
             except (store.StoreError, KeyError):
                 pass
@@ -316,13 +316,13 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
             if d.name.startswith(".") and staged is None:
                 continue  # a replaced run's leftover (.<name>.old)
             try:
-                cfg = json.loads((d / "config.json").read_text(encoding="utf-8"))
+                cfg = json.loads((d / store.CONFIG_FILE).read_text(encoding="utf-8"))
             except (OSError, ValueError):
                 cfg = {}
-            step, finite = _last_step_and_finite(d / "metrics.csv")
+            step, finite = _last_step_and_finite(d / store.METRICS_FILE)
             if staged is None and store.is_complete(d):
                 try:
-                    ret = float(store.read_json(d / "evaluation.json")["return_mean"])
+                    ret = float(store.read_json(d / store.EVALUATION_FILE)["return_mean"])
                 except (store.StoreError, KeyError, TypeError, ValueError):
                     ret = None
                 diverged = not finite or (ret is not None and not math.isfinite(ret))
@@ -352,21 +352,18 @@ def collect_status(data_dir: Path, results_dir: Path) -> Status:
     sweeps = []
     for env in sorted({r.env for r in runs}):
         complete = [r.name for r in runs if r.env == env and r.state == "complete"]
-        base = Path(results_dir) / "sweeps" / env
+        base = store.sweeps_dir(results_dir, env)
         p = get_preset(presets[env], env) if env in PRESETS[presets[env]] else None
         params = list(p.figure_params) if p is not None else []
         params += sorted(f.stem for f in base.glob("*.csv") if not f.stem.endswith("_episodes")
                          and f.stem not in params)
-        params += sorted(d.name for d in (base / ".jobs").glob("*") if d.is_dir() and d.name not in params)
+        params += sorted(d.name for d in (base / store.JOBS_DIR).glob("*") if d.is_dir() and d.name not in params)
         for param in params:
             present: dict[str, set[float]] = {}
-            for job in (base / ".jobs" / param).glob("*.json"):
-                parts = job.stem.split("__")  # <run>__<param>=<level>__ep<episodes> (evaluation.EvalJob.key)
-                if len(parts) == 3 and "=" in parts[1]:
-                    try:
-                        present.setdefault(parts[0], set()).add(float(parts[1].split("=", 1)[1]))
-                    except ValueError:
-                        pass
+            for job in store.jobs_dir(results_dir, env, param).glob("*.json"):
+                parsed = store.parse_job_key(job.stem)
+                if parsed is not None:
+                    present.setdefault(parsed[0], set()).add(parsed[2])
             if p is not None and param in p.sweep_levels:
                 levels = tuple(p.sweep_levels[param])
             else:
@@ -389,7 +386,7 @@ def next_commands(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[tu
             from robustbench_rl.behavior_policy import regenerate_command
 
             try:
-                manifest = store.read_json(Path(data_dir) / d.env / d.name / "manifest.json")
+                manifest = store.read_json(Path(data_dir) / d.env / d.name / store.MANIFEST_FILE)
                 todo.append((regenerate_command(manifest, Path(data_dir) / d.env / d.name),
                              f"corrupt dataset {d.name}"))
             except store.StoreError:
@@ -568,7 +565,7 @@ def format_status(st: Status, cmd, data_dir: Path, results_dir: Path) -> list[st
                                                             if any(parts) else ""))
     if not st.runs:
         lines.append("  none")
-    lines.append(f"sweeps under {Path(results_dir) / 'sweeps'}:")
+    lines.append(f"sweeps under {store.sweeps_root(results_dir)}:")
     for sw in st.sweeps:
         covered = [r for r in sw.runs if sw.present.get(r)]
         missing = sw.missing()

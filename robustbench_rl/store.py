@@ -49,6 +49,18 @@ DATASET_FORMAT_VERSION = 1  # dataset directories (manifest.json)
 RUN_FORMAT_VERSION = 2  # run directories; 2: checkpoints with a seed axis
 COMPLETE = "COMPLETE"
 DIVERGED = "DIVERGED"
+# a run directory's files (see the layout above)
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+EVALUATION_FILE = "evaluation.json"
+TRAINING_TIME_FILE = "training_time.json"
+PROVENANCE_FILE = "provenance.json"
+KEPT_DIR = "checkpoints"  # the models kept at the evaluation points (train --keep-checkpoints)
+RESUME_GLOB = ".resume-*.pt"  # a training job's resume checkpoint, under runs/<env>/
+# a dataset directory's files
+MANIFEST_FILE = "manifest.json"
+BEHAVIOR_POLICY_FILE = "behavior_policy.pt"
+CARD_FILE = "DATASET.md"
 
 
 class StoreError(Exception):
@@ -382,15 +394,66 @@ def logs_dir(run: Path, backend: str) -> Path:
     return logs_root(run.parents[2], backend) / run.parent.name / run.name
 
 
+def sweeps_root(results_dir: Path) -> Path:
+    return Path(results_dir) / "sweeps"
+
+
+def sweeps_dir(results_dir: Path, env: str) -> Path:
+    return sweeps_root(results_dir) / env
+
+
 def sweep_paths(results_dir: Path, env: str, param: str) -> tuple[Path, Path]:
-    base = Path(results_dir) / "sweeps" / env
+    base = sweeps_dir(results_dir, env)
     return base / f"{param}.csv", base / f"{param}_episodes.csv"
 
 
 def sweep_record_path(results_dir: Path, env: str, param: str) -> Path:
     """What the sweep that wrote ``<param>.csv`` recorded of it: the summaries' SHA-256s and the model
     (checkpoint hash) of every run with rows in them."""
-    return Path(results_dir) / "sweeps" / env / f".{param}.record.json"
+    return sweeps_dir(results_dir, env) / f".{param}.record.json"
+
+
+JOBS_DIR = ".jobs"  # under sweeps/<env>/: one folder per parameter, one file per evaluation job
+
+
+def jobs_dir(results_dir: Path, env: str, param: str) -> Path:
+    return sweeps_dir(results_dir, env) / JOBS_DIR / param
+
+
+def job_key(run: str, param: str, level: float, episodes: int) -> str:
+    """An evaluation job's file stem: ``<run>__<param>=<level>__ep<episodes>``."""
+    return f"{run}__{param}={fmt_number(level)}__ep{episodes}"
+
+
+def parse_job_key(stem: str) -> tuple[str, str, float, int] | None:
+    """(run, param, level, episodes) of a job file's stem (``job_key``), or None for another name."""
+    try:
+        run, lv, ep = stem.rsplit("__", 2)
+        param, level = lv.split("=", 1)
+        if not ep.startswith("ep"):
+            return None
+        return run, param, float(level), int(ep[2:])
+    except ValueError:
+        return None
+
+
+def references_path(results_dir: Path, env: str, dataset: str) -> Path:
+    """The normalized score's references of a dataset (robustbench_rl.references)."""
+    return Path(results_dir) / "references" / env / f"{dataset}.json"
+
+
+def selection_dir(results_dir: Path, env: str) -> Path:
+    return Path(results_dir) / "selection" / env
+
+
+def selection_path(results_dir: Path, env: str, name: str) -> Path:
+    """A checkpoint selection's choice for a run (``name``: the run's, with the selection's tag)."""
+    return selection_dir(results_dir, env) / f"{name}.json"
+
+
+def experiment_copy(results_dir: Path, name: str) -> Path:
+    """The experiment file as ``robustbench run`` ran it."""
+    return Path(results_dir) / "experiments" / f"{name}.yaml"
 
 
 def policies_dir(results_dir: Path, env: str) -> Path:
@@ -509,7 +572,7 @@ def retrain_command(run: Path, cfg: dict | None = None) -> str:
     run = Path(run)
     if cfg is None:
         try:
-            cfg = json.loads((run / "config.json").read_text(encoding="utf-8"))
+            cfg = json.loads((run / CONFIG_FILE).read_text(encoding="utf-8"))
         except (OSError, ValueError):
             cfg = {}
     words = ["robustbench", "train", str(cfg.get("algo") or run.name.split("_")[0]), "--env", run.parent.name]
@@ -545,7 +608,7 @@ def retrain_command(run: Path, cfg: dict | None = None) -> str:
 def read_run_config(run: Path) -> dict:
     """A complete run's config.json, refused (StoreError naming the file) when it was written by
     another format version or belongs to another env than the ``runs/<env>/`` directory it is in."""
-    path = Path(run) / "config.json"
+    path = Path(run) / CONFIG_FILE
     cfg = read_json(path)
     if cfg.get("format_version") != RUN_FORMAT_VERSION:
         raise StoreError(f"{path}: run of format version {cfg.get('format_version')}, this suite reads "
@@ -601,7 +664,7 @@ def verify_kept_checkpoint(run: Path, step: int) -> Path:
     """The model ``run`` kept at gradient step ``step``, refused (StoreError naming it) unless its
     SHA-256 is the one the run's COMPLETE marker recorded."""
     kept = kept_checkpoints(run)
-    path = Path(run) / "checkpoints" / f"step_{step}.pt"
+    path = Path(run) / KEPT_DIR / f"step_{step}.pt"
     if step not in kept:
         steps = ", ".join(map(str, kept)) or "none"
         raise StoreError(f"{run}: no model kept at step {step} (kept: {steps})")

@@ -188,8 +188,7 @@ def train_seeds(
     data = Batch(*(x.to(getattr(config, "device", "cpu")) for x in data))  # where the model trains (a config field)
     obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
     vectorized = len(runs) > 1
-    algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])
-    algo.offer_support(lambda: support_check(runs[0][1]["env"], data))
+    algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])    algo.offer_support(lambda: support_check(runs[0][1]["env"], data))
     samplers = [BatchSampler(data, algo.batch_size, s) for s in seeds]
     pretrain = spec.cls.pretrain_steps(config)
     total = steps + pretrain
@@ -464,34 +463,34 @@ def provenance() -> dict:
 
 def _write_run(tmp: Path, full_config, algo, rows, keys, seconds, total, seeds_in_model, evaluation,
                kept: Path | None = None) -> None:
-    store.atomic_write_json(tmp / "config.json", full_config)
-    store.atomic_write_json(tmp / "provenance.json", provenance())
-    store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(rows, keys))
+    store.atomic_write_json(tmp / store.CONFIG_FILE, full_config)
+    store.atomic_write_json(tmp / store.PROVENANCE_FILE, provenance())
+    store.atomic_write_text(tmp / store.METRICS_FILE, _metrics_csv(rows, keys))
     data = _state_bytes(algo)
     store.atomic_write(tmp / store.CHECKPOINT_FILE, lambda p: p.write_bytes(data))
     policy = _state_bytes(algo, policy_only=True)
     store.atomic_write(tmp / store.POLICY_FILE, lambda p: p.write_bytes(policy))
     marker = {"checkpoint_sha256": store.sha256_file(tmp / store.CHECKPOINT_FILE),
               "policy_sha256": store.sha256_file(tmp / store.POLICY_FILE),
-              "config_sha256": store.sha256_file(tmp / "config.json")}
+              "config_sha256": store.sha256_file(tmp / store.CONFIG_FILE)}
     if kept is not None:  # the models at the evaluation points, by gradient step
         steps = [int(r["step"]) for r in rows if r.get("eval/return_mean", "") != ""]
-        (tmp / "checkpoints").mkdir()
+        (tmp / store.KEPT_DIR).mkdir()
         hashes = {}
         for step in steps:
-            target = tmp / "checkpoints" / kept_name(step)
+            target = tmp / store.KEPT_DIR / kept_name(step)
             shutil.copyfile(kept / kept_name(step), target)
             hashes[str(step)] = store.sha256_file(target)
         marker["kept_checkpoints"] = hashes
     # seeds trained as one model share its wall-clock time
     store.atomic_write_json(
-        tmp / "training_time.json",
+        tmp / store.TRAINING_TIME_FILE,
         {"seconds": round(seconds, 6), "minutes": round(seconds / 60, 8), "gradient_steps": total,
          "steps_per_s": round(total / seconds, 3) if seconds > 0 else None,
          "seeds_in_model": seeds_in_model},
     )
     if evaluation is not None:
-        store.atomic_write_json(tmp / "evaluation.json", evaluation)
+        store.atomic_write_json(tmp / store.EVALUATION_FILE, evaluation)
     store.atomic_write_json(tmp / store.COMPLETE, marker)
 
 
@@ -617,8 +616,8 @@ def _write_diverged(runs, bad, step, rows, keys, config, total, dataset, preset,
         full_config = _full_config({**run_config, "timeouts_as_terminals": timeouts}, config, total, dataset,
                                    preset, steps, obs_dim, act_dim)
         with store.staging_dir(run_path) as tmp:
-            store.atomic_write_json(tmp / "config.json", full_config)
-            store.atomic_write_text(tmp / "metrics.csv", _metrics_csv(seed_rows, keys))
+            store.atomic_write_json(tmp / store.CONFIG_FILE, full_config)
+            store.atomic_write_text(tmp / store.METRICS_FILE, _metrics_csv(seed_rows, keys))
             store.atomic_write_json(tmp / store.DIVERGED, {"step": step, "values": {
                 k: v if isinstance(v, str) else f"{v:g}" for k, v in seed_bad.items()}})
 

@@ -114,3 +114,37 @@ def test_a_dataset_spec_names_the_datasets_on_disk(tmp_path):
     assert spec.name == "sac300_eps0.25_n800_seed7"  # the suite's own protocol adds nothing
     with pytest.raises(TypeError):  # keywords only: no two orders of six numbers
         store.DatasetSpec("pendulum", "sac", 300, 0.25, 800, 7)
+
+
+def test_a_job_file_name_parses_back_and_other_names_do_not():
+    key = store.job_key("sac_train_precision=float32_seed0@fqe-5000", "obs_noise", 0.05, 50)
+    assert key == "sac_train_precision=float32_seed0@fqe-5000__obs_noise=0.05__ep50"
+    assert store.parse_job_key(key) == ("sac_train_precision=float32_seed0@fqe-5000", "obs_noise", 0.05, 50)
+    for other in ("sac_seed0", "a__b__c", "a__length=x__ep5", "a__length=1.0__e5", "a__length=1.0__epx"):
+        assert store.parse_job_key(other) is None, other
+
+
+LAYOUT = ("manifest.json", "config.json", "metrics.csv", "evaluation.json", "training_time.json",
+          "provenance.json", "behavior_policy.pt", "DATASET.md", "checkpoints", ".resume-*.pt", ".jobs", "COMPLETE",
+          "DIVERGED", "checkpoint.pt", "policy.pt")
+
+
+def test_the_store_alone_names_the_files_of_runs_datasets_and_sweeps():
+    import re
+    from pathlib import Path
+
+    import robustbench_rl
+    import robustbench_rl.algorithms
+
+    root = Path(robustbench_rl.__file__).parent
+    found = []
+    for path in sorted(root.glob("*.py")) + sorted(Path(robustbench_rl.algorithms.__file__).parent.glob("*.py")):
+        if path.name == "store.py":
+            continue
+        text = path.read_text(encoding="utf-8")
+        for name in LAYOUT:
+            for m in re.finditer(rf"[\"']{re.escape(name)}[\"']", text):
+                found.append(f"{path.name}:{text[:m.start()].count(chr(10)) + 1}: {name}")
+        for m in re.finditer(r"[\"'](sweeps|references|selection|experiments)[\"']\s*/|/\s*[\"'](sweeps|references|selection|experiments)[\"']", text):
+            found.append(f"{path.name}:{text[:m.start()].count(chr(10)) + 1}: {m.group(0)}")
+    assert not found, "layout names outside store.py:\n" + "\n".join(found)
