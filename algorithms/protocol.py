@@ -39,6 +39,10 @@ class Algorithm(Protocol):
     step: int
     """Gradient steps taken so far (``update`` advances it; ``state_dict`` carries it)."""
 
+    device: Any
+    """Where the model's tensors live (a torch device or its name): training puts the dataset's
+    tensors there before the first minibatch. AlgorithmDefaults: the CPU."""
+
     uses_mdp_dataset: ClassVar[bool]
     """False: each ``update`` gets a :class:`~algorithms.common.Batch` from the suite's seeded uniform
     sampler (``batch_size`` rows, with replacement). True: training builds the dataset as a d3rlpy
@@ -104,6 +108,7 @@ class AlgorithmDefaults:
     ``batch_size``, no pre-training, one seed per model, the support left unused."""
 
     uses_mdp_dataset: ClassVar[bool] = False
+    device: Any = "cpu"
     config: Any
 
     @property

@@ -185,10 +185,10 @@ def train_seeds(
     if timeouts_as_terminals is None:
         timeouts_as_terminals = preset.timeouts_as_terminals
     data = tensors_from_dataset(dataset, preset.reward_transform, timeouts_as_terminals)
-    data = Batch(*(x.to(getattr(config, "device", "cpu")) for x in data))  # where the model trains (a config field)
     obs_dim, act_dim = data.observations.shape[1], data.actions.shape[1]
     vectorized = len(runs) > 1
-    algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])    algo.offer_support(lambda: support_check(runs[0][1]["env"], data))
+    algo = spec.cls(obs_dim, act_dim, config, seed=seeds if vectorized else seeds[0])
+    data = Batch(*(x.to(algo.device) for x in data))  # where the model trains    algo.offer_support(lambda: support_check(runs[0][1]["env"], data))
     samplers = [BatchSampler(data, algo.batch_size, s) for s in seeds]
     pretrain = spec.cls.pretrain_steps(config)
     total = steps + pretrain

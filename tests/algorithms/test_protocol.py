@@ -52,6 +52,8 @@ def test_every_registered_algorithm_satisfies_the_contract(name):
     algo = spec.cls(OBS, ACT, config, seed=0)
     assert missing_members(spec.cls) == [] and isinstance(algo, Algorithm)
     assert isinstance(algo.uses_mdp_dataset, bool) and algo.batch_size == config.batch_size == 4
+    fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    assert torch.device(algo.device) == torch.device(fields.get("device", "cpu"))  # where training puts the data
     pretrain = spec.cls.pretrain_steps(config)
     assert isinstance(pretrain, int) and pretrain >= 0
     if "vae_pretrain_steps" in {f.name for f in dataclasses.fields(config)}:  # DR-SAC's VAE pre-training
