@@ -250,8 +250,9 @@ def test_sigkill_at_random_points_then_rerun_gives_the_uninterrupted_files(data,
     """``robustbench train`` killed with SIGKILL at 10 random points, rerun after each: each kill a
     random delay after the checkpoint of a random step (the last after the last step, in the final
     evaluation and writing). The killed processes are forks of this one, its imports made; the
-    last run, which completes, is a fresh ``python -m robustbench_rl.cli``."""
-    args = ["sac", "--seeds", "0,1", "--steps", "300", *TINY]
+    last run, which completes, is a fresh ``python -m robustbench_rl.cli``. The final evaluation's 40
+    episodes a seed keep the last kill inside it on a loaded machine too, where this process polls late."""
+    args = ["sac", "--seeds", "0,1", "--steps", "300", "--eval-episodes", "40", *TINY]
     reference = tmp_path / "reference"
     assert train(data, reference, args).exit_code == 0
     results = tmp_path / "results"
