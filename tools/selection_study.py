@@ -4,7 +4,10 @@ from the final models (seed by seed).
 
     python tools/selection_study.py RESULTS_DIR [--env pendulum] [--param length] [--csv OUT.csv]
 
-The sweeps are those of ``robustbench sweep --select final|best-nominal:K`` over the same runs.
+The sweeps are those of ``robustbench sweep --select final|best-nominal:K|fqe:N`` over the same runs.
+With ``--agreement A B`` (two selections, e.g. ``fqe:5000 best-nominal:50``) it also prints, run by run,
+the rank correlation (Spearman) between the scores the two gave the same kept models, from the
+choices kept under ``RESULTS_DIR/selection/``.
 """
 
 from __future__ import annotations
@@ -24,8 +27,18 @@ def main() -> None:
     ap.add_argument("--env", default="pendulum")
     ap.add_argument("--param", default="length")
     ap.add_argument("--csv", type=Path, help="write the sweep rows used (with their selections) here")
+    ap.add_argument("--agreement", nargs=2, metavar=("A", "B"), help="two selections whose scores to correlate")
+    ap.add_argument("--extra", type=Path, action="append", default=[],
+                    help="sweep rows of other runs (a CSV of --csv's columns), e.g. seeds trained elsewhere; a "
+                         "(algorithm, seed, level) the results directory has is taken from there")
     args = ap.parse_args()
     rows = pd.read_csv(args.results / "sweeps" / args.env / f"{args.param}.csv")
+    for extra in args.extra:
+        more = pd.read_csv(extra)
+        more = more[(more["env"] == args.env) & (more["param"] == args.param)]
+        have = set(zip(rows["algo"], rows["seed"], rows["level"]))
+        rows = pd.concat([rows, more[[k not in have for k in zip(more["algo"], more["seed"], more["level"])]]],
+                         ignore_index=True)
     if "selection" not in rows.columns:
         rows = rows.assign(selection="final", selected_step=float("nan"), selection_episodes=0)
     rows = rows.assign(base=[split_selection(a)[0] for a in rows["algo"]])
@@ -59,6 +72,34 @@ def main() -> None:
             cells.append(f"{d['difference']:+.0f} [{d['ci_low']:+.0f}, {d['ci_high']:+.0f}]"
                          if d["kind"] == "paired" else f"{d['difference']:+.0f}")
         print(f"| {base} | {selection} | " + " | ".join(cells) + " |")
+
+
+    if args.agreement:
+        agreement(args.results, args.env, *args.agreement)
+
+
+def agreement(results: Path, env: str, a: str, b: str) -> None:
+    """Per run: Spearman's rank correlation between the scores selections a and b gave its kept models,
+    and the step each picked."""
+    from scipy.stats import spearmanr
+
+    from robustbench_rl import store
+    from robustbench_rl.selection import parse_selection
+
+    ta, tb = parse_selection(a).tag, parse_selection(b).tag
+    print()
+    print(f"Agreement of {a} with {b}, run by run (Spearman over the kept models' scores):")
+    print(f"| run | models | {a} picks | {b} picks | rank correlation |")
+    print("|---|---|---|---|---|")
+    for path in sorted(store.selection_dir(results, env).glob(f"*{ta}.json")):
+        run = path.name[: -len(ta) - len(".json")]
+        other = store.selection_dir(results, env) / f"{run}{tb}.json"
+        if not other.is_file():
+            continue
+        x, y = store.read_json(path), store.read_json(other)
+        steps = sorted(set(x["scores"]) & set(y["scores"]), key=int)
+        rho = spearmanr([x["scores"][s] for s in steps], [y["scores"][s] for s in steps]).statistic
+        print(f"| {run} | {len(steps)} | {int(x['step']):,} | {int(y['step']):,} | {rho:+.2f} |")
 
 
 if __name__ == "__main__":
