@@ -55,9 +55,10 @@ REFERENCE_RATES_FP32 = {
     # the suite's behavior engine, the authors' protocol (one update an env step after step 10,000), one
     # thread beside another gen-data (2026-12-22): Cartpole SAC 500,000 steps, Pendulum TD3 50,000
     "behavior/sac/suite": 76.0, "behavior/td3/suite": 110.0,
-    # d3rlpy's FQE of a paper-preset SAC policy on the Pendulum paper dataset (sweep --select fqe), one
-    # thread beside two other jobs (2026-12-22): 2,000 steps in 8.3-9.2 s with the dataset's preparation
-    "fqe": 230.0,
+    # d3rlpy's FQE (sweep --select fqe) of the selection study's paper-preset SAC and DR-SAC models on the
+    # Pendulum paper dataset, one thread beside one or two other jobs (2026-12-22): 121 fits of 5,000
+    # steps in 2,299 s, each fit's preparation included
+    "fqe": 263.0,
 }
 # where no rate of the key was measured at all: a step of a d3rlpy or BCQ-style algorithm, a behavior
 # update of another algorithm, the authors' protocol's one-env collection
