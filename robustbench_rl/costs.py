@@ -43,14 +43,15 @@ REFERENCE_RATES = {
 # The same for a CPU without native bf16 (no AMX, no avx512-bf16), where SAC's and DR-SAC's "auto"
 # precision is fp32, and for a run that asks fp32 (``--option train_precision=float32``, the
 # reference backend) anywhere: an AMD EPYC with avx2 only, one thread. Paper DR-SAC: one seed alone,
-# its 5k VAE and 10k policy steps in 58 min (2026-12-17); paper SAC: five seeds in one model, 10k
-# steps in 21 min (2026-12-17), per seed; the behavior policy and collection of `gen-data pendulum`'s
+# its 5k VAE and 10k policy steps in 58 min (2026-12-17); paper SAC: five seeds in one model, per
+# seed, 10k Pendulum steps in 658 s and 8k Cartpole steps in 484 s, each beside one or two jobs
+# (2026-12-22; 21 min on 2026-12-17 under a heavier load); the behavior policy and collection of `gen-data pendulum`'s
 # paper preset (2026-12-21, beside tests for its first minutes); the README's quick pipeline, stage by
 # stage, beside two paper-preset DR-SAC trainings (2026-12-21: SAC 6,000 steps in 167 s, DR-SAC 6,300
 # in 917 s, its collection 11,400 transitions/s). A key it lacks takes REFERENCE_RATES'.
 REFERENCE_RATES_FP32 = {
     "train/quick/sac": 35.9, "train/quick/drsac": 6.9,
-    "train/paper/sac": 39.7, "train/paper/drsac": 4.3,
+    "train/paper/sac": 76.0, "train/paper/drsac": 4.3,
     "behavior/td3/d3rlpy": 29.9, "collect/authors": 3_690.0, "collect/project": 11_400.0,
     # the suite's behavior engine, the authors' protocol (one update an env step after step 10,000), one
     # thread beside another gen-data (2026-12-22): Cartpole SAC 500,000 steps, Pendulum TD3 50,000
