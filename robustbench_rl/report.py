@@ -344,10 +344,16 @@ def plot_improvement(poi: pd.DataFrame, labels: list[str], path: Path) -> list[P
     return save_figure(fig, path)
 
 
-def _sweep_command(results_dir: Path, env_key: str, param: str, summary: pd.DataFrame) -> str:
+def _sweep_command(results_dir: Path, env_key: str, param: str, summary: pd.DataFrame,
+                   data_dir: Path | None = None) -> str:
+    """The sweep commands that wrote the summary's rows: one per selection its rows were chosen by
+    (fqe's with the data directory it read the runs' datasets from, the report's)."""
     levels = ",".join(store.fmt_number(v) for v in sorted(summary["level"].unique()))
-    return (f"robustbench sweep --env {env_key} --param {param} --levels {levels} "
+    base = (f"robustbench sweep --env {env_key} --param {param} --levels {levels} "
             f"--episodes {int(summary['episodes'].max())} --results-dir {results_dir}")
+    chosen = sorted(set(summary["selection"].dropna()) - {"final"}) if "selection" in summary.columns else []
+    data = f" --data-dir {data_dir}" if data_dir is not None else ""
+    return " && ".join([base] + [f"{base} --select {s}" + (data if s.startswith("fqe") else "") for s in chosen])
 
 
 def train_commands(results_dir: Path, env_key: str | None = None, learning: bool = False) -> list[str]:
@@ -474,7 +480,7 @@ def write_report(results_dir: Path, data_dir: Path | None = None, preset: str = 
     sweeps = load_sweeps(results_dir)
     sc = leaderboard.compute(results_dir, data_dir, lambda env: leaderboard.preset_references(preset, env))
     notes = list(sc.notes)
-    sweep_cmds = [_sweep_command(results_dir, e, p, summary) for e, p, summary, _ in sweeps]
+    sweep_cmds = [_sweep_command(results_dir, e, p, summary, data_dir) for e, p, summary, _ in sweeps]
     for (env_key, param, summary, episodes), sweep_cmd in zip(sweeps, sweep_cmds):
         made_by = [sweep_cmd, report_cmd]
         files = plot_sweep(env_key, param, summary, episodes, figures / f"{env_key}_{param}.png")

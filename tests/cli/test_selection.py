@@ -199,6 +199,8 @@ def test_fqe_picks_the_kept_model_of_highest_estimate_offline(kept, tmp_path):
     table = pd.read_csv(kept / "r" / "tables" / "selection.csv")
     row = table[table["selection"] == "fqe:150"].iloc[0]
     assert row["online episodes per run"] == 0 and row["FQE fits per run"] == 3
+    page = (kept / "r" / "index.html").read_text()  # the commands that made the rows, each selection's among them
+    assert "--select fqe:150 --data-dir" in page and "--select best-nominal:3" in page
     # models that act alike share one fit: DR-SAC's inside its VAE pre-training
     out = invoke("train", "drsac", "--steps", 8, "--seed", 4, "--eval-every", 4, "--eval-episodes", 1,
                  "--option", "n_next_samples=8", "--option", "vae_pretrain_steps=8", "--keep-checkpoints",
