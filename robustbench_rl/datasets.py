@@ -726,18 +726,23 @@ def find_datasets(data_dir: Path, env_key: str) -> list[Path]:
     return sorted(p for p in base.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / store.MANIFEST_FILE).is_file())
 
 
+def unit_actions(ds: Dataset) -> np.ndarray:
+    """The dataset's actions mapped from the env's box to [-1, 1], the algorithms' action units."""
+    low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
+    high = np.asarray(ds.manifest["action_high"], dtype=np.float32)
+    return 2.0 * (ds.actions - low) / (high - low) - 1.0
+
+
 def to_mdp_dataset(ds: Dataset, reward_transform: str | None = None, timeouts_as_terminals: bool = False):
     """The dataset as a d3rlpy ``MDPDataset`` (actions in [-1, 1]; terminals and time-outs kept apart,
     unless ``timeouts_as_terminals`` marks a time-out as terminal too)."""
     d3rlpy = import_d3rlpy()
 
-    low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
-    high = np.asarray(ds.manifest["action_high"], dtype=np.float32)
     rewards = ds.rewards if reward_transform is None else REWARD_TRANSFORMS[reward_transform](ds.rewards)
     terminals = ds.terminated | ds.truncated if timeouts_as_terminals else ds.terminated
     return d3rlpy.dataset.MDPDataset(
         observations=ds.observations,
-        actions=2.0 * (ds.actions - low) / (high - low) - 1.0,
+        actions=unit_actions(ds),
         rewards=np.asarray(rewards, dtype=np.float32).reshape(-1, 1),
         terminals=terminals.astype(np.float32),
         timeouts=(ds.truncated & ~terminals).astype(np.float32),  # d3rlpy: never both on one row

@@ -64,11 +64,11 @@ def initial_state_value(act, dataset, steps: int = DEFAULT_STEPS, gamma: float =
     them, by indexing the arrays at once (a third of a step's time with the picker)."""
     import torch
 
+    from robustbench_rl.datasets import unit_actions
+
     d3rlpy = import_d3rlpy()
     t0 = time.perf_counter()
-    low = np.asarray(dataset.manifest["action_low"], dtype=np.float32)
-    high = np.asarray(dataset.manifest["action_high"], dtype=np.float32)
-    actions = (2.0 * (dataset.actions - low) / (high - low) - 1.0).astype(np.float32)
+    actions = np.asarray(unit_actions(dataset), dtype=np.float32)
     rewards = np.asarray(dataset.rewards, dtype=np.float32).reshape(-1, 1)
     terminals = np.asarray(dataset.terminated, dtype=np.float32).reshape(-1, 1)  # a time-out bootstraps
     acting = _Acting(act)

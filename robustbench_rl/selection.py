@@ -184,8 +184,8 @@ def _fqe_scores(run: Path, kept: dict, steps: int, data_dir: Path | None, log=No
     from robustbench_rl.datasets import load_dataset
     from robustbench_rl.policy import Policy
 
-    dataset = _run_dataset(run, data_dir)
     cfg = store.read_run_config(run)
+    dataset = _run_dataset(run, cfg, data_dir)
     gamma = float(cfg["algo_config"].get("gamma", 0.99))
     scores, fitted, seconds = {}, {}, 0.0
     data = load_dataset(dataset)
@@ -208,10 +208,9 @@ def _fqe_scores(run: Path, kept: dict, steps: int, data_dir: Path | None, log=No
                     "gamma": gamma, "dataset_sha256": cfg["dataset"]["sha256"]}
 
 
-def _run_dataset(run: Path, data_dir: Path | None) -> Path:
-    """The directory of the dataset ``run`` was trained on: under ``data_dir`` by its name, with the
-    hash the run recorded; StoreError naming the gen-data command where it is not there."""
-    cfg = store.read_run_config(run)
+def _run_dataset(run: Path, cfg: dict, data_dir: Path | None) -> Path:
+    """The directory of the dataset ``run`` (its config ``cfg``) was trained on: under ``data_dir`` by
+    its name, with the hash the run recorded; StoreError naming the gen-data command where it is not there."""
     source = cfg["dataset"]
     path = Path(data_dir) / cfg["env"] / source["name"] if data_dir is not None else Path(source["path"])
     try:

@@ -31,7 +31,7 @@ import torch
 from robustbench_rl.algorithms import ALGORITHMS, AlgoSpec
 from robustbench_rl.algorithms.common import Batch, save_state
 from robustbench_rl import store
-from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions
+from robustbench_rl.datasets import REWARD_TRANSFORMS, Dataset, library_versions, unit_actions
 from robustbench_rl.doctor import environment, suite_revision
 from robustbench_rl.loggers import Loggers
 from robustbench_rl.policy import to_env_action
@@ -64,14 +64,12 @@ def build_config(spec: AlgoSpec, preset: EnvPreset, delta: float | None, overrid
 
 def tensors_from_dataset(ds: Dataset, reward_transform: str | None, timeouts_as_terminals: bool = False) -> Batch:
     """The whole dataset as tensors: actions normalized to [-1, 1], the preset's reward transform."""
-    low = np.asarray(ds.manifest["action_low"], dtype=np.float32)
-    high = np.asarray(ds.manifest["action_high"], dtype=np.float32)
     rewards = ds.rewards if reward_transform is None else REWARD_TRANSFORMS[reward_transform](ds.rewards)
     terminals = ds.terminated | ds.truncated if timeouts_as_terminals else ds.terminated
     t = lambda x: torch.as_tensor(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
     return Batch(
         observations=t(ds.observations),
-        actions=t(2.0 * (ds.actions - low) / (high - low) - 1.0).clamp(-1.0, 1.0),
+        actions=t(unit_actions(ds)).clamp(-1.0, 1.0),
         rewards=t(rewards).reshape(-1, 1),
         next_observations=t(ds.next_observations),
         terminals=t(terminals).reshape(-1, 1),
